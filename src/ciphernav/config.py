@@ -1,0 +1,112 @@
+"""Configuration: frozen dataclasses with defaults that work, saved as JSON beside what they made.
+
+Each stage owns one dataclass here. `to_dict`/`from_dict` round-trip them through JSON and
+refuse unknown keys, so a typo in a saved or hand-written config is an error, not a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+DIFFICULTIES = ("easy", "medium", "hard")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """The built-in obstacle world (`ciphernav/ObstacleNav-v0`). Lengths in metres, time in s."""
+
+    difficulty: str = "medium"
+    goal_distance: float = 60.0
+    corridor_half_width: float = 6.0
+    ceiling: float = 5.0
+    start_height: float = 2.5
+    forward_speed: float = 4.0
+    max_lateral_speed: float = 3.0
+    max_vertical_speed: float = 2.0
+    velocity_time_constant: float = 0.3
+    dt: float = 0.1
+    max_steps: int = 400
+    drone_radius: float = 0.3
+    camera_fov_deg: float = 90.0
+    max_depth: float = 20.0
+    frame_size: int = 50
+    stack: int = 3
+    obstacle_free_start: float = 8.0
+    progress_reward: float = 0.1
+    collision_penalty: float = 10.0
+    goal_bonus: float = 10.0
+    jerk_penalty: float = 0.05
+    clearance_penalty: float = 0.1
+    clearance_distance: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.difficulty not in DIFFICULTIES:
+            raise ValueError(
+                f"unknown difficulty {self.difficulty!r}: choose one of {', '.join(DIFFICULTIES)}"
+            )
+        for name in ("goal_distance", "corridor_half_width", "ceiling", "forward_speed", "dt",
+                     "max_depth", "drone_radius"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0 < self.start_height < self.ceiling:
+            raise ValueError("start_height must lie between the floor (0) and the ceiling")
+        if self.frame_size < 8 or self.stack < 1 or self.max_steps < 1:
+            raise ValueError("frame_size >= 8, stack >= 1 and max_steps >= 1 are required")
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO for the teacher (Stable-Baselines3). Defaults reach the issue's success target."""
+
+    timesteps: int = 600_000
+    n_envs: int = 8
+    n_steps: int = 256
+    batch_size: int = 256
+    n_epochs: int = 5
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    log_std_init: float = -0.5
+    seed: int = 0
+    difficulty: str = "medium"
+    eval_episodes: int = 100
+    torch_threads: int = 2
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A config dataclass as a plain dict (JSON-ready)."""
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls: type[T], data: dict[str, Any]) -> T:
+    """Build `cls` from `data`, refusing keys the dataclass does not have."""
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} option(s): {', '.join(unknown)}")
+    return cls(**data)
+
+
+def save(cfg: Any, path: str | Path) -> Path:
+    """Save a config as JSON next to what it produced."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({type(cfg).__name__: to_dict(cfg)}, indent=2) + "\n")
+    return path
+
+
+def load(cls: type[T], path: str | Path) -> T:
+    """Load a config saved by `save`."""
+    data = json.loads(Path(path).read_text())
+    if cls.__name__ not in data:
+        raise ValueError(f"{path} holds no {cls.__name__} (found {', '.join(data)})")
+    return from_dict(cls, data[cls.__name__])
