@@ -1,0 +1,1 @@
+"""The Typer command line: thin, it parses flags and calls the packages."""

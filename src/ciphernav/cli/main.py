@@ -1,0 +1,17 @@
+"""`ciphernav`: one command per pipeline stage; each lives in its own module beside this one."""
+
+from __future__ import annotations
+
+import typer
+
+from ciphernav.cli import rl_commands
+
+app = typer.Typer(
+    help="Secure drone navigation: PPO policies evaluated on CKKS-encrypted camera frames.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+rl_commands.register(app)
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,1 @@
+"""The torch networks: teacher, students, action head, polynomial activations. No training here."""

@@ -1,0 +1,1 @@
+"""PPO training and evaluation of the teacher (Stable-Baselines3)."""

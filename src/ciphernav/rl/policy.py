@@ -1,0 +1,103 @@
+"""The teacher as a Stable-Baselines3 policy: the paper's extractor and a shared tanh trunk.
+
+SB3 >= 1.8 builds no shared layers from `net_arch`, so the trunk comes in through
+`_build_mlp_extractor`. BatchNorm follows SB3's `set_training_mode`: batch statistics while PPO
+updates, running statistics while collecting rollouts, evaluating and exporting.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from ciphernav.models.teacher import (
+    FEATURES_DIM,
+    LATENT_DIM,
+    TEACHER_CONVS,
+    ConvFeatureExtractor,
+    SharedTrunk,
+)
+
+
+class PaperExtractor(BaseFeaturesExtractor):
+    """SB3 features extractor around `ConvFeatureExtractor` (SB3 already scales uint8 by 1/255)."""
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Box,
+        convs: tuple[tuple[int, int, int], ...] = TEACHER_CONVS,
+        features_dim: int = FEATURES_DIM,
+    ) -> None:
+        super().__init__(observation_space, features_dim)
+        self.net = ConvFeatureExtractor(convs, features_dim, observation_space.shape)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return self.net(observations)
+
+
+class SharedTrunkExtractor(nn.Module):
+    """The `mlp_extractor` SB3 expects, with one trunk feeding both actor and critic."""
+
+    def __init__(self, features_dim: int, hidden: int = LATENT_DIM) -> None:
+        super().__init__()
+        self.trunk = SharedTrunk(features_dim, hidden)
+        self.latent_dim_pi = hidden
+        self.latent_dim_vf = hidden
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.trunk(features)
+        return z, z
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        return self.trunk(features)
+
+    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
+        return self.trunk(features)
+
+
+class TeacherPolicy(ActorCriticPolicy):
+    """Actor-critic with the paper's extractor, shared trunk, action and value heads."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("features_extractor_class", PaperExtractor)
+        kwargs.setdefault("share_features_extractor", True)
+        super().__init__(*args, **kwargs)
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = SharedTrunkExtractor(self.features_dim)
+
+
+class NotATeacherError(ValueError):
+    """The file is not a ciphernav teacher policy."""
+
+
+def load_teacher(path: str | Path, device: str = "cpu") -> PPO:
+    """Load a teacher saved by `ciphernav train`; anything else is refused with a clear error."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no policy file at {path}")
+    try:
+        model = PPO.load(path, device=device, custom_objects={"policy_class": TeacherPolicy})
+    except Exception as exc:  # SB3 raises many kinds on a foreign or damaged zip
+        raise NotATeacherError(
+            f"{path} is not a ciphernav teacher (a Stable-Baselines3 PPO zip written by "
+            f"`ciphernav train`): {type(exc).__name__}: {exc}"
+        ) from exc
+    if not isinstance(model.policy, TeacherPolicy):
+        raise NotATeacherError(f"{path} holds a {type(model.policy).__name__}, not a TeacherPolicy")
+    model.policy.set_training_mode(False)
+    return model
+
+
+def teacher_parts(model: PPO) -> tuple[ConvFeatureExtractor, SharedTrunk, nn.Linear]:
+    """The torch modules of a loaded teacher: extractor, shared trunk and the action mean layer."""
+    policy: TeacherPolicy = model.policy  # type: ignore[assignment]
+    extractor = policy.features_extractor.net  # type: ignore[union-attr]
+    return extractor, policy.mlp_extractor.trunk, policy.action_net  # type: ignore[union-attr]

@@ -1,0 +1,116 @@
+"""PPO training of the teacher (Schulman et al. 2017) with Stable-Baselines3.
+
+Rollouts come from `n_envs` worlds in parallel processes (SubprocVecEnv), seeded `seed + i`;
+evaluation afterwards uses the reserved evaluation seeds (`ciphernav.sim.evaluation`).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from ciphernav.config import PPOConfig, SimConfig, save, to_dict
+from ciphernav.provenance import write_json
+from ciphernav.rl.policy import TeacherPolicy
+from ciphernav.sim.evaluation import EVAL_SEED_BASE, evaluate_policy, straight_policy
+from ciphernav.sim.obstacle_nav import ObstacleNavEnv
+
+
+class RichProgress(BaseCallback):
+    """A progress bar over timesteps with the recent success rate of finished episodes.
+
+    Without a bar (`enabled=False`, e.g. in logs) it prints one line every `log_every` steps.
+    """
+
+    def __init__(self, total: int, enabled: bool = True, log_every: int = 50_000) -> None:
+        super().__init__()
+        self.total, self.enabled, self.log_every = total, enabled, log_every
+        self.successes: list[bool] = []
+        self._next_log = log_every
+
+    def _on_training_start(self) -> None:
+        self.bar = Progress(
+            TextColumn("[bold]train[/]"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+            TextColumn("{task.fields[msg]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+            disable=not self.enabled,
+        )
+        self.bar.start()
+        self.task = self.bar.add_task("train", total=self.total, msg="")
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"]):
+            if done:
+                self.successes.append(bool(info.get("is_success", False)))
+        recent = self.successes[-200:]
+        msg = f"success(last {len(recent)}) {np.mean(recent):.2f}" if recent else ""
+        self.bar.update(self.task, completed=self.num_timesteps, msg=msg)
+        if not self.enabled and self.num_timesteps >= self._next_log:
+            self._next_log += self.log_every
+            print(f"train {self.num_timesteps}/{self.total} {msg}", flush=True)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.stop()
+
+
+def make_model(cfg: PPOConfig, sim: SimConfig | None = None) -> PPO:
+    """A fresh PPO learner on `cfg.n_envs` parallel worlds."""
+    if cfg.seed + cfg.n_envs >= EVAL_SEED_BASE:
+        raise ValueError("training seeds must stay below the evaluation seeds")
+    sim = sim or SimConfig(difficulty=cfg.difficulty)
+    vec_cls = SubprocVecEnv if cfg.n_envs > 1 else DummyVecEnv
+    env = make_vec_env(
+        ObstacleNavEnv, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls,
+        env_kwargs={"config": sim},
+    )
+    return PPO(
+        TeacherPolicy, env, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
+        gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
+        vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, seed=cfg.seed, device="cpu",
+        policy_kwargs={"log_std_init": cfg.log_std_init}, verbose=0,
+    )
+
+
+def teacher_batch_policy(model: PPO):
+    """The teacher's deterministic action (distribution mean, clipped) for a batch."""
+    def act(obs: np.ndarray) -> np.ndarray:
+        return model.predict(obs, deterministic=True)[0]
+    return act
+
+
+def train(cfg: PPOConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Train a teacher, evaluate it and the straight-flight baseline; write the run folder."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.torch_threads)
+    sim = SimConfig(difficulty=cfg.difficulty)
+    model = make_model(cfg, sim)
+    start = time.perf_counter()
+    model.learn(total_timesteps=cfg.timesteps, callback=RichProgress(cfg.timesteps, progress))
+    wall = time.perf_counter() - start
+    model.env.close()
+    model.save(out / "teacher.zip")
+    save(cfg, out / "ppo_config.json")
+    save(sim, out / "sim_config.json")
+    model.policy.set_training_mode(False)
+    evaluation = evaluate_policy(teacher_batch_policy(model), cfg.eval_episodes, 0, sim)
+    baseline = evaluate_policy(straight_policy, cfg.eval_episodes, 0, sim)
+    result = {
+        "timesteps": int(model.num_timesteps),
+        "wall_seconds": round(wall, 1),
+        "config": to_dict(cfg),
+        "evaluation": evaluation,
+        "straight_flight": baseline,
+    }
+    write_json(out / "train.json", result)
+    return result

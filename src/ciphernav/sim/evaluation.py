@@ -1,0 +1,76 @@
+"""Closed-loop evaluation on seeds reserved for it, never used in training.
+
+A policy here is any function from a batch of observations (B, 1, 50, 150) uint8 to actions
+(B, 2); the episodes run in lockstep so that a network is called once per step for all of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ciphernav.config import SimConfig
+from ciphernav.sim.obstacle_nav import ObstacleNavEnv
+
+BatchPolicy = Callable[[np.ndarray], np.ndarray]
+
+# Training seeds stay below this; evaluation seed S, episode e flies EVAL_SEED_BASE + 1000 S + e.
+EVAL_SEED_BASE = 1_000_000_000
+MAX_EVAL_EPISODES = 1000
+
+
+def evaluation_seed(seed: int, episode: int) -> int:
+    """The world seed of evaluation episode `episode` under evaluation seed `seed`."""
+    if not 0 <= episode < MAX_EVAL_EPISODES:
+        raise ValueError(f"episode index must be in [0, {MAX_EVAL_EPISODES}), got {episode}")
+    if seed < 0:
+        raise ValueError(f"evaluation seed must be >= 0, got {seed}")
+    return EVAL_SEED_BASE + MAX_EVAL_EPISODES * seed + episode
+
+
+def straight_policy(obs: np.ndarray) -> np.ndarray:
+    """The baseline that never steers."""
+    return np.zeros((obs.shape[0], 2), np.float32)
+
+
+def evaluate_policy(
+    policy: BatchPolicy,
+    episodes: int = 100,
+    seed: int = 0,
+    config: SimConfig | None = None,
+    on_episode: Callable[[int], None] | None = None,
+) -> dict[str, float | int]:
+    """Fly `episodes` evaluation worlds; success, collision rate, mean return and steps."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    envs = [ObstacleNavEnv(config) for _ in range(episodes)]
+    obs = np.stack([env.reset(seed=evaluation_seed(seed, e))[0] for e, env in enumerate(envs)])
+    alive = np.ones(episodes, bool)
+    returns = np.zeros(episodes)
+    steps = np.zeros(episodes, int)
+    success = np.zeros(episodes, bool)
+    collision = np.zeros(episodes, bool)
+    while alive.any():
+        idx = np.flatnonzero(alive)
+        actions = np.asarray(policy(obs[idx]), dtype=np.float32)
+        if actions.shape != (idx.size, 2):
+            raise ValueError(f"policy returned shape {actions.shape}, expected {(idx.size, 2)}")
+        for a, e in zip(actions, idx):
+            o, r, term, trunc, info = envs[e].step(a)
+            obs[e] = o
+            returns[e] += r
+            steps[e] += 1
+            if term or trunc:
+                alive[e] = False
+                success[e] = info["is_success"]
+                collision[e] = info["collision"] or info["out_of_corridor"]
+                if on_episode is not None:
+                    on_episode(int(e))
+    return {
+        "episodes": int(episodes),
+        "success_rate": float(success.mean()),
+        "collision_rate": float(collision.mean()),
+        "mean_return": float(returns.mean()),
+        "mean_steps": float(steps.mean()),
+    }

@@ -1,0 +1,20 @@
+import numpy as np
+import pytest
+
+from ciphernav.sim.evaluation import EVAL_SEED_BASE, evaluate_policy, evaluation_seed
+
+
+def test_evaluation_seeds_are_disjoint_from_training_seeds():
+    assert evaluation_seed(0, 0) == EVAL_SEED_BASE
+    assert evaluation_seed(2, 5) > evaluation_seed(1, 999)
+
+
+def test_evaluate_reports_the_expected_keys_and_ranges():
+    r = evaluate_policy(lambda o: np.zeros((len(o), 2), np.float32), episodes=3, seed=1)
+    assert set(r) == {"episodes", "success_rate", "collision_rate", "mean_return", "mean_steps"}
+    assert r["episodes"] == 3 and 0 <= r["success_rate"] <= 1
+
+
+def test_policy_with_wrong_output_shape_is_refused():
+    with pytest.raises(ValueError, match="policy returned"):
+        evaluate_policy(lambda o: np.zeros((len(o), 3)), episodes=2)
