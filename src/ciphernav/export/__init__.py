@@ -1,0 +1,1 @@
+"""torch model -> Program (SEAM A): BatchNorm folding, activations as polynomials, calibration."""

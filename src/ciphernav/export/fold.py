@@ -1,0 +1,41 @@
+"""BatchNorm folding: an affine normalisation after a linear map is a linear map.
+
+For y = gamma (W x + b - mu) / sqrt(var + eps) + beta, with k = gamma / sqrt(var + eps) per
+output channel: W' = k W and b' = k (b - mu) + beta (Ioffe and Szegedy 2015, in eval mode).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from torch import nn
+
+
+def _bn_scale_shift(bn: nn.modules.batchnorm._BatchNorm) -> tuple[np.ndarray, np.ndarray]:
+    var = bn.running_var.detach().double().numpy()
+    mean = bn.running_mean.detach().double().numpy()
+    gamma = bn.weight.detach().double().numpy() if bn.affine else np.ones_like(var)
+    beta = bn.bias.detach().double().numpy() if bn.affine else np.zeros_like(var)
+    k = gamma / np.sqrt(var + bn.eps)
+    return k, beta - k * mean
+
+
+def linear_weights(layer: nn.Conv2d | nn.Linear) -> tuple[np.ndarray, np.ndarray]:
+    """(weight, bias) of a Conv2d or Linear as float64 arrays (bias zeros when absent)."""
+    w = layer.weight.detach().double().numpy()
+    b = layer.bias.detach().double().numpy() if layer.bias is not None else np.zeros(w.shape[0])
+    return w, b
+
+
+def fold_batchnorm(
+    layer: nn.Conv2d | nn.Linear, bn: nn.modules.batchnorm._BatchNorm | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(weight, bias) of `layer` followed by `bn` (its running statistics), as one layer."""
+    w, b = linear_weights(layer)
+    if bn is None:
+        return w, b
+    if bn.num_features != w.shape[0]:
+        raise ValueError(f"BatchNorm over {bn.num_features} features follows a layer with "
+                         f"{w.shape[0]} outputs")
+    k, shift = _bn_scale_shift(bn)
+    shape = (-1,) + (1,) * (w.ndim - 1)
+    return w * k.reshape(shape), k * b + shift
