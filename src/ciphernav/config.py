@@ -110,3 +110,24 @@ def load(cls: type[T], path: str | Path) -> T:
     if cls.__name__ not in data:
         raise ValueError(f"{path} holds no {cls.__name__} (found {', '.join(data)})")
     return from_dict(cls, data[cls.__name__])
+
+
+@dataclasses.dataclass(frozen=True)
+class CKKSConfig:
+    """CKKS parameter choice for `fhe.compile` (ring, scaling and bootstrapping are derived).
+
+    `ring_dim` 0 picks the smallest ring that holds the Program's modulus chain at
+    `security_level`; the scaling size is then the largest in [min, max] that keeps that ring.
+    Bootstrapping (sparse-slot) goes in only where the depth exceeds what `max_ring_dim` holds.
+    """
+
+    security_level: str = "HEStd_128_classic"
+    ring_dim: int = 0
+    max_ring_dim: int = 65536
+    min_scaling_bits: int = 33
+    max_scaling_bits: int = 50
+    headroom_bits: int = 12
+    bootstrap: bool = True
+    bootstrap_scaling_bits: int = 50
+    bootstrap_first_mod_bits: int = 56
+    bootstrap_level_budget: tuple[int, int] = (1, 1)

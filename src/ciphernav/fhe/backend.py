@@ -1,0 +1,397 @@
+"""The only module that touches OpenFHE: CKKS context, keys, arithmetic, serialisation.
+
+Arithmetic uses FLEXIBLEAUTO scaling (OpenFHE rescales lazily and aligns levels and scales
+itself), hybrid key switching, and 128-bit security (HEStd_128_classic) unless a test names
+another level. Serialised objects travel in an envelope (magic, kind, length, SHA-256) so
+truncated or foreign bytes are refused with `SerializationError` before OpenFHE parses them.
+The secret key has no server-facing serialiser; `save_secret_key` writes it to a 0600 file
+for the client.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import struct
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+try:
+    import openfhe as ofhe
+except ImportError as _exc:  # pragma: no cover - depends on the interpreter
+    if sys.version_info[:2] != (3, 10):
+        raise ImportError(
+            "openfhe 1.6.1's wheel is built for CPython 3.10 only, this is Python "
+            f"{sys.version_info.major}.{sys.version_info.minor}: use `make test` / `make demo`, "
+            "which build a Python 3.10 virtualenv"
+        ) from _exc
+    raise
+
+DEFAULT_SECURITY = "HEStd_128_classic"
+_MAGIC = b"CNFHE\x01"
+_KINDS = ("context", "public_key", "eval_mult_keys", "rotation_keys", "ciphertext")
+
+
+class SerializationError(ValueError):
+    """Bytes that are not a valid serialised object of the expected kind."""
+
+
+class BackendError(RuntimeError):
+    """A CKKS operation that cannot be carried out (wrong context, missing key, ...)."""
+
+
+@dataclass(frozen=True)
+class BootstrapParams:
+    """Sparse-slot bootstrapping: level budget (CoeffsToSlots, SlotsToCoeffs) per slot count."""
+
+    slots: tuple[int, ...]
+    level_budget: tuple[int, int] = (1, 1)
+
+
+@dataclass(frozen=True)
+class CKKSParams:
+    """Everything needed to rebuild the same CKKS context."""
+
+    ring_dim: int
+    depth: int
+    scaling_bits: int
+    first_mod_bits: int
+    security_level: str = DEFAULT_SECURITY
+    num_large_digits: int = 0
+    bootstrap: BootstrapParams | None = None
+
+    @property
+    def slots(self) -> int:
+        """Slots per ciphertext (full packing)."""
+        return self.ring_dim // 2
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> CKKSParams:
+        """Inverse of `to_dict`."""
+        data = dict(data)
+        boot = data.pop("bootstrap", None)
+        if boot:
+            boot = BootstrapParams(tuple(boot["slots"]), tuple(boot["level_budget"]))
+        return cls(**data, bootstrap=boot)
+
+
+def security_level(name: str) -> Any:
+    """The openfhe SecurityLevel enum for its name, e.g. 'HEStd_128_classic'."""
+    try:
+        return getattr(ofhe.SecurityLevel, name)
+    except AttributeError:
+        known = ", ".join(ofhe.SecurityLevel.__members__)
+        raise ValueError(f"unknown security level {name!r} (known: {known})") from None
+
+
+def _ccparams(p: CKKSParams, ring_dim: int) -> Any:
+    cp = ofhe.CCParamsCKKSRNS()
+    cp.SetMultiplicativeDepth(p.depth)
+    cp.SetScalingModSize(p.scaling_bits)
+    cp.SetFirstModSize(p.first_mod_bits)
+    cp.SetScalingTechnique(ofhe.ScalingTechnique.FLEXIBLEAUTO)
+    cp.SetKeySwitchTechnique(ofhe.KeySwitchTechnique.HYBRID)
+    cp.SetSecurityLevel(security_level(p.security_level))
+    if p.num_large_digits:
+        cp.SetNumLargeDigits(p.num_large_digits)
+    if ring_dim:
+        cp.SetRingDim(ring_dim)
+    if p.bootstrap is not None:
+        cp.SetSecretKeyDist(ofhe.SecretKeyDist.UNIFORM_TERNARY)
+    return cp
+
+
+def smallest_ring(p: CKKSParams) -> int | None:
+    """The ring dimension OpenFHE picks for these moduli at p.security_level (None: none fits)."""
+    try:
+        return int(ofhe.GenCryptoContext(_ccparams(p, 0)).GetRingDimension())
+    except RuntimeError:
+        return None
+
+
+def bootstrap_depth(level_budget: Sequence[int]) -> int:
+    """Levels one bootstrap consumes (CoeffsToSlots + ApproxModEval + SlotsToCoeffs)."""
+    return int(ofhe.CryptoContext.GetBootstrapDepth(list(level_budget),
+                                                    ofhe.SecretKeyDist.UNIFORM_TERNARY))
+
+
+@dataclass
+class Keys:
+    """Client-side key pair. `secret` never leaves the client."""
+
+    public: Any
+    secret: Any = field(repr=False)
+
+
+class Context:
+    """A CKKS crypto context plus the arithmetic the kernels use."""
+
+    def __init__(self, cc: Any, params: CKKSParams):
+        self.cc = cc
+        self.params = params
+        self.slots = int(cc.GetRingDimension()) // 2
+        self._boot_ready: set[int] = set()
+
+    @classmethod
+    def create(cls, params: CKKSParams) -> Context:
+        """Build the context for `params` (the ring dimension is enforced, not just a hint)."""
+        try:
+            cc = ofhe.GenCryptoContext(_ccparams(params, params.ring_dim))
+        except RuntimeError as exc:
+            raise BackendError(f"OpenFHE refused the CKKS parameters {params}: {exc}") from exc
+        features = [ofhe.PKESchemeFeature.PKE, ofhe.PKESchemeFeature.KEYSWITCH,
+                    ofhe.PKESchemeFeature.LEVELEDSHE]
+        if params.bootstrap is not None:
+            features += [ofhe.PKESchemeFeature.ADVANCEDSHE, ofhe.PKESchemeFeature.FHE]
+        for feature in features:
+            cc.Enable(feature)
+        if int(cc.GetRingDimension()) != params.ring_dim:
+            raise BackendError(f"OpenFHE chose ring {cc.GetRingDimension()}, "
+                               f"expected {params.ring_dim}")
+        ctx = cls(cc, params)
+        ctx._setup_bootstrap()
+        return ctx
+
+    def _setup_bootstrap(self) -> None:
+        boot = self.params.bootstrap
+        if boot is None:
+            return
+        for s in boot.slots:
+            self.cc.EvalBootstrapSetup(list(boot.level_budget), [0, 0], s)
+            self._boot_ready.add(s)
+
+    # -- keys -------------------------------------------------------------------------------
+    def keygen(self) -> Keys:
+        """A fresh key pair and its relinearisation key."""
+        kp = self.cc.KeyGen()
+        self.cc.EvalMultKeyGen(kp.secretKey)
+        return Keys(kp.publicKey, kp.secretKey)
+
+    def rotation_keygen(self, keys: Keys, indices: Iterable[int]) -> None:
+        """Rotation keys for exactly `indices` (0 and duplicates dropped)."""
+        idx = sorted({int(i) for i in indices if int(i) % self.slots != 0})
+        if idx:
+            self.cc.EvalRotateKeyGen(keys.secret, idx)
+
+    def bootstrap_keygen(self, keys: Keys) -> None:
+        """Bootstrapping keys for every slot count in the parameters."""
+        if self.params.bootstrap is not None:
+            for s in self.params.bootstrap.slots:
+                self.cc.EvalBootstrapKeyGen(keys.secret, s)
+
+    def key_tag(self, keys: Keys) -> str:
+        """The tag OpenFHE stamps on ciphertexts of this key pair."""
+        return str(keys.public.GetKeyTag())
+
+    # -- encode / encrypt / decrypt -----------------------------------------------------------
+    def encode(self, values: np.ndarray, level: int = 0, scale_deg: int = 1) -> Any:
+        """A plaintext of `values` (length <= slots) at `level`."""
+        v = np.ascontiguousarray(values, dtype=np.float64)
+        if v.ndim != 1 or v.size > self.slots:
+            raise ValueError(f"cannot encode {v.shape} into {self.slots} slots")
+        return self.cc.MakeCKKSPackedPlaintext(v, scale_deg, level)
+
+    def encrypt(self, public_key: Any, values: np.ndarray, level: int = 0) -> Any:
+        """Encrypt slot values at `level` (higher level = fewer limbs = cheaper)."""
+        return self.cc.Encrypt(public_key, self.encode(values, level))
+
+    def decrypt(self, secret_key: Any, ct: Any, length: int | None = None) -> np.ndarray:
+        """Decrypt to real slot values."""
+        pt = self.cc.Decrypt(ct, secret_key)
+        pt.SetLength(length or self.slots)
+        return np.asarray(pt.GetRealPackedValue())
+
+    # -- arithmetic -------------------------------------------------------------------------
+    def add(self, a: Any, b: Any) -> Any:
+        """a + b (ciphertexts)."""
+        return self.cc.EvalAdd(a, b)
+
+    def sub(self, a: Any, b: Any) -> Any:
+        """a - b (ciphertexts)."""
+        return self.cc.EvalSub(a, b)
+
+    def add_scalar(self, a: Any, c: float) -> Any:
+        """a + c (no level)."""
+        return self.cc.EvalAdd(a, float(c))
+
+    def mult(self, a: Any, b: Any) -> Any:
+        """a * b with relinearisation (one level)."""
+        return self.cc.EvalMult(a, b)
+
+    def square(self, a: Any) -> Any:
+        """a^2 with relinearisation (one level)."""
+        return self.cc.EvalSquare(a)
+
+    def mult_scalar(self, a: Any, c: float) -> Any:
+        """a * c (one level)."""
+        return self.cc.EvalMult(a, float(c))
+
+    def mult_plain(self, a: Any, values: np.ndarray) -> Any:
+        """a * plaintext(values), the plaintext encoded at a's level (one level)."""
+        return self.cc.EvalMult(a, self.encode(values, a.GetLevel()))
+
+    def add_plain(self, a: Any, values: np.ndarray) -> Any:
+        """a + plaintext(values), encoded at a's level and scale degree (no level)."""
+        return self.cc.EvalAdd(a, self.encode(values, a.GetLevel(), a.GetNoiseScaleDeg()))
+
+    def rotate(self, a: Any, k: int) -> Any:
+        """Left rotation by k slots (needs the rotation key for k)."""
+        k = int(k) % self.slots
+        return a if k == 0 else self.cc.EvalRotate(a, _signed(k, self.slots))
+
+    def hoisted_rotations(self, a: Any, ks: Sequence[int]) -> dict[int, Any]:
+        """Rotations of one ciphertext by every k, sharing one digit decomposition."""
+        out: dict[int, Any] = {}
+        nonzero = [k for k in ks if int(k) % self.slots]
+        pre = self.cc.EvalFastRotationPrecompute(a) if nonzero else None
+        m = 2 * self.slots * 2
+        for k in ks:
+            r = int(k) % self.slots
+            out[k] = a if r == 0 else self.cc.EvalFastRotation(a, _signed(r, self.slots), m, pre)
+        return out
+
+    def bootstrap(self, a: Any, slots: int) -> Any:
+        """Refresh a ciphertext whose values repeat with period `slots`."""
+        if slots not in self._boot_ready:
+            raise BackendError(f"no bootstrapping set up for {slots} slots")
+        a.SetSlots(slots)
+        out = self.cc.EvalBootstrap(a)
+        out.SetSlots(self.slots)
+        return out
+
+    def level(self, a: Any) -> int:
+        """Levels consumed so far (0 = fresh at the top of the chain)."""
+        return int(a.GetLevel())
+
+
+def _signed(k: int, slots: int) -> int:
+    return k - slots if k > slots // 2 else k
+
+
+# -- serialisation ----------------------------------------------------------------------------
+def _wrap(kind: str, payload: bytes) -> bytes:
+    head = _MAGIC + struct.pack("<BQ", _KINDS.index(kind), len(payload))
+    return head + hashlib.sha256(payload).digest() + payload
+
+
+def _unwrap(kind: str, data: bytes) -> bytes:
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise SerializationError(f"expected bytes for a {kind}, got {type(data).__name__}")
+    data = bytes(data)
+    head = len(_MAGIC) + 9
+    if len(data) < head + 32 or not data.startswith(_MAGIC):
+        raise SerializationError(f"not a ciphernav-serialised {kind} (bad header)")
+    k, n = struct.unpack("<BQ", data[len(_MAGIC):head])
+    if k >= len(_KINDS) or _KINDS[k] != kind:
+        found = _KINDS[k] if k < len(_KINDS) else f"unknown kind {k}"
+        raise SerializationError(f"expected a serialised {kind}, found a {found}")
+    payload = data[head + 32:]
+    if len(payload) != n:
+        raise SerializationError(f"truncated {kind}: {len(payload)} of {n} bytes")
+    if hashlib.sha256(payload).digest() != data[head:head + 32]:
+        raise SerializationError(f"corrupted {kind}: checksum mismatch")
+    return payload
+
+
+def _parse(kind: str, fn: Any, payload: bytes) -> Any:
+    try:
+        obj = fn(payload, ofhe.BINARY)
+    except (RuntimeError, TypeError, ValueError) as exc:
+        raise SerializationError(f"OpenFHE could not read the {kind}: {exc}") from exc
+    if obj is None and fn not in (ofhe.DeserializeEvalMultKeyString,
+                                  ofhe.DeserializeEvalAutomorphismKeyString):
+        raise SerializationError(f"OpenFHE found no {kind} in the bytes")
+    return obj
+
+
+def context_to_bytes(ctx: Context) -> bytes:
+    """The crypto context (public parameters only)."""
+    return _wrap("context", ofhe.Serialize(ctx.cc, ofhe.BINARY))
+
+
+def context_from_bytes(data: bytes, params: CKKSParams) -> Context:
+    """Rebuild a server-side context; `params` must describe the same context."""
+    cc = _parse("context", ofhe.DeserializeCryptoContextString, _unwrap("context", data))
+    if int(cc.GetRingDimension()) != params.ring_dim:
+        raise SerializationError(f"context has ring {cc.GetRingDimension()}, the plan expects "
+                                 f"{params.ring_dim}")
+    ctx = Context(cc, params)
+    ctx._setup_bootstrap()
+    return ctx
+
+
+def public_key_to_bytes(keys: Keys) -> bytes:
+    """The public key."""
+    return _wrap("public_key", ofhe.Serialize(keys.public, ofhe.BINARY))
+
+
+def public_key_from_bytes(data: bytes) -> Any:
+    """A public key."""
+    return _parse("public key", ofhe.DeserializePublicKeyString, _unwrap("public_key", data))
+
+
+def eval_mult_keys_to_bytes(keys: Keys) -> bytes:
+    """The relinearisation key(s) of this key pair."""
+    tag = str(keys.public.GetKeyTag())
+    return _wrap("eval_mult_keys", ofhe.SerializeEvalMultKeyString(ofhe.BINARY, tag))
+
+
+def eval_mult_keys_from_bytes(data: bytes) -> None:
+    """Load relinearisation keys into OpenFHE's key cache (a key pair already loaded is kept)."""
+    try:
+        _parse("eval-mult keys", ofhe.DeserializeEvalMultKeyString,
+               _unwrap("eval_mult_keys", data))
+    except SerializationError as exc:
+        if "there is a key vector for the given keyTag" not in str(exc):
+            raise
+
+
+def rotation_keys_to_bytes(keys: Keys) -> bytes:
+    """All rotation (automorphism) keys of this key pair, bootstrapping keys included."""
+    tag = str(keys.public.GetKeyTag())
+    return _wrap("rotation_keys", ofhe.SerializeEvalAutomorphismKeyString(ofhe.BINARY, tag))
+
+
+def rotation_keys_from_bytes(data: bytes) -> None:
+    """Load rotation keys into OpenFHE's key cache."""
+    _parse("rotation keys", ofhe.DeserializeEvalAutomorphismKeyString,
+           _unwrap("rotation_keys", data))
+
+
+def ciphertext_to_bytes(ct: Any) -> bytes:
+    """One ciphertext."""
+    return _wrap("ciphertext", ofhe.Serialize(ct, ofhe.BINARY))
+
+
+def ciphertext_from_bytes(data: bytes) -> Any:
+    """One ciphertext."""
+    return _parse("ciphertext", ofhe.DeserializeCiphertextString, _unwrap("ciphertext", data))
+
+
+def save_secret_key(keys: Keys, path: str | Path) -> Path:
+    """Client only: write the secret key to `path` with permissions 0600."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(ofhe.Serialize(keys.secret, ofhe.BINARY))
+    os.chmod(path, 0o600)
+    return path
+
+
+def load_secret_key(path: str | Path) -> Any:
+    """Client only: read a secret key written by `save_secret_key`."""
+    data = Path(path).read_bytes()
+    try:
+        return ofhe.DeserializePrivateKeyString(data, ofhe.BINARY)
+    except (RuntimeError, TypeError, ValueError) as exc:
+        raise SerializationError(f"{path} is not a secret key: {exc}") from exc

@@ -1,0 +1,247 @@
+"""Program -> encrypted plan: scalings folded, depth counted, ring chosen, layouts and keys.
+
+1. Every activation gets a normalised input t in [-1, 1]: poly ops t = (2 u - a - b) / (b - a),
+   u = input_scale * x; relu_compare t = x / scale. That affine map is folded into the
+   preceding conv/dense weights and bias (no level spent); the relu output ReLU(x) / scale is
+   folded into the next linear layer's weights, or undone by the client when decoding.
+2. Depth per op: linear 1, poly ceil(log2(deg + 1)), relu_compare sum of stage depths + 1.
+3. Parameters: the smallest ring whose 128-bit modulus budget holds the chain (asked of
+   OpenFHE itself, trying several key-switching digit counts), then the largest scaling size
+   that keeps that ring (precision for free). Beyond `max_ring_dim`, bootstrapping at the
+   live values' slot count is placed where the depth runs out, and the fresh ciphertext is
+   encrypted at the lowest level the first segment needs.
+4. Layouts, sparse diagonals, BSGS splits and the exact rotation-key set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from ciphernav.config import CKKSConfig
+from ciphernav.fhe import backend, polys
+from ciphernav.fhe.kernels import activations
+from ciphernav.fhe.kernels.conv import plan_conv
+from ciphernav.fhe.kernels.dense import plan_dense
+from ciphernav.fhe.kernels.linear import LinearPlan
+from ciphernav.fhe.packing import Layout, input_layout, next_pow2
+from ciphernav.fhe.program import Op, Program, ProgramError
+
+_DIGITS = (0, 2, 3, 4, 5, 6, 8, 10, 12)
+_ACTIVATIONS = ("poly", "relu_compare")
+
+
+@dataclass
+class Step:
+    """One encrypted step; `op` is the Program op whose output it completes (or None)."""
+
+    kind: str
+    op: int | None
+    depth: int
+    layout: Layout | None = None
+    linear: LinearPlan | None = None
+    coeffs: np.ndarray | None = None
+    stages: list[np.ndarray] | None = None
+    affine: tuple[float, float] | None = None
+    boot_slots: int = 0
+    weights: tuple[np.ndarray, np.ndarray] | None = None
+
+
+@dataclass
+class Plan:
+    """A compiled Program: parameters, input layout and level, steps, keys, decoders."""
+
+    program: Program
+    params: backend.CKKSParams
+    input_layout: Layout
+    input_level: int
+    steps: list[Step]
+    rotations: list[int]
+    #: per Program op index: (scale, shift, layout) with ciphertext = scale * value + shift
+    decode: dict[int, tuple[float, float, Layout]] = field(default_factory=dict)
+
+    @property
+    def depth(self) -> int:
+        """Levels consumed by the whole run, bootstraps included."""
+        return sum(s.depth for s in self.steps)
+
+    def summary(self) -> dict[str, Any]:
+        """Parameters, per-op depth and costs, for reports."""
+        ops = []
+        for s in self.steps:
+            name = self.program.ops[s.op].name if s.op is not None else s.kind
+            row: dict[str, Any] = {"step": s.kind, "op": name, "depth": s.depth}
+            if s.linear is not None:
+                row.update(s.linear.cost())
+                row["out_ciphertexts"] = s.linear.map.out.num_cts
+            if s.kind == "bootstrap":
+                row["slots"] = s.boot_slots
+            ops.append(row)
+        return {"params": self.params.to_dict(), "slots": self.params.slots,
+                "input_level": self.input_level, "input_ciphertexts": self.input_layout.num_cts,
+                "rotation_keys": len(self.rotations), "steps": ops}
+
+
+def _norm(op: Op) -> tuple[float, float]:
+    """(A, B) with t = A x + B the activation's normalised input."""
+    if op.kind == "relu_compare":
+        return 1.0 / op.attrs["scale"], 0.0
+    a, b = op.attrs["interval"]
+    s = op.attrs["input_scale"]
+    return 2.0 * s / (b - a), -(a + b) / (b - a)
+
+
+def _unit_coeffs(op: Op) -> np.ndarray:
+    a, b = op.attrs["interval"]
+    c = np.asarray(op.attrs["coeffs"], float)
+    if op.attrs["basis"] == "chebyshev":
+        return polys.trim(c)
+    return polys.trim(polys.power_to_unit_chebyshev(c, a, b))
+
+
+def _next_activation(ops: list[Op], k: int) -> Op | None:
+    for op in ops[k + 1:]:
+        if op.kind in ("flatten", "reshape"):
+            continue
+        return op if op.kind in _ACTIVATIONS else None
+    return None
+
+
+def _abstract_steps(program: Program) -> tuple[list[Step], dict[int, tuple[float, float]]]:
+    """Steps with folded weights and depths, before any layout; plus each op's decode affine."""
+    steps: list[Step] = []
+    decode: dict[int, tuple[float, float]] = {}
+    alpha, beta = 1.0, 0.0
+    ops = program.ops
+    for k, op in enumerate(ops):
+        if op.kind in ("conv2d", "dense"):
+            if beta != 0.0:
+                raise ProgramError(f"{op.name}: input carries an offset; cannot fold")
+            nxt = _next_activation(ops, k)
+            a, b = _norm(nxt) if nxt is not None else (1.0, 0.0)
+            w = op.arrays["weight"] * (a / alpha)
+            bias = op.arrays["bias"] * a + b
+            steps.append(Step("linear", k, 1, weights=(w, bias)))
+            alpha, beta = a, b
+        elif op.kind in _ACTIVATIONS:
+            a, b = _norm(op)
+            if not (np.isclose(alpha, a, rtol=1e-12) and np.isclose(beta, b, atol=1e-12)):
+                ra, rb = a / alpha, b - a * beta / alpha
+                steps.append(Step("affine", None, 0 if ra == 1.0 else 1, affine=(ra, rb)))
+            if op.kind == "poly":
+                c = _unit_coeffs(op)
+                steps.append(Step("poly", k, activations.chebyshev_depth(c), coeffs=c))
+                alpha, beta = 1.0, 0.0
+            else:
+                st = activations.relu_stages_chebyshev(op.attrs["stages"])
+                steps.append(Step("relu", k, activations.relu_depth(op.attrs["stages"]),
+                                  stages=st))
+                alpha, beta = 1.0 / op.attrs["scale"], 0.0
+        elif op.kind in ("flatten", "reshape"):
+            steps.append(Step("reshape", k, 0))
+        decode[k] = (alpha, beta)
+    return steps, decode
+
+
+@lru_cache(maxsize=256)
+def _ring(p: backend.CKKSParams) -> int | None:
+    return backend.smallest_ring(p)
+
+
+def choose_params(depth: int, cfg: CKKSConfig, min_ring: int = 0,
+                  bootstrap: backend.BootstrapParams | None = None) -> backend.CKKSParams | None:
+    """Smallest secure ring for `depth` levels, then the largest scaling keeping that ring.
+
+    Returns None when no ring up to cfg.max_ring_dim holds the chain.
+    """
+    if bootstrap is not None:
+        scalings = [cfg.bootstrap_scaling_bits]
+        first = lambda s: cfg.bootstrap_first_mod_bits  # noqa: E731
+    else:
+        scalings = list(range(cfg.min_scaling_bits, cfg.max_scaling_bits + 1))
+        first = lambda s: min(60, s + cfg.headroom_bits)  # noqa: E731
+
+    def params(ring: int, s: int, dnum: int) -> backend.CKKSParams:
+        return backend.CKKSParams(ring, depth, s, first(s), cfg.security_level, dnum, bootstrap)
+
+    if cfg.ring_dim:
+        ring = max(cfg.ring_dim, min_ring)
+        if cfg.security_level == "HEStd_NotSet":
+            return params(ring, scalings[-1], 0)
+        fits = [(s, d) for s in scalings for d in _DIGITS
+                if (r := _ring(params(0, s, d))) is not None and r <= ring]
+        return params(ring, *max(fits, key=lambda sd: (sd[0], -sd[1]))) if fits else None
+    best: tuple[int, int, int] | None = None
+    for dnum in _DIGITS:
+        r = _ring(params(0, scalings[0], dnum))
+        if r is not None and r <= cfg.max_ring_dim and (best is None or r < best[0]):
+            best = (r, scalings[0], dnum)
+    if best is None:
+        return None
+    ring = max(best[0], min_ring)
+    lo, hi = 0, len(scalings) - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if any((r := _ring(params(0, scalings[mid], d))) is not None and r <= ring
+               for d in _DIGITS):
+            lo = mid
+        else:
+            hi = mid - 1
+    s = scalings[lo]
+    dnum = next(d for d in _DIGITS if (r := _ring(params(0, s, d))) is not None and r <= ring)
+    return params(ring, s, dnum)
+
+
+def _min_ring(program: Program) -> int:
+    shape = tuple(program.input_shape)
+    if len(shape) == 3:
+        return 2 * next_pow2(shape[1] * shape[2])
+    return 0
+
+
+def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa: A001
+    """Compile `program` into an encrypted plan (deterministic: client and server agree)."""
+    cfg = config or CKKSConfig()
+    program.validate()
+    steps, affine = _abstract_steps(program)
+    depth = sum(s.depth for s in steps)
+    if program.ckks:
+        params = backend.CKKSParams.from_dict(program.ckks)
+    else:
+        params = choose_params(depth, cfg, _min_ring(program))
+    if params is None:
+        raise ProgramError(f"depth {depth} exceeds what ring {cfg.max_ring_dim} holds and "
+                           "bootstrap placement is not available for this Program")
+    if params.depth < depth:
+        raise ProgramError(f"the Program's CKKS parameters hold depth {params.depth}, "
+                           f"it needs {depth}")
+    slots = params.slots
+    layout = input_layout(tuple(program.input_shape), slots)
+    first = layout
+    rotations: set[int] = set()
+    decode: dict[int, tuple[float, float, Layout]] = {}
+    shapes = program.shapes()
+    for step in steps:
+        if step.kind == "linear":
+            op = program.ops[step.op]
+            w, b = step.weights
+            if op.kind == "conv2d":
+                step.linear = plan_conv(layout, w, b, tuple(op.attrs["stride"]),
+                                        tuple(op.attrs["padding"]))
+            else:
+                step.linear = plan_dense(layout, w, b)
+            step.weights = None
+            layout = step.linear.map.out
+            rotations |= step.linear.rotations()
+        elif step.kind == "reshape":
+            layout = layout.reshaped(shapes[step.op])
+        step.layout = layout
+        if step.op is not None:
+            decode[step.op] = (*affine[step.op], layout)
+    out_idx = len(program.ops) - 1
+    decode[out_idx] = (*affine[out_idx], layout)
+    program.ckks = params.to_dict()
+    return Plan(program, params, first, params.depth - depth, steps, sorted(rotations), decode)

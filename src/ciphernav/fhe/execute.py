@@ -1,0 +1,124 @@
+"""Run a compiled plan on ciphertexts (server side) and the client's encode/decrypt helpers.
+
+The server needs only the public context, the public key's tag and the evaluation keys
+(relinearisation, rotation, bootstrapping); `run` never sees a secret key unless the caller
+passes one for an evaluation run, in which case every layer is decrypted for comparison with
+`fhe.plain`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ciphernav.fhe import backend
+from ciphernav.fhe.compile import Plan, Step
+from ciphernav.fhe.kernels import activations, linear
+from ciphernav.fhe.packing import pack, unpack
+
+
+class ExecutionError(ValueError):
+    """Ciphertexts that do not fit the plan (count, context, key, level)."""
+
+
+@dataclass
+class RunResult:
+    """Output ciphertexts; per-op wall time (s); per-op decrypted values (evaluation runs)."""
+
+    outputs: list[Any]
+    times: dict[str, float] = field(default_factory=dict)
+    values: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def make_context(plan: Plan) -> backend.Context:
+    """A fresh context for the plan's parameters (client side)."""
+    return backend.Context.create(plan.params)
+
+
+def make_keys(ctx: backend.Context, plan: Plan) -> backend.Keys:
+    """Client: key pair, relinearisation key, the plan's rotation keys, bootstrapping keys."""
+    keys = ctx.keygen()
+    ctx.rotation_keygen(keys, plan.rotations)
+    ctx.bootstrap_keygen(keys)
+    return keys
+
+
+def encrypt_input(ctx: backend.Context, plan: Plan, public_key: Any, x: np.ndarray) -> list[Any]:
+    """Client: encrypt one observation in the plan's input layout, at its input level."""
+    x = np.asarray(x, dtype=float)
+    want = tuple(plan.program.input_shape)
+    if x.shape != want:
+        raise ExecutionError(f"observation has shape {x.shape}, the plan expects {want}")
+    return [ctx.encrypt(public_key, v, plan.input_level) for v in pack(plan.input_layout, x)]
+
+
+def decode(ctx: backend.Context, plan: Plan, secret_key: Any, cts: list[Any],
+           op_index: int) -> np.ndarray:
+    """Decrypt ciphertexts holding op `op_index`'s output and undo layout and folded scale."""
+    scale, shift, layout = plan.decode[op_index]
+    vecs = [ctx.decrypt(secret_key, ct) for ct in cts]
+    return (unpack(layout, vecs) - shift) / scale
+
+
+def decrypt_output(ctx: backend.Context, plan: Plan, secret_key: Any, cts: list[Any]) -> np.ndarray:
+    """Client: the network's output from the server's ciphertexts."""
+    return decode(ctx, plan, secret_key, cts, len(plan.program.ops) - 1)
+
+
+def check_inputs(ctx: backend.Context, plan: Plan, cts: list[Any], key_tag: str | None) -> None:
+    """Refuse ciphertexts of the wrong count, ring, key or level with a clear message."""
+    n = plan.input_layout.num_cts
+    if len(cts) != n:
+        raise ExecutionError(f"the plan takes {n} input ciphertext(s), got {len(cts)}")
+    for i, ct in enumerate(cts):
+        if ct is None or not hasattr(ct, "GetLevel"):
+            raise ExecutionError(f"input {i} is not a ciphertext")
+        ring = int(ct.GetCryptoContext().GetRingDimension())
+        if ring != ctx.params.ring_dim:
+            raise ExecutionError(f"input {i} belongs to a context of ring {ring}, "
+                                 f"the plan uses {ctx.params.ring_dim}")
+        if key_tag is not None and str(ct.GetKeyTag()) != key_tag:
+            raise ExecutionError(f"input {i} was encrypted under another key "
+                                 f"({ct.GetKeyTag()}, expected {key_tag})")
+        if int(ct.GetLevel()) != plan.input_level:
+            raise ExecutionError(f"input {i} is at level {ct.GetLevel()}, the plan encrypts "
+                                 f"at level {plan.input_level}")
+
+
+def _step(ctx: backend.Context, step: Step, cts: list[Any]) -> list[Any]:
+    if step.kind == "linear":
+        return linear.apply(ctx, step.linear, cts)
+    if step.kind == "poly":
+        return [activations.eval_chebyshev(ctx, c, step.coeffs) for c in cts]
+    if step.kind == "relu":
+        return [activations.eval_relu(ctx, c, step.stages) for c in cts]
+    if step.kind == "affine":
+        a, b = step.affine
+        return [ctx.add_scalar(ctx.mult_scalar(c, a) if a != 1.0 else c, b) for c in cts]
+    if step.kind == "bootstrap":
+        return [ctx.bootstrap(c, step.boot_slots) for c in cts]
+    return cts
+
+
+def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None = None,
+        secret_key: Any = None) -> RunResult:
+    """Server: evaluate the plan on the input ciphertexts.
+
+    Per-op wall time is always recorded; with `secret_key` (evaluation runs only) every op's
+    output is also decrypted and decoded into `values`, keyed by op name.
+    """
+    check_inputs(ctx, plan, cts, key_tag)
+    result = RunResult(outputs=cts)
+    names = [op.name for op in plan.program.ops]
+    for step in plan.steps:
+        t0 = time.perf_counter()
+        cts = _step(ctx, step, cts)
+        name = names[step.op] if step.op is not None else step.kind
+        result.times[name] = result.times.get(name, 0.0) + time.perf_counter() - t0
+        if secret_key is not None and step.op is not None:
+            result.values[name] = decode(ctx, plan, secret_key, cts, step.op)
+    result.outputs = cts
+    return result

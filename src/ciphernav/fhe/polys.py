@@ -1,0 +1,165 @@
+"""Polynomial approximations used by the CKKS runtime (pure numpy, no ciphertexts).
+
+Everything the encrypted run evaluates is a polynomial in a normalised variable t in [-1, 1],
+kept in the Chebyshev basis (numerically stable at any degree). This module builds them:
+
+- the paper's degree-7 odd tanh polynomial on [-2, 2] (its Fig. "rel_err");
+- Cheon, Kim, Kim and Lee, "Efficient homomorphic comparison methods with optimal complexity"
+  (Asiacrypt 2020, ePrint 2019/1234): f_n(x) = sum_{i=0..n} 4^-i C(2i, i) x (1 - x^2)^i and the
+  fitted g_n, whose compositions g^dg o f^df approximate sign(x) on [-1, -eps] U [eps, 1];
+- a data-driven choice of that composition for ReLU(x) = x (1 + sign(x / s)) / 2;
+- Chebyshev interpolation of any function on [a, b].
+
+Depth of a degree-d polynomial evaluated by `kernels.activations`: ceil(log2(d + 1)).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from math import ceil, comb, log2
+
+import numpy as np
+
+P = np.polynomial.polynomial
+C = np.polynomial.chebyshev
+
+#: The paper's tanh approximation on [-2, 2], power basis, lowest degree first.
+TANH_PAPER: tuple[float, ...] = (
+    0.0, 0.987653369, 0.0, -0.279044879, 0.0, 0.0605757714, 0.0, -0.00564857110,
+)
+TANH_PAPER_INTERVAL: tuple[float, float] = (-2.0, 2.0)
+
+_G = {
+    1: (0, 2126, 0, -1359),
+    2: (0, 3334, 0, -6108, 0, 3796),
+    3: (0, 4589, 0, -16577, 0, 25614, 0, -12860),
+    4: (0, 5850, 0, -34974, 0, 97015, 0, -113492, 0, 46623),
+}
+
+
+def depth_of_degree(degree: int) -> int:
+    """Multiplicative depth of a degree-`degree` polynomial at optimal evaluation."""
+    return 0 if degree <= 0 else ceil(log2(degree + 1))
+
+
+def cheon_f(n: int) -> np.ndarray:
+    """Cheon et al. f_n (power basis): sum_{i<=n} 4^-i C(2i,i) x (1-x^2)^i, degree 2n+1."""
+    out = np.zeros(2 * n + 2)
+    for i in range(n + 1):
+        term = P.polymul([0.0, 1.0], P.polypow([1.0, 0.0, -1.0], i)) * comb(2 * i, i) / 4**i
+        out[: len(term)] += term
+    return out
+
+
+def cheon_g(n: int) -> np.ndarray:
+    """Cheon et al. g_n (power basis, coefficients / 2^10 as published), degree 2n+1."""
+    if n not in _G:
+        raise ValueError(f"g_n is published for n in 1..4, got {n}")
+    return np.asarray(_G[n], dtype=float) / 1024.0
+
+
+def eval_power(coeffs: Sequence[float], x: np.ndarray) -> np.ndarray:
+    """Evaluate a power-basis polynomial (lowest degree first)."""
+    return P.polyval(x, np.asarray(coeffs, dtype=float))
+
+
+def compose_sign(stages: Sequence[Sequence[float]], t: np.ndarray) -> np.ndarray:
+    """The composite sign approximation P_k(...P_1(t)) of power-basis stages."""
+    y = np.asarray(t, dtype=float)
+    for stage in stages:
+        y = eval_power(stage, y)
+    return y
+
+
+def relu_by_comparator(x: np.ndarray, scale: float,
+                       stages: Sequence[Sequence[float]]) -> np.ndarray:
+    """ReLU(x) ~ x (1 + sign(x / scale)) / 2 with the composite sign approximation."""
+    x = np.asarray(x, dtype=float)
+    return x * (1.0 + compose_sign(stages, x / scale)) / 2.0
+
+
+def stages_depth(stages: Sequence[Sequence[float]]) -> int:
+    """Depth of the composite comparator (sum of the stages' depths)."""
+    return sum(depth_of_degree(len(s) - 1) for s in stages)
+
+
+@dataclass(frozen=True)
+class ComparatorChoice:
+    """A comparator composition picked from calibration data."""
+
+    stages: list[list[float]]
+    name: str
+    depth: int
+    mae: float
+    max_error: float
+
+
+def _candidates() -> list[tuple[str, list[np.ndarray]]]:
+    out = []
+    for dg in range(0, 6):
+        for df in range(1, 4):
+            for gn, fn in ((3, 3), (3, 4), (2, 2), (4, 4)):
+                stages = [cheon_g(gn)] * dg + [cheon_f(fn)] * df
+                out.append((f"g{gn}^{dg} f{fn}^{df}", stages))
+    return out
+
+
+def choose_comparator(samples: np.ndarray, scale: float, target_mae: float = 0.005,
+                      max_depth: int = 20) -> ComparatorChoice:
+    """The shallowest Cheon composition whose ReLU error on `samples` has MAE <= target_mae.
+
+    `samples` are pre-activation values seen on calibration data, `scale` the s of
+    ReLU(x) = x * (1 + sign(x / s)) / 2 (the largest |x| seen times a margin). Among
+    compositions of equal depth the one with the smallest MAE wins. Raises ValueError when
+    none within `max_depth` reaches the target.
+    """
+    x = np.asarray(samples, dtype=float).ravel()
+    exact = np.maximum(x, 0.0)
+    best: ComparatorChoice | None = None
+    for name, stages in _candidates():
+        depth = stages_depth(stages)
+        if depth > max_depth:
+            continue
+        err = np.abs(relu_by_comparator(x, scale, stages) - exact)
+        mae = float(err.mean())
+        if mae > target_mae:
+            continue
+        cand = ComparatorChoice([list(map(float, s)) for s in stages], name, depth, mae,
+                                float(err.max()))
+        if best is None or (cand.depth, cand.mae) < (best.depth, best.mae):
+            best = cand
+    if best is None:
+        raise ValueError(f"no comparator of depth <= {max_depth} reaches ReLU MAE {target_mae}")
+    return best
+
+
+def fit_chebyshev(fn: Callable[[np.ndarray], np.ndarray], a: float, b: float,
+                  degree: int) -> tuple[np.ndarray, float]:
+    """Chebyshev interpolant of `fn` on [a, b] (coefficients in t = (2x - a - b) / (b - a)).
+
+    Returns the coefficients and the max error on 4001 points of [a, b].
+    """
+    coeffs = C.chebinterpolate(lambda t: fn((t * (b - a) + a + b) / 2.0), degree)
+    x = np.linspace(a, b, 4001)
+    err = float(np.abs(C.chebval((2 * x - a - b) / (b - a), coeffs) - fn(x)).max())
+    return coeffs, err
+
+
+def power_to_unit_chebyshev(coeffs: Sequence[float], a: float, b: float) -> np.ndarray:
+    """Chebyshev coefficients in t in [-1, 1] of p(u), u = ((b - a) t + a + b) / 2."""
+    half, mid = (b - a) / 2.0, (a + b) / 2.0
+    q = np.zeros(1)
+    for c in reversed(np.asarray(coeffs, dtype=float)):
+        q = P.polyadd(P.polymul(q, [mid, half]), [c])
+    return C.poly2cheb(q)
+
+
+def trim(coeffs: np.ndarray, tol: float = 1e-14) -> np.ndarray:
+    """Drop negligible trailing coefficients (keeps at least one)."""
+    c = np.asarray(coeffs, dtype=float)
+    scale = max(float(np.abs(c).max()), 1.0)
+    n = len(c)
+    while n > 1 and abs(c[n - 1]) <= tol * scale:
+        n -= 1
+    return c[:n].copy()

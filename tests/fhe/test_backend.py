@@ -1,0 +1,72 @@
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from ciphernav.fhe import backend
+
+
+def test_parameters_default_to_128_bit_security():
+    p = backend.CKKSParams(1 << 14, 4, 40, 50)
+    assert p.security_level == "HEStd_128_classic"
+    assert backend.CKKSParams.from_dict(p.to_dict()) == p
+    with pytest.raises(ValueError, match="unknown security level"):
+        backend.security_level("HEStd_64_classic")
+
+
+def test_smallest_ring_grows_with_depth_at_128_bit():
+    shallow = backend.smallest_ring(backend.CKKSParams(0, 4, 33, 45))
+    deep = backend.smallest_ring(backend.CKKSParams(0, 16, 33, 45))
+    assert shallow == 1 << 14 and deep == 1 << 15
+
+
+def test_hoisted_rotations_match_numpy(tiny_context):
+    ctx, keys = tiny_context
+    ctx.rotation_keygen(keys, [1, 7, -3])
+    x = np.random.default_rng(0).random(ctx.slots)
+    ct = ctx.encrypt(keys.public, x)
+    for k, r in ctx.hoisted_rotations(ct, [0, 1, 7, -3]).items():
+        assert np.abs(ctx.decrypt(keys.secret, r) - np.roll(x, -k)).max() < 1e-6
+
+
+def test_serialisation_round_trips_to_a_server_context(tiny_context):
+    ctx, keys = tiny_context
+    ctx.rotation_keygen(keys, [2])
+    x = np.random.default_rng(1).random(ctx.slots)
+    blobs = {"ctx": backend.context_to_bytes(ctx), "pk": backend.public_key_to_bytes(keys),
+             "mult": backend.eval_mult_keys_to_bytes(keys),
+             "rot": backend.rotation_keys_to_bytes(keys)}
+    ct_bytes = backend.ciphertext_to_bytes(ctx.encrypt(keys.public, x))
+    server = backend.context_from_bytes(blobs["ctx"], ctx.params)
+    pk = backend.public_key_from_bytes(blobs["pk"])
+    backend.eval_mult_keys_from_bytes(blobs["mult"])
+    backend.rotation_keys_from_bytes(blobs["rot"])
+    ct = backend.ciphertext_from_bytes(ct_bytes)
+    out = server.rotate(server.mult(ct, ct), 2)
+    assert str(pk.GetKeyTag()) == ctx.key_tag(keys)
+    back = backend.ciphertext_from_bytes(backend.ciphertext_to_bytes(out))
+    assert np.abs(ctx.decrypt(keys.secret, back) - np.roll(x * x, -2)).max() < 1e-5
+
+
+@pytest.mark.parametrize("mangle", [
+    lambda b: b"garbage",
+    lambda b: b[:-7],
+    lambda b: b[:80] + bytes(len(b) - 80),
+    lambda b: backend._wrap("ciphertext", bytes(4000)),
+    lambda b: backend._wrap("ciphertext", np.random.default_rng(0).bytes(5000)),
+    lambda b: backend._wrap("public_key", b[60:]),
+])
+def test_malformed_ciphertext_bytes_are_rejected(tiny_context, mangle):
+    ctx, keys = tiny_context
+    good = backend.ciphertext_to_bytes(ctx.encrypt(keys.public, np.zeros(4)))
+    with pytest.raises(backend.SerializationError):
+        backend.ciphertext_from_bytes(mangle(good))
+
+
+def test_secret_key_file_is_private(tiny_context, tmp_path):
+    ctx, keys = tiny_context
+    path = backend.save_secret_key(keys, tmp_path / "client" / "secret.key")
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
+    ct = ctx.encrypt(keys.public, np.full(4, 0.25))
+    assert ctx.decrypt(backend.load_secret_key(path), ct, 4) == pytest.approx([0.25] * 4, abs=1e-6)

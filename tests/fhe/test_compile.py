@@ -1,0 +1,71 @@
+import numpy as np
+import pytest
+
+from ciphernav.config import CKKSConfig
+from ciphernav.fhe import compile as C
+from ciphernav.fhe import polys
+from ciphernav.fhe import program as P
+
+
+def fhe_aware(width: int = 64) -> P.Program:
+    """Conv + quadratic/odd-cubic activations, no comparator (FHE-aware student style)."""
+    rng = np.random.default_rng(0)
+    sq = dict(coeffs=[0.0, 0.5, 0.25], interval=(-4, 4), replaces="square-ish")
+    cube = dict(coeffs=[0.0, 0.9, 0.0, -0.05], interval=(-3, 3), replaces="tanh")
+    return P.Program((1, 50, 150), [
+        P.conv2d("conv", rng.normal(0, 0.05, (20, 1, 8, 8)), np.zeros(20), 4),
+        P.poly("act1", **sq), P.flatten("flat"),
+        P.dense("fc1", rng.normal(0, 0.01, (width, 20 * 11 * 36)), np.zeros(width)),
+        P.poly("act2", **sq),
+        P.dense("fc2", rng.normal(0, 0.1, (64, width)), np.zeros(64)), P.poly("act3", **cube),
+        P.dense("fc3", rng.normal(0, 0.1, (64, 64)), np.zeros(64)), P.poly("act4", **cube),
+        P.dense("head", rng.normal(0, 0.1, (2, 64)), np.zeros(2)), P.output(),
+    ])
+
+
+def test_default_parameters_are_128_bit_and_smallest_ring():
+    plan = C.compile(fhe_aware())
+    assert plan.params.security_level == "HEStd_128_classic"
+    assert plan.depth == 5 + 2 * 4 and plan.input_level == 0
+    assert plan.params.ring_dim == 1 << 15
+    smaller = C.choose_params(plan.depth, CKKSConfig(max_ring_dim=1 << 14))
+    assert smaller is None or smaller.ring_dim >= plan.params.ring_dim
+
+
+def test_low_degree_polys_cost_one_or_two_levels():
+    prog = fhe_aware()
+    plan = C.compile(prog)
+    depth = {s.op: s.depth for s in plan.steps if s.kind == "poly"}
+    assert sorted(depth.values()) == [2, 2, 2, 2]
+    assert C.choose_params(8, CKKSConfig()).ring_dim == 1 << 14
+
+
+def test_scaling_is_the_largest_that_keeps_the_ring():
+    p = C.choose_params(6, CKKSConfig())
+    assert p.ring_dim == 1 << 14
+    bigger = C.choose_params(6, CKKSConfig(min_scaling_bits=p.scaling_bits + 1,
+                                           max_scaling_bits=p.scaling_bits + 1))
+    assert bigger is None or bigger.ring_dim > p.ring_dim
+
+
+def test_rotation_keys_are_exactly_those_of_the_layers(insecure_ckks):
+    plan = C.compile(fhe_aware(), insecure_ckks.__class__(ring_dim=1 << 14,
+                                                           security_level="HEStd_NotSet"))
+    need = set()
+    for s in plan.steps:
+        if s.linear is not None:
+            need |= s.linear.rotations()
+    assert set(plan.rotations) == need and 0 not in need
+
+
+def test_activation_scaling_is_folded_into_the_previous_layer():
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(4, 3))
+    prog = P.Program((3,), [P.dense("d", w, np.ones(4)),
+                            P.relu_compare("r", 5.0, [list(polys.cheon_f(2))]),
+                            P.dense("e", np.eye(4), np.zeros(4)), P.output()])
+    plan = C.compile(prog, CKKSConfig(ring_dim=4096, security_level="HEStd_NotSet"))
+    assert [s.kind for s in plan.steps] == ["linear", "relu", "linear"]
+    assert plan.decode[0][:2] == (pytest.approx(0.2), 0.0)
+    assert plan.decode[1][:2] == (pytest.approx(0.2), 0.0)
+    assert plan.decode[2][:2] == (1.0, 0.0)
