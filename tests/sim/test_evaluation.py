@@ -18,3 +18,11 @@ def test_evaluate_reports_the_expected_keys_and_ranges():
 def test_policy_with_wrong_output_shape_is_refused():
     with pytest.raises(ValueError, match="policy returned"):
         evaluate_policy(lambda o: np.zeros((len(o), 3)), episodes=2)
+
+
+def test_record_frames_keeps_every_kth_step_of_each_world():
+    from ciphernav.sim.evaluation import record_frames
+
+    frames = record_frames(lambda o: np.zeros((len(o), 2), np.float32), [5, 6], every=10)
+    assert frames.dtype == np.uint8 and frames.shape[1:] == (1, 50, 150)
+    assert 2 <= len(frames) <= 2 * 40

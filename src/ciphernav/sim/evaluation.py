@@ -74,3 +74,30 @@ def evaluate_policy(
         "mean_return": float(returns.mean()),
         "mean_steps": float(steps.mean()),
     }
+
+
+def record_frames(
+    policy: BatchPolicy,
+    seeds: list[int],
+    every: int = 1,
+    config: SimConfig | None = None,
+) -> np.ndarray:
+    """Observations (N, 1, 50, 150) uint8 that `policy` sees flying the worlds `seeds`,
+    keeping one step in `every`."""
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    envs = [ObstacleNavEnv(config) for _ in seeds]
+    obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
+    alive = np.ones(len(seeds), bool)
+    frames, step = [], 0
+    while alive.any():
+        idx = np.flatnonzero(alive)
+        if step % every == 0:
+            frames.append(obs[idx].copy())
+        actions = np.asarray(policy(obs[idx]), dtype=np.float32)
+        for a, e in zip(actions, idx):
+            o, _, term, trunc, _ = envs[e].step(a)
+            obs[e] = o
+            alive[e] = not (term or trunc)
+        step += 1
+    return np.concatenate(frames)

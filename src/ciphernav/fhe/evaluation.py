@@ -1,0 +1,117 @@
+"""Encrypted evaluation of a Program on real frames: accuracy per layer, time, memory, bytes.
+
+Each frame is encrypted, run through the compiled plan and decrypted (this process plays both
+drone and server, and so may decrypt every layer for comparison). Every op's decrypted output is
+compared with the oracle `fhe.plain` on the same input; the final output also with reference
+outputs the caller supplies (the torch network's, computed elsewhere: fhe never imports torch).
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ciphernav.config import CKKSConfig
+from ciphernav.fhe import backend, plain
+from ciphernav.fhe.compile import Plan, compile
+from ciphernav.fhe.execute import decrypt_output, encrypt_input, make_context, make_keys, run
+from ciphernav.fhe.program import Program
+
+
+def r2_score(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    """Coefficient of determination over all entries: 1 - SS_res / SS_tot (per column mean)."""
+    y_true, y_pred = np.asarray(y_true, float), np.asarray(y_pred, float)
+    ss_res = float(np.sum((y_true - y_pred) ** 2))
+    ss_tot = float(np.sum((y_true - y_true.mean(axis=0)) ** 2))
+    return 1.0 - ss_res / ss_tot if ss_tot > 0 else float("nan")
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (MB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def evaluate_encrypted(
+    program: Program,
+    frames: np.ndarray,
+    reference: np.ndarray | None = None,
+    config: CKKSConfig | None = None,
+    per_layer: bool = True,
+    on_sample: Callable[[int, float], None] | None = None,
+) -> dict[str, Any]:
+    """Run `frames` (N, *input_shape, values as the Program expects) encrypted.
+
+    Returns the figures `ciphernav fhe-eval` writes: parameters, per-layer MAE against the
+    oracle and seconds, output MAE and R2 against the oracle (and `reference` when given),
+    seconds per inference, key generation time, peak memory and bytes each way.
+    """
+    frames = np.asarray(frames, dtype=float)
+    if frames.ndim != len(program.input_shape) + 1 or frames.shape[1:] != program.input_shape:
+        raise ValueError(f"frames must have shape (N, *{program.input_shape}), "
+                         f"got {frames.shape}")
+    plan: Plan = compile(program, config)
+    t0 = time.perf_counter()
+    ctx = make_context(plan)
+    keys = make_keys(ctx, plan)
+    keygen = time.perf_counter() - t0
+    key_bytes = (len(backend.context_to_bytes(ctx)) + len(backend.public_key_to_bytes(keys))
+                 + len(backend.eval_mult_keys_to_bytes(keys))
+                 + len(backend.rotation_keys_to_bytes(keys)))
+    tag = ctx.key_tag(keys)
+    names = [op.name for op in program.ops if op.kind not in ("flatten", "reshape", "output")]
+    kinds = {op.name: op.kind for op in program.ops}
+    layer_err: dict[str, list[float]] = {n: [] for n in names}
+    layer_time: dict[str, list[float]] = {n: [] for n in names}
+    enc_out, plain_out, seconds, up, down = [], [], [], [], []
+    for i, x in enumerate(frames):
+        cts = encrypt_input(ctx, plan, keys.public, x)
+        up.append(sum(len(backend.ciphertext_to_bytes(c)) for c in cts))
+        result = run(ctx, plan, cts, key_tag=tag, secret_key=keys.secret if per_layer else None)
+        seconds.append(sum(result.times.values()))
+        down.append(sum(len(backend.ciphertext_to_bytes(c)) for c in result.outputs))
+        enc_out.append(decrypt_output(ctx, plan, keys.secret, result.outputs))
+        oracle = plain.run(program, x, keep_layers=per_layer, warn=False)
+        plain_out.append(oracle.output)
+        for name in names:
+            layer_time[name].append(result.times.get(name, 0.0))
+            if per_layer and name in result.values:
+                layer_err[name].append(float(np.mean(np.abs(result.values[name]
+                                                             - oracle.layers[name]))))
+        if on_sample is not None:
+            on_sample(i, seconds[-1])
+    enc, ref_plain = np.array(enc_out), np.array(plain_out)
+    out: dict[str, Any] = {
+        "params": {"ring_dim": plan.params.ring_dim, "depth": plan.params.depth,
+                   "scaling_bits": plan.params.scaling_bits,
+                   "security": plan.params.security_level,
+                   "bootstraps": sum(s.kind == "bootstrap" for s in plan.steps),
+                   "rotation_keys": len(plan.rotations),
+                   "input_ciphertexts": plan.input_layout.num_cts},
+        "samples": len(frames),
+        "layers": [{"name": n, "kind": kinds[n],
+                    "mae_vs_plain": float(np.mean(layer_err[n])) if layer_err[n] else None,
+                    "seconds": float(np.median(layer_time[n]))} for n in names],
+        "mae_vs_plain": float(np.mean(np.abs(enc - ref_plain))),
+        "r2_vs_plain": r2_score(ref_plain, enc),
+        "max_abs_vs_plain": float(np.max(np.abs(enc - ref_plain))),
+        "seconds_per_inference": {"median": float(np.median(seconds)),
+                                  "min": float(np.min(seconds)), "max": float(np.max(seconds))},
+        "keygen_seconds": keygen,
+        "key_upload_bytes": key_bytes,
+        "peak_rss_mb": peak_rss_mb(),
+        "bytes_up": int(np.median(up)),
+        "bytes_down": int(np.median(down)),
+        "encrypted_outputs": enc.tolist(),
+        "plain_outputs": ref_plain.tolist(),
+    }
+    if reference is not None:
+        ref = np.asarray(reference, dtype=float).reshape(enc.shape)
+        out["mae_vs_torch"] = float(np.mean(np.abs(enc - ref)))
+        out["r2_vs_torch"] = r2_score(ref, enc)
+        out["plain_r2_vs_torch"] = r2_score(ref, ref_plain)
+        out["torch_outputs"] = ref.tolist()
+    return out

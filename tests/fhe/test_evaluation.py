@@ -1,0 +1,29 @@
+import numpy as np
+
+from ciphernav.fhe import program as prog
+from ciphernav.fhe.evaluation import evaluate_encrypted, r2_score
+
+
+def test_r2_score_against_hand_computed_values():
+    y = np.array([[1.0], [2.0], [3.0]])
+    assert r2_score(y, y) == 1.0
+    assert abs(r2_score(y, np.array([[1.0], [2.0], [4.0]])) - 0.5) < 1e-12
+
+
+def test_encrypted_evaluation_of_a_tiny_network_matches_the_oracle(insecure_ckks):
+    rng = np.random.default_rng(0)
+    ops = [prog.flatten("flat"),
+           prog.dense("d1", rng.normal(0, 0.3, (8, 12)), rng.normal(0, 0.1, 8)),
+           prog.poly("sq", [0.1, 0.5, 0.2], (-4.0, 4.0), replaces="square"),
+           prog.dense("d2", rng.normal(0, 0.3, (2, 8)), np.zeros(2)),
+           prog.output()]
+    program = prog.Program((1, 3, 4), ops)
+    frames = rng.random((3, 1, 3, 4))
+    fig = evaluate_encrypted(program, frames, reference=np.zeros((3, 2)) + 0.1,
+                             config=insecure_ckks)
+    assert fig["samples"] == 3 and fig["r2_vs_plain"] > 0.999
+    assert fig["mae_vs_plain"] < 1e-3
+    assert {layer["name"] for layer in fig["layers"]} == {"d1", "sq", "d2"}
+    assert all(layer["mae_vs_plain"] < 1e-3 for layer in fig["layers"])
+    assert fig["bytes_up"] > 0 and fig["key_upload_bytes"] > fig["bytes_up"]
+    assert "r2_vs_torch" in fig
