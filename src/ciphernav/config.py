@@ -113,6 +113,56 @@ def load(cls: type[T], path: str | Path) -> T:
 
 
 @dataclasses.dataclass(frozen=True)
+class DistillConfig:
+    """Knowledge distillation (teacher -> Student1 -> Student2, action heads, FHE-aware student).
+
+    Collection flies the teacher on training worlds (seeds from `collect_seed`, far below the
+    evaluation seeds); a share of steps runs perturbed actions so that students also see states
+    off the teacher's path. The held-out split is by episode.
+    """
+
+    # data collection
+    steps: int = 120_000
+    collect_envs: int = 32
+    collect_seed: int = 100_000
+    noise_levels: tuple[float, ...] = (0.0, 0.15, 0.35)
+    burst_prob: float = 0.03
+    burst_min: int = 3
+    burst_max: int = 12
+    holdout_fraction: float = 0.15
+    # students
+    filters: int = 32
+    kernel: int = 8
+    stride: int = 4
+    batch_size: int = 128
+    learning_rate: float = 1e-3
+    weight_decay: float = 0.0
+    student1_epochs: int = 6
+    student2_epochs: int = 6
+    student2_action_weight: float = 5.0
+    # Student2 shapes (linear width, trunk hidden width) tried; the cheapest reaching r2_target
+    # on the held-out split is kept.
+    student2_candidates: tuple[tuple[int, int], ...] = ((256, 64), (128, 64), (64, 64), (64, 32))
+    r2_target: float = 0.955
+    # action heads (the paper's 3-layer network for the library's post-processing)
+    head_hidden: int = 32
+    head_epochs: int = 30
+    head_range: float = 1.8
+    head_range_weight: float = 1.0
+    # FHE-aware student
+    fhe_filters: int = 20
+    fhe_hidden: int = 64
+    fhe_epochs: int = 10
+    fhe_action_weight: float = 5.0
+    fhe_range_weight: float = 0.1
+    # evaluation
+    eval_episodes: int = 100
+    seed: int = 0
+    torch_threads: int = 2
+    difficulty: str = "medium"
+
+
+@dataclasses.dataclass(frozen=True)
 class CKKSConfig:
     """CKKS parameter choice for `fhe.compile` (ring, scaling and bootstrapping are derived).
 

@@ -1,0 +1,96 @@
+"""`ciphernav collect`, `ciphernav distill`, `ciphernav sweep`."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from ciphernav.config import DistillConfig
+
+console = Console()
+
+
+def _cfg(**kw) -> DistillConfig:
+    return dataclasses.replace(DistillConfig(), **{k: v for k, v in kw.items() if v is not None})
+
+
+def collect_cmd(
+    policy: Path = typer.Option(..., "--policy", help="the teacher (teacher.zip or teacher.pt)"),
+    steps: int = typer.Option(DistillConfig.steps, help="observations to store"),
+    out: Path = typer.Option(..., "--out", help="e.g. runs/NAME/data.npz"),
+    seed: int = typer.Option(DistillConfig.collect_seed, help="first training-world seed"),
+    holdout: float = typer.Option(DistillConfig.holdout_fraction, help="held-out episode share"),
+) -> None:
+    """Fly the teacher on training worlds (some steps perturbed); store frames and its outputs."""
+    from ciphernav.distill.pipeline import run_collect
+
+    ds = run_collect(policy, steps, out, _cfg(collect_seed=seed, holdout_fraction=holdout),
+                     progress=sys.stderr.isatty())
+    m = ds.meta
+    console.print(f"{m['steps']} steps in {m['episodes']} episodes ({m['perturbed_share']:.0%} "
+                  f"perturbed), {m['holdout_steps']} held out by episode -> {out}")
+
+
+def distill_cmd(
+    teacher: Path = typer.Option(..., "--teacher", help="teacher.zip written by `train`"),
+    out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
+    filters: int = typer.Option(DistillConfig.filters, help="filters of the students' conv"),
+    data: Path = typer.Option(None, "--data", help="data from `collect` (else collected)"),
+    steps: int = typer.Option(None, help="steps to collect when --data is not given"),
+    epochs1: int = typer.Option(None, help="Student1 epochs"),
+    epochs2: int = typer.Option(None, help="Student2 epochs (each candidate)"),
+    fhe_aware: bool = typer.Option(False, "--fhe-aware", help="also train student_fhe.pt"),
+    fhe_epochs: int = typer.Option(None, help="FHE-aware student epochs"),
+    candidates: str = typer.Option(None, help="Student2 shapes 'H:T,H:T' (features:trunk)"),
+    episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
+) -> None:
+    """Distil Student1 and Student2 (and the action heads); figures in OUT/distill.json."""
+    from ciphernav.distill.pipeline import run_distill, summary_rows
+
+    cands = None
+    if candidates:
+        cands = tuple(tuple(int(v) for v in c.split(":")) for c in candidates.split(","))
+    cfg = _cfg(filters=filters, steps=steps, student1_epochs=epochs1, student2_epochs=epochs2,
+               fhe_epochs=fhe_epochs, student2_candidates=cands, eval_episodes=episodes)
+    result = run_distill(teacher, out, cfg, data, fhe_aware, progress=sys.stderr.isatty())
+    table = Table("model", "MACs", "MAE", "R2", "success")
+    for row in summary_rows(result):
+        table.add_row(*row)
+    console.print(table)
+    console.print(f"-> {out / 'distill.json'}")
+
+
+def sweep_cmd(
+    teacher: Path = typer.Option(..., "--teacher", help="teacher.zip written by `train`"),
+    filters: str = typer.Option("16,32,64,128", help="comma-separated filter counts"),
+    out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
+    data: Path = typer.Option(None, "--data", help="data from `collect` (else collected)"),
+    steps: int = typer.Option(None, help="steps to collect when --data is not given"),
+    features: int = typer.Option(128, help="Student2 linear block width"),
+    trunk: int = typer.Option(64, help="Student2 trunk hidden width"),
+    epochs1: int = typer.Option(None, help="Student1 epochs"),
+    epochs2: int = typer.Option(None, help="Student2 epochs"),
+    episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes, 0: none"),
+) -> None:
+    """Student2 for each filter count: sweep.json and sweep.png (MAE, R2, MACs vs filters)."""
+    from ciphernav.distill.sweep import run_sweep
+
+    fs = [int(f) for f in filters.split(",") if f.strip()]
+    result = run_sweep(teacher, fs, out, _cfg(steps=steps, eval_episodes=episodes), data,
+                       features, trunk, epochs1, epochs2, episodes > 0,
+                       progress=sys.stderr.isatty())
+    for r in result["results"]:
+        console.print(f"F={r['filters']}: MAE {r['holdout_vs_teacher']['mae']:.4f} "
+                      f"R2 {r['holdout_vs_teacher']['r2']:.4f} MACs {r['macs']['total']:,}")
+    console.print(f"-> {out / 'sweep.json'}, {result['figure']}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("collect")(collect_cmd)
+    app.command("distill")(distill_cmd)
+    app.command("sweep")(sweep_cmd)

@@ -1,0 +1,173 @@
+"""Distillation data: observations from the teacher's flights and the teacher's outputs on them.
+
+The teacher flies `collect_envs` training worlds in lockstep (world seeds `collect_seed + e`
+for episode e, far below the reserved evaluation seeds). Each episode draws a noise level from
+`noise_levels` (Gaussian noise added to the executed action) and, at every step, may start a
+burst of `burst_min..burst_max` steps of one random action; so a share of the steps lies off
+the teacher's own path. Each stored observation carries the teacher's labels at that
+observation, whatever action was executed: its 512-d features (BatchNorm in eval mode), its
+64-d latent (after the shared tanh trunk) and its deterministic action clip(mean, -1, 1).
+
+File (`np.savez_compressed`): obs uint8 (N, 1, 50, 150), features float16 (N, 512), latent
+float32 (N, 64), action float32 (N, 2), episode int32 (N,), perturbed bool (N,), holdout bool
+(N,) (whole episodes), plus `meta` (a JSON string).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rich.progress import Progress
+
+from ciphernav.config import DistillConfig, SimConfig, to_dict
+from ciphernav.models.student import ConvPolicyNet
+from ciphernav.sim.evaluation import EVAL_SEED_BASE
+from ciphernav.sim.obstacle_nav import ObstacleNavEnv
+
+DATA_VERSION = 1
+
+
+@dataclass
+class Dataset:
+    obs: np.ndarray
+    features: np.ndarray
+    latent: np.ndarray
+    action: np.ndarray
+    episode: np.ndarray
+    perturbed: np.ndarray
+    holdout: np.ndarray
+    meta: dict[str, Any]
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+    def split(self, holdout: bool) -> Dataset:
+        idx = np.flatnonzero(self.holdout == holdout)
+        return self.subset(idx)
+
+    def subset(self, idx: np.ndarray) -> Dataset:
+        return Dataset(self.obs[idx], self.features[idx], self.latent[idx], self.action[idx],
+                       self.episode[idx], self.perturbed[idx], self.holdout[idx], self.meta)
+
+
+@torch.no_grad()
+def teacher_labels(net: ConvPolicyNet, obs: np.ndarray, batch: int = 512
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(features, latent, action) of `net` (eval mode) on uint8 observations."""
+    net.eval()
+    fs, zs, acts = [], [], []
+    for i in range(0, len(obs), batch):
+        x = torch.as_tensor(obs[i:i + batch]).float() / 255.0
+        z, f = net.latent_and_features(x)
+        fs.append(f.numpy())
+        zs.append(z.numpy())
+        acts.append(torch.clamp(net.action_net(z), -1, 1).numpy())
+    return np.concatenate(fs), np.concatenate(zs), np.concatenate(acts)
+
+
+def collect(
+    teacher: ConvPolicyNet, steps: int, cfg: DistillConfig | None = None,
+    sim: SimConfig | None = None, progress: bool = True,
+) -> Dataset:
+    """Fly `teacher` until `steps` observations are stored; see the module docstring."""
+    cfg = cfg or DistillConfig()
+    sim = sim or SimConfig(difficulty=cfg.difficulty)
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    rng = np.random.default_rng(cfg.collect_seed)
+    n_envs = max(1, min(cfg.collect_envs, steps))
+    envs = [ObstacleNavEnv(sim) for _ in range(n_envs)]
+    next_episode = 0
+    ep_id = np.zeros(n_envs, np.int64)
+    noise = np.zeros(n_envs)
+    burst_left = np.zeros(n_envs, np.int64)
+    burst_action = np.zeros((n_envs, 2))
+    obs = np.zeros((n_envs, *envs[0].observation_space.shape), np.uint8)
+
+    def start(e: int) -> None:
+        nonlocal next_episode
+        seed = cfg.collect_seed + next_episode
+        if seed >= EVAL_SEED_BASE:
+            raise ValueError("collection seeds must stay below the evaluation seeds")
+        obs[e] = envs[e].reset(seed=seed)[0]
+        ep_id[e] = next_episode
+        noise[e] = rng.choice(np.asarray(cfg.noise_levels, float))
+        burst_left[e] = 0
+        next_episode += 1
+
+    for e in range(n_envs):
+        start(e)
+    out_obs = np.zeros((steps, *obs.shape[1:]), np.uint8)
+    out_feat = np.zeros((steps, teacher.arch["features_dim"]), np.float16)
+    out_lat = np.zeros((steps, teacher.latent_dim), np.float32)
+    out_act = np.zeros((steps, teacher.arch["action_dim"]), np.float32)
+    out_ep = np.zeros(steps, np.int32)
+    out_pert = np.zeros(steps, bool)
+    n = 0
+    with Progress(disable=not progress) as bar:
+        task = bar.add_task("collect", total=steps)
+        while n < steps:
+            take = min(n_envs, steps - n)
+            feat, lat, act = teacher_labels(teacher, obs[:take])
+            for e in range(take):
+                out_obs[n], out_ep[n] = obs[e], ep_id[e]
+                out_feat[n], out_lat[n], out_act[n] = feat[e], lat[e], act[e]
+                a = act[e].astype(np.float64)
+                if burst_left[e] == 0 and rng.random() < cfg.burst_prob:
+                    burst_left[e] = rng.integers(cfg.burst_min, cfg.burst_max + 1)
+                    burst_action[e] = rng.uniform(-1, 1, 2)
+                perturbed = noise[e] > 0 or burst_left[e] > 0
+                if burst_left[e] > 0:
+                    a = burst_action[e]
+                    burst_left[e] -= 1
+                elif noise[e] > 0:
+                    a = a + rng.normal(0, noise[e], 2)
+                out_pert[n] = perturbed
+                n += 1
+                o, _, term, trunc, _ = envs[e].step(np.clip(a, -1, 1))
+                obs[e] = o
+                if term or trunc:
+                    start(e)
+            bar.update(task, completed=n)
+    episodes = np.unique(out_ep)
+    n_hold = max(1, int(round(cfg.holdout_fraction * len(episodes)))) if len(episodes) > 1 else 0
+    held = rng.choice(episodes, n_hold, replace=False) if n_hold else np.array([], np.int32)
+    holdout = np.isin(out_ep, held)
+    meta = {
+        "data_version": DATA_VERSION, "steps": int(steps), "episodes": int(len(episodes)),
+        "holdout_episodes": int(n_hold), "holdout_steps": int(holdout.sum()),
+        "perturbed_share": float(out_pert.mean()), "collect_seed": cfg.collect_seed,
+        "noise_levels": list(cfg.noise_levels), "burst_prob": cfg.burst_prob,
+        "burst_len": [cfg.burst_min, cfg.burst_max], "sim": to_dict(sim),
+    }
+    return Dataset(out_obs, out_feat, out_lat, out_act, out_ep, out_pert, holdout, meta)
+
+
+def save_dataset(ds: Dataset, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, obs=ds.obs, features=ds.features, latent=ds.latent,
+                        action=ds.action, episode=ds.episode, perturbed=ds.perturbed,
+                        holdout=ds.holdout, meta=np.array(json.dumps(ds.meta)))
+    return path
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no distillation data at {path}: make it with `ciphernav collect`")
+    with np.load(path) as z:
+        missing = {"obs", "features", "latent", "action", "episode", "holdout", "meta"} - set(z)
+        if missing:
+            raise ValueError(f"{path} is not distillation data: no {', '.join(sorted(missing))}")
+        meta = json.loads(str(z["meta"]))
+        if meta.get("data_version") != DATA_VERSION:
+            raise ValueError(f"{path} has data version {meta.get('data_version')}, "
+                             f"expected {DATA_VERSION}: collect it again")
+        return Dataset(z["obs"], z["features"], z["latent"], z["action"], z["episode"],
+                       z["perturbed"], z["holdout"], meta)

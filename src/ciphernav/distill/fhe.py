@@ -1,0 +1,81 @@
+"""Training of the FHE-aware student (`models.fhe_student.FHEStudent`) from the teacher.
+
+Loss: 1 - cos(latent, teacher latent) + w_a * mean((clip(action) - teacher action)^2)
++ w_r * (sum over the polynomial activations of the mean squared distance of their inputs
+outside their intervals) + w_r * mean(relu(|action| - 2)^2). The polynomials' coefficients are
+trained with the weights. After training a calibration pass in eval mode records each
+activation's observed input range and the fraction of inputs outside its interval (held-out).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ciphernav.config import DistillConfig
+from ciphernav.distill.data import Dataset
+from ciphernav.distill.metrics import cosine_loss
+from ciphernav.distill.train import action_figures, actions, fit, images
+from ciphernav.models.fhe_student import FHEStudent
+from ciphernav.models.files import save_model
+from ciphernav.models.poly import poly_modules, range_penalty
+from ciphernav.models.student import ConvPolicyNet
+
+
+def train_fhe_student(
+    train: Dataset, cfg: DistillConfig, progress: bool = True, epochs: int | None = None,
+) -> tuple[FHEStudent, dict[str, Any]]:
+    torch.manual_seed(cfg.seed)
+    net = FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden)
+    z_t = torch.as_tensor(train.latent)
+    a_t = torch.as_tensor(train.action)
+    wa, wr = cfg.fhe_action_weight, cfg.fhe_range_weight
+
+    def step(idx: np.ndarray) -> torch.Tensor:
+        net.train()
+        z = net.latent(images(train, idx))
+        a = net.head(z)
+        loss = cosine_loss(z, z_t[idx]) + wa * ((torch.clamp(a, -1, 1) - a_t[idx]) ** 2).mean()
+        return loss + wr * (range_penalty(net) + (torch.relu(a.abs() - 2.0) ** 2).mean())
+
+    hist = fit(list(net.parameters()), len(train), step, epochs or cfg.fhe_epochs,
+               cfg.batch_size, cfg.learning_rate, "fhe student", cfg.seed, progress,
+               cfg.weight_decay)
+    return net.eval(), {"loss_history": hist,
+                        "loss": f"1 - cos(latent, teacher latent) + {wa} * MSE(clip(action), "
+                                f"teacher action) + {wr} * range penalties"}
+
+
+@torch.no_grad()
+def calibrate_ranges(net: FHEStudent, obs: np.ndarray, batch: int = 512) -> dict[str, Any]:
+    """Eval-mode pass over `obs`: each activation's observed range and share outside."""
+    net.eval()
+    mods = poly_modules(net)
+    for _, m in mods:
+        m.reset_counts(observed=True)
+        m.track = True
+    try:
+        for i in range(0, len(obs), batch):
+            net(torch.as_tensor(obs[i:i + batch]).float() / 255.0)
+    finally:
+        for _, m in mods:
+            m.track = False
+    return {n: m.spec() for n, m in mods}
+
+
+def train_and_save_fhe_student(
+    teacher: ConvPolicyNet, train: Dataset, hold: Dataset, path: Path, cfg: DistillConfig,
+    progress: bool = True,
+) -> dict[str, Any]:
+    net, hist = train_fhe_student(train, cfg, progress)
+    ranges = calibrate_ranges(net, hold.obs)
+    fig = action_figures(hold.action, actions(net, hold.obs))
+    save_model(path, net, "fhe_student",
+               {"from": "teacher.pt (features via its latent, and its actions)",
+                "training": hist, "spec": net.spec(), "holdout_ranges": ranges,
+                "holdout_vs_teacher": fig})
+    return {"spec": net.spec(), "holdout_ranges": ranges, "training": hist,
+            "holdout_vs_teacher": fig}

@@ -1,0 +1,243 @@
+"""`ciphernav collect` and `ciphernav distill`: the run folder and its distill.json.
+
+Run folder after `distill`: data.npz (unless given), teacher.pt (teacher-export), student1.pt,
+student2.pt, `<model>_head.pt` for each of them (the action heads), student_fhe.pt with
+--fhe-aware, distill_config.json and distill.json. Every figure is measured on the files as
+saved and loaded again (`load_model`), so what is reported is what ships.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from rich.console import Console
+
+from ciphernav.config import DistillConfig, SimConfig, save, to_dict
+from ciphernav.distill.data import Dataset, collect, load_dataset, save_dataset
+from ciphernav.distill.metrics import count_macs, count_params
+from ciphernav.distill.teacher import load_teacher_net
+from ciphernav.distill.train import (
+    action_figures,
+    actions,
+    head_figures,
+    latents,
+    train_action_head,
+    train_student1,
+    train_student2,
+)
+from ciphernav.models.files import load_model, save_model
+from ciphernav.models.student import ConvPolicyNet
+from ciphernav.provenance import write_json
+from ciphernav.rl.policies import head_path_for, load_model_policy
+from ciphernav.sim.evaluation import evaluate_policy
+
+console = Console(stderr=True)
+
+
+def run_collect(policy: str | Path, steps: int, out: str | Path,
+                cfg: DistillConfig | None = None, progress: bool = True) -> Dataset:
+    cfg = cfg or DistillConfig()
+    torch.set_num_threads(cfg.torch_threads)
+    teacher = load_teacher_net(policy)
+    ds = collect(teacher, steps, cfg, SimConfig(difficulty=cfg.difficulty), progress)
+    ds.meta["policy"] = str(policy)
+    save_dataset(ds, out)
+    write_json(Path(out).with_suffix(".json"), {"data": str(out), **ds.meta})
+    return ds
+
+
+def model_cost(net: torch.nn.Module, head: torch.nn.Module | None = None) -> dict[str, Any]:
+    """Parameters and multiply-accumulates per decision, of the network and with its head."""
+    macs = count_macs(net, net.arch["input_shape"])  # type: ignore[index]
+    out = {"parameters": count_params(net), "macs": macs}
+    if head is not None:
+        hm = count_macs(head, (head.arch["latent_dim"],))  # type: ignore[index]
+        lib = net.action_net.in_features * net.action_net.out_features  # type: ignore[union-attr]
+        out["head_parameters"] = count_params(head)
+        out["head_macs"] = hm["total"]
+        out["macs_with_head"] = macs["total"] - lib + hm["total"]
+    return out
+
+
+def _episodes_policy(path: Path, head: bool | None, cfg: DistillConfig, sim: SimConfig
+                     ) -> dict[str, Any]:
+    act, info = load_model_policy(path, head=head)
+    res = evaluate_policy(act, cfg.eval_episodes, cfg.seed, sim)
+    return {**res, "action_from": info["action_from"]}
+
+
+def figures_for(
+    name: str, path: Path, hold: Dataset, cfg: DistillConfig, sim: SimConfig,
+    closed_loop: bool = True,
+) -> dict[str, Any]:
+    """Cost, held-out action fidelity vs the teacher and closed-loop success of one saved model."""
+    net, info = load_model(path)
+    hp = head_path_for(path)
+    head = load_model(hp, kind="action_head")[0] if hp.is_file() else None
+    fig: dict[str, Any] = {"file": path.name, "kind": info["kind"], "arch": info["arch"],
+                           "dtype": info["dtype"], "fingerprint": info["fingerprint"],
+                           "file_bytes": path.stat().st_size, **model_cost(net, head)}
+    fig["holdout_vs_teacher"] = action_figures(hold.action, actions(net, hold.obs))
+    if head is not None:
+        fig["head_file"] = hp.name
+        fig["holdout_vs_teacher_with_head"] = action_figures(hold.action,
+                                                             actions(net, hold.obs, head))
+    if closed_loop and cfg.eval_episodes > 0:
+        t = time.perf_counter()
+        fig["closed_loop"] = _episodes_policy(path, True, cfg, sim)
+        if head is not None:
+            fig["closed_loop_library_action"] = _episodes_policy(path, False, cfg, sim)
+        fig["closed_loop_seconds"] = round(time.perf_counter() - t, 1)
+        console.print(f"{name}: success {fig['closed_loop']['success_rate']:.2f} "
+                      f"({fig['closed_loop']['action_from']})")
+    return fig
+
+
+def save_head(net: ConvPolicyNet, net_info: dict[str, Any], train: Dataset, hold: Dataset,
+              path: Path, name: str, cfg: DistillConfig, progress: bool) -> dict[str, Any]:
+    """Train the action head of `net` on its own latents and library actions; save it."""
+    z_tr = latents(net, train.obs)
+    with torch.no_grad():
+        y_tr = torch.clamp(net.action_net(torch.as_tensor(z_tr)), -1, 1).numpy()
+    head, hist = train_action_head(z_tr, y_tr, cfg, progress, f"head {name}")
+    z_ho = latents(net, hold.obs)
+    with torch.no_grad():
+        y_ho = torch.clamp(net.action_net(torch.as_tensor(z_ho)), -1, 1).numpy()
+    figs = head_figures(head, z_ho, y_ho)
+    save_model(head_path_for(path), head, "action_head",
+               {"for": name, "for_file": path.name, "for_fingerprint": net_info["fingerprint"],
+                "holdout": figs, "training": hist})
+    return figs
+
+
+def choose_student2(candidates: list[dict[str, Any]], r2_target: float) -> dict[str, Any]:
+    """The cheapest candidate (MACs) whose held-out R2 reaches `r2_target`, else the best R2."""
+    ok = [c for c in candidates if c["holdout_vs_teacher"]["r2"] >= r2_target]
+    if ok:
+        return min(ok, key=lambda c: c["macs"]["total"])
+    return max(candidates, key=lambda c: c["holdout_vs_teacher"]["r2"])
+
+
+def run_distill(
+    teacher_path: str | Path, out: str | Path, cfg: DistillConfig | None = None,
+    data: str | Path | None = None, fhe_aware: bool = False, progress: bool = True,
+    closed_loop: bool = True,
+) -> dict[str, Any]:
+    cfg = cfg or DistillConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.torch_threads)
+    sim = SimConfig(difficulty=cfg.difficulty)
+    save(cfg, out / "distill_config.json")
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    teacher = load_teacher_net(teacher_path)
+    t_info = save_model(out / "teacher.pt", teacher, "teacher-export",
+                        {"from": str(teacher_path)})
+    if data is None:
+        data = out / "data.npz"
+        ds = run_collect(teacher_path, cfg.steps, data, cfg, progress)
+    else:
+        ds = load_dataset(data)
+    timings["data"] = time.perf_counter() - t0
+    train, hold = ds.split(False), ds.split(True)
+    console.print(f"data: {len(train)} training and {len(hold)} held-out steps "
+                  f"({ds.meta['episodes']} episodes, {ds.meta['perturbed_share']:.0%} perturbed)")
+
+    t = time.perf_counter()
+    s1, s1_hist = train_student1(teacher, train, cfg, progress=progress)
+    s1_info = save_model(out / "student1.pt", s1, "student1",
+                         {"from": "teacher.pt", "teacher_fingerprint": t_info["fingerprint"],
+                          "training": s1_hist}, half=True)
+    s1, _ = load_model(out / "student1.pt", kind="student1")
+    timings["student1"] = time.perf_counter() - t
+    console.print(f"student1: held-out R2 "
+                  f"{action_figures(hold.action, actions(s1, hold.obs))['r2']:.4f}")
+
+    t = time.perf_counter()
+    z1 = latents(s1, train.obs)
+    cands, best_net = [], {}
+    for h, th in cfg.student2_candidates:
+        net, hist = train_student2(s1, train, cfg, h, th, progress=progress, s1_latent=z1)
+        fig = {"features_dim": h, "trunk_hidden": th, "macs": count_macs(net, (1, 50, 150)),
+               "parameters": count_params(net),
+               "holdout_vs_teacher": action_figures(hold.action, actions(net, hold.obs)),
+               "final_loss": hist["loss_history"][-1]}
+        cands.append(fig)
+        best_net[(h, th)] = (net, hist)
+        console.print(f"student2 H={h} T={th}: R2 {fig['holdout_vs_teacher']['r2']:.4f}, "
+                      f"{fig['macs']['total']:,} MACs")
+    chosen = choose_student2(cands, cfg.r2_target)
+    s2, s2_hist = best_net[(chosen["features_dim"], chosen["trunk_hidden"])]
+    rule = (f"cheapest (plaintext MACs) of the candidates whose held-out R2 vs the teacher "
+            f"reaches {cfg.r2_target}; if none does, the best R2")
+    s2_info = save_model(out / "student2.pt", s2, "student2",
+                         {"from": "student1.pt", "student1_fingerprint": s1_info["fingerprint"],
+                          "training": s2_hist, "choice": rule})
+    s2, _ = load_model(out / "student2.pt", kind="student2")
+    timings["student2"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    heads = {}
+    for name, net, info in (("teacher", teacher, t_info), ("student1", s1, s1_info),
+                            ("student2", s2, s2_info)):
+        heads[name] = save_head(net, info, train, hold, out / f"{name}.pt", name, cfg, progress)
+    timings["heads"] = time.perf_counter() - t
+
+    result: dict[str, Any] = {
+        "teacher_source": str(teacher_path),
+        "data": {"file": str(data), **{k: v for k, v in ds.meta.items() if k != "sim"},
+                 "training_steps": len(train), "holdout_steps_used": len(hold)},
+        "config": to_dict(cfg),
+        "student2_selection": {"rule": rule, "candidates": cands,
+                               "chosen": [chosen["features_dim"], chosen["trunk_hidden"]]},
+        "action_heads": {
+            "network": f"Linear(64,{cfg.head_hidden}) tanh Linear({cfg.head_hidden},"
+                       f"{cfg.head_hidden}) tanh Linear({cfg.head_hidden},2)",
+            "activation": "tanh (encrypted: the paper's degree-7 polynomial on [-2, 2]); ReLU "
+                          "would need a comparator",
+            "target": "the library's action clip(action_net(latent), -1, 1) of the same model",
+            **heads,
+        },
+    }
+    if fhe_aware:
+        from ciphernav.distill.fhe import train_and_save_fhe_student
+
+        t = time.perf_counter()
+        result["fhe_student_training"] = train_and_save_fhe_student(
+            teacher, train, hold, out / "student_fhe.pt", cfg, progress)
+        timings["fhe_student"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    models = [("teacher", "teacher.pt"), ("student1", "student1.pt"), ("student2", "student2.pt")]
+    if fhe_aware:
+        models.append(("fhe_student", "student_fhe.pt"))
+    for name, file in models:
+        result[name] = figures_for(name, out / file, hold, cfg, sim, closed_loop)
+    timings["figures"] = time.perf_counter() - t
+    if closed_loop and cfg.eval_episodes > 0:
+        base = result["teacher"]["closed_loop"]["success_rate"]
+        result["success_gap_vs_teacher"] = {
+            n: round(base - result[n]["closed_loop"]["success_rate"], 4)
+            for n, _ in models[1:]}
+    result["seconds"] = {k: round(v, 1) for k, v in timings.items()}
+    result["seconds"]["total"] = round(time.perf_counter() - t0, 1)
+    write_json(out / "distill.json", result)
+    return result
+
+
+def summary_rows(result: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
+    rows = []
+    for name in ("teacher", "student1", "student2", "fhe_student"):
+        if name not in result:
+            continue
+        r = result[name]
+        ho = r.get("holdout_vs_teacher_with_head", r["holdout_vs_teacher"])
+        sr = r.get("closed_loop", {}).get("success_rate", float("nan"))
+        rows.append((name, f"{r['macs']['total']:,}", f"{ho['mae']:.4f}", f"{ho['r2']:.4f}",
+                     f"{sr:.2f}"))
+    return rows

@@ -1,0 +1,42 @@
+import numpy as np
+import pytest
+import torch
+
+from ciphernav.distill.metrics import cosine_loss, count_macs, count_params, mae, r2
+from ciphernav.models.student import ConvPolicyNet, student1
+
+
+def test_cosine_loss_on_known_vectors():
+    a = torch.tensor([[1.0, 0.0], [1.0, 1.0], [1.0, 0.0]])
+    b = torch.tensor([[2.0, 0.0], [-1.0, -1.0], [0.0, 3.0]])
+    # aligned: 0, opposite: 2, orthogonal: 1 -> mean 1
+    assert float(cosine_loss(a, b)) == pytest.approx(1.0)
+    assert float(cosine_loss(a[:1], b[:1])) == pytest.approx(0.0)
+
+
+def test_mae_and_r2_against_hand_computed_values():
+    y = np.array([[1.0, 0.0], [2.0, 1.0], [3.0, 2.0]])
+    p = np.array([[1.5, 0.0], [2.0, 0.0], [2.5, 2.0]])
+    assert mae(y, p) == pytest.approx((0.5 + 0 + 0 + 1 + 0.5 + 0) / 6)
+    # column 0: ss_res 0.5, ss_tot 2 -> 0.75; column 1: ss_res 1, ss_tot 2 -> 0.5
+    assert r2(y, p) == pytest.approx((0.75 + 0.5) / 2)
+    assert r2(y, y) == 1.0
+
+
+def test_r2_of_a_constant_column():
+    y = np.array([[1.0], [1.0]])
+    assert r2(y, y) == 1.0
+    assert r2(y, np.array([[1.0], [0.0]])) == 0.0
+    with pytest.raises(ValueError, match="shapes differ"):
+        mae(y, np.zeros(3))
+
+
+def test_multiply_accumulates_of_student1():
+    torch.manual_seed(0)
+    s1 = student1(ConvPolicyNet(), filters=32)
+    macs = count_macs(s1, (1, 50, 150))
+    assert macs["conv"] == 32 * 11 * 36 * 8 * 8
+    assert macs["linear"] == 12672 * 512 + 512 * 64 + 64 * 64 + 64 * 2
+    assert macs["total"] == macs["conv"] + macs["linear"]
+    assert count_params(s1) == (8 * 8 * 32 + 32) + 2 * 32 + (12672 * 512 + 512) + 2 * 512 + (
+        512 * 64 + 64) + (64 * 64 + 64) + (64 * 2 + 2)
