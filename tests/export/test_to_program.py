@@ -62,3 +62,14 @@ def test_unsupported_layer_is_refused_by_name():
 def test_calibration_of_wrong_shape_is_refused():
     with pytest.raises(ExportError, match="calibration"):
         export_layers([nn.Linear(3, 2)], (3,), np.zeros((2, 4)))
+
+
+def test_trained_polynomial_activation_keeps_its_coefficients():
+    from ciphernav.models.poly import PolyActivation
+
+    act = PolyActivation([0.1, 0.5, 0.25], (-3.0, 3.0), learnable=False, name="quadratic")
+    calib = np.linspace(-2, 2, 41)[:, None]
+    program, report = export_layers([act], (1,), calib)
+    x = np.array([1.5])
+    assert abs(plain.run(program, x).output[0] - (0.1 + 0.75 + 0.25 * 2.25)) < 1e-6
+    assert report.layers[0]["inside_fraction"] == 1.0

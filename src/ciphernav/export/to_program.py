@@ -8,8 +8,8 @@ polynomials the encrypted run evaluates, from the ranges seen on calibration dat
 - tanh: the paper's degree-7 odd polynomial on [-2, 2] when the calibrated inputs stay inside
   it; otherwise (tanh is not scale-invariant) the lowest-degree Chebyshev interpolant on the
   calibrated interval whose error there is below `tanh_tolerance`;
-- a polynomial activation trained in place (a module with `power_coeffs()` and `interval`):
-  its own coefficients on its own interval.
+- a polynomial activation trained in place (`models.poly.PolyActivation`): its own
+  coefficients on its own interval.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from torch import nn
 from ciphernav.export.fold import fold_batchnorm
 from ciphernav.fhe import polys
 from ciphernav.fhe import program as prog
+from ciphernav.models.poly import PolyActivation
 
 _BN = (nn.BatchNorm1d, nn.BatchNorm2d)
 _SKIP = (nn.Identity, nn.Dropout)
@@ -57,10 +58,6 @@ def calibrate(layers: Sequence[nn.Module], x: np.ndarray) -> list[np.ndarray]:
         h = layer(h)
     inputs.append(h.double().numpy())
     return inputs
-
-
-def _is_poly_module(layer: nn.Module) -> bool:
-    return callable(getattr(layer, "power_coeffs", None)) and hasattr(layer, "interval")
 
 
 def _tanh_op(name: str, samples: np.ndarray, margin: float, tol: float,
@@ -146,13 +143,13 @@ def export_layers(
             op, info = _tanh_op(name, seen, margin, tanh_tolerance, rng)
             ops.append(op)
             report.layers.append({"op": name, "replaces": "tanh", "input_range": rng, **info})
-        elif _is_poly_module(layer):
+        elif isinstance(layer, PolyActivation):
             name = fresh("poly")
-            a, b = (float(v) for v in layer.interval)
-            coeffs = [float(c) for c in layer.power_coeffs()]
-            ops.append(prog.poly(name, coeffs, (a, b), "power", 1.0, "", 0.0, rng))
+            spec = layer.spec()
+            (a, b), coeffs = spec["interval"], spec["coeffs"]
+            ops.append(prog.poly(name, coeffs, (a, b), "power", 1.0, spec["kind"], 0.0, rng))
             inside = float(np.mean((seen >= a) & (seen <= b)))
-            report.layers.append({"op": name, "replaces": type(layer).__name__,
+            report.layers.append({"op": name, "replaces": spec["kind"],
                                   "input_range": rng, "interval": [a, b],
                                   "degree": len(coeffs) - 1, "inside_fraction": inside})
         else:
