@@ -167,8 +167,8 @@ class CKKSConfig:
     """CKKS parameter choice for `fhe.compile` (ring, scaling and bootstrapping are derived).
 
     `ring_dim` 0 picks the smallest ring that holds the Program's modulus chain at
-    `security_level`; the scaling size is then the largest in [min, max] that keeps that ring.
-    Bootstrapping (sparse-slot) goes in only where the depth exceeds what `max_ring_dim` holds.
+    `security_level`; the scaling size is then the largest in [min, max] that keeps that ring,
+    and the first modulus is scaling + `headroom_bits` (at most 60).
     """
 
     security_level: str = "HEStd_128_classic"
@@ -177,7 +177,3 @@ class CKKSConfig:
     min_scaling_bits: int = 33
     max_scaling_bits: int = 50
     headroom_bits: int = 12
-    bootstrap: bool = True
-    bootstrap_scaling_bits: int = 50
-    bootstrap_first_mod_bits: int = 56
-    bootstrap_level_budget: tuple[int, int] = (1, 1)

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from ciphernav.config import CKKSConfig
+from ciphernav.fhe import backend, polys
 from ciphernav.fhe import compile as C
-from ciphernav.fhe import polys
 from ciphernav.fhe import program as P
 
 
@@ -26,7 +26,7 @@ def fhe_aware(width: int = 64) -> P.Program:
 def test_default_parameters_are_128_bit_and_smallest_ring():
     plan = C.compile(fhe_aware())
     assert plan.params.security_level == "HEStd_128_classic"
-    assert plan.depth == 5 + 2 * 4 and plan.input_level == 0
+    assert plan.depth == 5 + 2 * 1 + 2 * 2 and plan.input_level == 0
     assert plan.params.ring_dim == 1 << 15
     smaller = C.choose_params(plan.depth, CKKSConfig(max_ring_dim=1 << 14))
     assert smaller is None or smaller.ring_dim >= plan.params.ring_dim
@@ -35,17 +35,17 @@ def test_default_parameters_are_128_bit_and_smallest_ring():
 def test_low_degree_polys_cost_one_or_two_levels():
     prog = fhe_aware()
     plan = C.compile(prog)
-    depth = {s.op: s.depth for s in plan.steps if s.kind == "poly"}
-    assert sorted(depth.values()) == [2, 2, 2, 2]
+    depth = {prog.ops[s.op].name: s.depth for s in plan.steps if s.kind in ("poly", "square")}
+    assert depth == {"act1": 1, "act2": 1, "act3": 2, "act4": 2}
     assert C.choose_params(8, CKKSConfig()).ring_dim == 1 << 14
 
 
 def test_scaling_is_the_largest_that_keeps_the_ring():
     p = C.choose_params(6, CKKSConfig())
     assert p.ring_dim == 1 << 14
-    bigger = C.choose_params(6, CKKSConfig(min_scaling_bits=p.scaling_bits + 1,
-                                           max_scaling_bits=p.scaling_bits + 1))
-    assert bigger is None or bigger.ring_dim > p.ring_dim
+    s = p.scaling_bits + 1
+    bigger = backend.CKKSParams(0, 6, s, s + 12, p.security_level, p.num_large_digits)
+    assert backend.smallest_ring(bigger) > p.ring_dim
 
 
 def test_rotation_keys_are_exactly_those_of_the_layers(insecure_ckks):

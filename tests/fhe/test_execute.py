@@ -77,3 +77,20 @@ def test_wrong_frame_shape_count_and_key_are_refused(session):
               key_tag=ctx.key_tag(keys))
     with pytest.raises(E.ExecutionError, match="level"):
         E.run(ctx, plan, [ctx.encrypt(keys.public, np.zeros(ctx.slots), 3)])
+
+
+def test_quadratic_activation_costs_one_level_and_matches_the_oracle(insecure_ckks):
+    rng = np.random.default_rng(2)
+    prog = P.Program((12,), [
+        P.dense("d1", rng.normal(size=(6, 12)), rng.normal(size=6)),
+        P.poly("q", [0.1, -0.4, -0.3], (-5, 5), input_scale=0.5, replaces="square"),
+        P.dense("d2", rng.normal(size=(3, 6)), np.zeros(3)), P.output()])
+    plan = C.compile(prog, insecure_ckks)
+    assert plan.depth == 3
+    ctx = E.make_context(plan)
+    keys = E.make_keys(ctx, plan)
+    x = rng.random(12)
+    res = E.run(ctx, plan, E.encrypt_input(ctx, plan, keys.public, x), secret_key=keys.secret)
+    ref = plain.run(prog, x, keep_layers=True)
+    assert np.abs(res.values["q"] - ref.layers["q"]).max() < 1e-5
+    assert np.abs(E.decrypt_output(ctx, plan, keys.secret, res.outputs) - ref.output).max() < 1e-5

@@ -219,6 +219,10 @@ class Context:
         """a - b (ciphertexts)."""
         return self.cc.EvalSub(a, b)
 
+    def negate(self, a: Any) -> Any:
+        """-a (no level)."""
+        return self.cc.EvalNegate(a)
+
     def add_scalar(self, a: Any, c: float) -> Any:
         """a + c (no level)."""
         return self.cc.EvalAdd(a, float(c))

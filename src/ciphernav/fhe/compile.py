@@ -4,12 +4,12 @@
    u = input_scale * x; relu_compare t = x / scale. That affine map is folded into the
    preceding conv/dense weights and bias (no level spent); the relu output ReLU(x) / scale is
    folded into the next linear layer's weights, or undone by the client when decoding.
-2. Depth per op: linear 1, poly ceil(log2(deg + 1)), relu_compare sum of stage depths + 1.
+2. Depth per op: linear 1, quadratic poly 1 (completed square, its affine part folded into
+   the layer before), other poly ceil(log2(deg + 1)), relu_compare sum of stage depths + 1.
 3. Parameters: the smallest ring whose 128-bit modulus budget holds the chain (asked of
-   OpenFHE itself, trying several key-switching digit counts), then the largest scaling size
-   that keeps that ring (precision for free). Beyond `max_ring_dim`, bootstrapping at the
-   live values' slot count is placed where the depth runs out, and the fresh ciphertext is
-   encrypted at the lowest level the first segment needs.
+   OpenFHE itself), with the fewest key-switching digits that reach it (smaller, faster keys),
+   then the largest scaling size that keeps that ring (precision for free). Programs deeper
+   than `max_ring_dim` holds are refused (bootstrap placement is not implemented yet).
 4. Layouts, sparse diagonals, BSGS splits and the exact rotation-key set.
 """
 
@@ -30,7 +30,7 @@ from ciphernav.fhe.kernels.linear import LinearPlan
 from ciphernav.fhe.packing import Layout, input_layout, next_pow2
 from ciphernav.fhe.program import Op, Program, ProgramError
 
-_DIGITS = (0, 2, 3, 4, 5, 6, 8, 10, 12)
+_DIGITS = (0, 2, 3, 4, 5, 6, 8, 10, 12)  # key-switching digit counts tried (0: OpenFHE's)
 _ACTIVATIONS = ("poly", "relu_compare")
 
 
@@ -85,13 +85,33 @@ class Plan:
                 "rotation_keys": len(self.rotations), "steps": ops}
 
 
+def _quadratic(op: Op) -> tuple[float, float, float] | None:
+    """(a, b, c) if op is a poly a u^2 + b u + c (power basis, a != 0), else None."""
+    if op.kind != "poly" or op.attrs["basis"] != "power":
+        return None
+    c = polys.trim(np.asarray(op.attrs["coeffs"], float))
+    if len(c) != 3 or c[2] == 0:
+        return None
+    return float(c[2]), float(c[1]), float(c[0])
+
+
 def _norm(op: Op) -> tuple[float, float]:
-    """(A, B) with t = A x + B the activation's normalised input."""
+    """(A, B) with t = A x + B the activation's input as the ciphertext should hold it.
+
+    relu_compare: t = x / scale. A quadratic a u^2 + b u + c (u = input_scale x) is completed
+    to sgn(a) t^2 + c - b^2 / 4a with t = sqrt|a| (u + b / 2a): one level. Any other poly:
+    t = (2u - lo - hi) / (hi - lo) in [-1, 1].
+    """
     if op.kind == "relu_compare":
         return 1.0 / op.attrs["scale"], 0.0
-    a, b = op.attrs["interval"]
     s = op.attrs["input_scale"]
-    return 2.0 * s / (b - a), -(a + b) / (b - a)
+    quad = _quadratic(op)
+    if quad is not None:
+        a, b, _ = quad
+        r = np.sqrt(abs(a))
+        return r * s, r * b / (2 * a)
+    lo, hi = op.attrs["interval"]
+    return 2.0 * s / (hi - lo), -(lo + hi) / (hi - lo)
 
 
 def _unit_coeffs(op: Op) -> np.ndarray:
@@ -131,7 +151,12 @@ def _abstract_steps(program: Program) -> tuple[list[Step], dict[int, tuple[float
             if not (np.isclose(alpha, a, rtol=1e-12) and np.isclose(beta, b, atol=1e-12)):
                 ra, rb = a / alpha, b - a * beta / alpha
                 steps.append(Step("affine", None, 0 if ra == 1.0 else 1, affine=(ra, rb)))
-            if op.kind == "poly":
+            quad = _quadratic(op)
+            if quad is not None:
+                qa, qb, qc = quad
+                steps.append(Step("square", k, 1, affine=(np.sign(qa), qc - qb * qb / (4 * qa))))
+                alpha, beta = 1.0, 0.0
+            elif op.kind == "poly":
                 c = _unit_coeffs(op)
                 steps.append(Step("poly", k, activations.chebyshev_depth(c), coeffs=c))
                 alpha, beta = 1.0, 0.0
@@ -151,48 +176,46 @@ def _ring(p: backend.CKKSParams) -> int | None:
     return backend.smallest_ring(p)
 
 
-def choose_params(depth: int, cfg: CKKSConfig, min_ring: int = 0,
-                  bootstrap: backend.BootstrapParams | None = None) -> backend.CKKSParams | None:
-    """Smallest secure ring for `depth` levels, then the largest scaling keeping that ring.
+def choose_params(depth: int, cfg: CKKSConfig, min_ring: int = 0) -> backend.CKKSParams | None:
+    """Smallest secure ring for `depth` levels (fewest digits), then the largest scaling.
 
     Returns None when no ring up to cfg.max_ring_dim holds the chain.
     """
-    if bootstrap is not None:
-        scalings = [cfg.bootstrap_scaling_bits]
-        first = lambda s: cfg.bootstrap_first_mod_bits  # noqa: E731
-    else:
-        scalings = list(range(cfg.min_scaling_bits, cfg.max_scaling_bits + 1))
-        first = lambda s: min(60, s + cfg.headroom_bits)  # noqa: E731
+    scalings = list(range(cfg.min_scaling_bits, cfg.max_scaling_bits + 1))
 
     def params(ring: int, s: int, dnum: int) -> backend.CKKSParams:
-        return backend.CKKSParams(ring, depth, s, first(s), cfg.security_level, dnum, bootstrap)
+        return backend.CKKSParams(ring, depth, s, min(60, s + cfg.headroom_bits),
+                                  cfg.security_level, dnum)
+
+    # more digits than pairs of towers makes OpenFHE fail, and leaves it failing afterwards
+    digits = [d for d in _DIGITS if 2 * d <= depth + 1]
 
     if cfg.ring_dim:
         ring = max(cfg.ring_dim, min_ring)
-        if cfg.security_level == "HEStd_NotSet":
-            return params(ring, scalings[-1], 0)
-        fits = [(s, d) for s in scalings for d in _DIGITS
-                if (r := _ring(params(0, s, d))) is not None and r <= ring]
-        return params(ring, *max(fits, key=lambda sd: (sd[0], -sd[1]))) if fits else None
-    best: tuple[int, int, int] | None = None
-    for dnum in _DIGITS:
+        if cfg.security_level == "HEStd_NotSet":  # tests: a plain 40-bit chain, no probing
+            return params(ring, min(40, scalings[-1]), 0)
+        for s in reversed(scalings):
+            for d in digits:
+                if _ring(params(ring, s, d)) == ring:
+                    return params(ring, s, d)
+        return None
+    best: tuple[int, int] | None = None
+    for dnum in digits:
         r = _ring(params(0, scalings[0], dnum))
         if r is not None and r <= cfg.max_ring_dim and (best is None or r < best[0]):
-            best = (r, scalings[0], dnum)
+            best = (r, dnum)
     if best is None:
         return None
-    ring = max(best[0], min_ring)
+    ring, dnum = max(best[0], min_ring), best[1]
     lo, hi = 0, len(scalings) - 1
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if any((r := _ring(params(0, scalings[mid], d))) is not None and r <= ring
-               for d in _DIGITS):
+        r = _ring(params(0, scalings[mid], dnum))
+        if r is not None and r <= ring:
             lo = mid
         else:
             hi = mid - 1
-    s = scalings[lo]
-    dnum = next(d for d in _DIGITS if (r := _ring(params(0, s, d))) is not None and r <= ring)
-    return params(ring, s, dnum)
+    return params(ring, scalings[lo], dnum)
 
 
 def _min_ring(program: Program) -> int:
@@ -213,8 +236,8 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
     else:
         params = choose_params(depth, cfg, _min_ring(program))
     if params is None:
-        raise ProgramError(f"depth {depth} exceeds what ring {cfg.max_ring_dim} holds and "
-                           "bootstrap placement is not available for this Program")
+        raise ProgramError(f"depth {depth} exceeds what ring {cfg.max_ring_dim} holds at "
+                           f"{cfg.security_level}; bootstrap placement is not implemented yet")
     if params.depth < depth:
         raise ProgramError(f"the Program's CKKS parameters hold depth {params.depth}, "
                            f"it needs {depth}")

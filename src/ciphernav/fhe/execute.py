@@ -95,6 +95,10 @@ def _step(ctx: backend.Context, step: Step, cts: list[Any]) -> list[Any]:
         return [activations.eval_chebyshev(ctx, c, step.coeffs) for c in cts]
     if step.kind == "relu":
         return [activations.eval_relu(ctx, c, step.stages) for c in cts]
+    if step.kind == "square":
+        sign, const = step.affine
+        sq = [ctx.square(c) for c in cts]
+        return [ctx.add_scalar(c if sign > 0 else ctx.negate(c), const) for c in sq]
     if step.kind == "affine":
         a, b = step.affine
         return [ctx.add_scalar(ctx.mult_scalar(c, a) if a != 1.0 else c, b) for c in cts]
