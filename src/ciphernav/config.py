@@ -177,3 +177,32 @@ class CKKSConfig:
     min_scaling_bits: int = 33
     max_scaling_bits: int = 50
     headroom_bits: int = 12
+
+
+@dataclasses.dataclass(frozen=True)
+class ServerConfig:
+    """The encrypted navigation server (`ciphernav serve`).
+
+    `models_dir` "" serves the Programs shipped in the package. The caps bound what one client
+    can make the server hold: live sessions, bytes of one request body, bytes of evaluation keys
+    per session and in total (keys dominate memory: ~100 MB per session at ring 2^14).
+    `allow_insecure_params` admits Programs compiled below 128-bit security (tests only).
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8765
+    models_dir: str = ""
+    max_sessions: int = 8
+    session_idle_seconds: float = 600.0
+    max_act_body_bytes: int = 64 * 2**20
+    max_key_upload_bytes: int = 1536 * 2**20
+    max_total_key_bytes: int = 6 * 2**30
+    allow_insecure_params: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("max_sessions", "session_idle_seconds", "max_act_body_bytes",
+                     "max_key_upload_bytes", "max_total_key_bytes"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.port < 65536:
+            raise ValueError(f"port must be in [0, 65535], got {self.port}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from ciphernav.cli import distill_commands, fhe_commands, rl_commands
+from ciphernav.cli import distill_commands, fhe_commands, rl_commands, serve_commands
 
 app = typer.Typer(
     help="Secure drone navigation: PPO policies evaluated on CKKS-encrypted camera frames.",
@@ -14,6 +14,7 @@ app = typer.Typer(
 rl_commands.register(app)
 distill_commands.register(app)
 fhe_commands.register(app)
+serve_commands.register(app)
 
 if __name__ == "__main__":
     app()

@@ -1,4 +1,4 @@
-"""`ciphernav train`, `ciphernav evaluate`, `ciphernav demo`."""
+"""`ciphernav train`, `ciphernav evaluate`, `ciphernav demo` (encrypted, from serve_commands)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from ciphernav.cli import serve_commands
 from ciphernav.config import DIFFICULTIES, PPOConfig, SimConfig
 
 console = Console()
@@ -54,17 +55,7 @@ def evaluate_cmd(
     console.print_json(data=result)
 
 
-def demo_cmd(
-    out: Path = typer.Option(Path("runs/demo"), "--out", help="where the GIF and JSON go"),
-    seed: int = typer.Option(0, help="evaluation world to fly"),
-) -> None:
-    """Fly the shipped model through one evaluation world and write a GIF of the flight."""
-    from ciphernav.rl.demo import fly_plain_demo
-
-    fly_plain_demo(out, seed, console)
-
-
 def register(app: typer.Typer) -> None:
     app.command("train")(train_cmd)
     app.command("evaluate")(evaluate_cmd)
-    app.command("demo")(demo_cmd)
+    app.command("demo")(serve_commands.demo_cmd)

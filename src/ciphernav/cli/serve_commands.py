@@ -1,0 +1,113 @@
+"""`ciphernav serve`, `ciphernav fly`, `ciphernav demo`: the encrypted navigation service."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+from ciphernav.config import ServerConfig
+
+console = Console()
+
+
+def serve_cmd(
+    host: str = typer.Option(ServerConfig.host, help="address to listen on"),
+    port: int = typer.Option(ServerConfig.port),
+    models: Path = typer.Option(None, "--models", help="folder of Program folders "
+                                "(default: the Programs shipped in the package)"),
+    max_sessions: int = typer.Option(ServerConfig.max_sessions),
+    idle_seconds: float = typer.Option(ServerConfig.session_idle_seconds,
+                                       help="a session idle this long expires"),
+    tls_key: Path = typer.Option(None, help="TLS private key (PEM): serve HTTPS"),
+    tls_cert: Path = typer.Option(None, help="TLS certificate (PEM)"),
+    threads: int = typer.Option(None, help="OpenMP threads for OpenFHE (default: all cores)"),
+    allow_insecure_params: bool = typer.Option(False, help="serve Programs compiled below "
+                                               "128-bit security (tests only)"),
+) -> None:
+    """Serve compiled Programs: drones upload public keys, send ciphertexts, get ciphertexts."""
+    if threads is not None:
+        # OpenMP reads this when OpenFHE loads, which happens below.
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+    if (tls_key is None) != (tls_cert is None):
+        raise typer.BadParameter("give both --tls-key and --tls-cert, or neither")
+    import uvicorn
+
+    from ciphernav.serve.app import create_app
+    from ciphernav.serve.models import ModelError
+
+    cfg = ServerConfig(host=host, port=port, models_dir=str(models or ""),
+                       max_sessions=max_sessions, session_idle_seconds=idle_seconds,
+                       allow_insecure_params=allow_insecure_params)
+    try:
+        app = create_app(cfg)
+    except ModelError as exc:
+        console.print(f"[red]cannot serve:[/] {exc}")
+        raise typer.Exit(2) from exc
+    names = ", ".join(app.state.store.models)
+    scheme = "https" if tls_key else "http"
+    console.print(f"serving {names} on {scheme}://{host}:{port}"
+                  + ("" if tls_key else " (plain HTTP: run with --tls-key/--tls-cert off "
+                                        "loopback)"))
+    uvicorn.run(app, host=host, port=port, log_level="warning",
+                ssl_keyfile=str(tls_key) if tls_key else None,
+                ssl_certfile=str(tls_cert) if tls_cert else None)
+
+
+def fly_cmd(
+    server: str = typer.Option(..., "--server", help="e.g. http://127.0.0.1:8765"),
+    model: str = typer.Option(None, "--model", help="model name (default: the only one)"),
+    episodes: int = typer.Option(1, min=1),
+    seed: int = typer.Option(0, help="evaluation seed (worlds disjoint from training)"),
+    json_out: Path = typer.Option(..., "--json", help="write the figures here"),
+    gif: Path = typer.Option(None, "--gif", help="GIF of the first episode"),
+    secret_key: Path = typer.Option(None, help="also keep the secret key in this file (0600)"),
+) -> None:
+    """Fly the built-in world with every action computed encrypted on SERVER."""
+    from ciphernav.provenance import write_json
+    from ciphernav.serve.client import DroneSession, NavClient
+    from ciphernav.serve.errors import ServeError
+    from ciphernav.serve.flight import fly
+
+    client = NavClient(server)
+    try:
+        session = DroneSession.open(client, model, secret_key_path=secret_key,
+                                    log=console.print)
+    except ServeError as exc:
+        console.print(f"[red]server refused the session[/] ({exc.status} {exc.code}): "
+                      f"{exc.message}")
+        raise typer.Exit(1) from exc
+    try:
+        result = fly(session, episodes, seed, gif=gif)
+    finally:
+        session.close()
+        client.close()
+    write_json(json_out, {**result, "server": server})
+    keys = ("success_rate", "median_step_seconds", "p95_step_seconds", "max_action_diff",
+            "bytes_up_per_step", "bytes_down_per_step", "key_upload_bytes",
+            "key_upload_seconds", "faults")
+    console.print_json(data={k: result[k] for k in keys})
+
+
+def demo_cmd(
+    out: Path = typer.Option(Path("runs/demo"), "--out", help="where the GIF and JSON go"),
+    seed: int = typer.Option(0, help="evaluation world to fly"),
+    models: Path = typer.Option(None, "--models", help="Program folders (default: shipped)"),
+    threads: int = typer.Option(None, help="OpenMP threads for the server's OpenFHE"),
+) -> None:
+    """Encrypted flight end to end: loopback server, keys, one episode, GIF and JSON."""
+    from ciphernav.serve.demo import DemoError, run_demo
+
+    try:
+        run_demo(out, seed, console, models, threads)
+    except DemoError as exc:
+        console.print(f"[red]demo cannot run:[/] {exc}")
+        raise typer.Exit(2) from exc
+
+
+def register(app: typer.Typer) -> None:
+    """`serve` and `fly`; `demo` is registered by rl_commands, where the command always was."""
+    app.command("serve")(serve_cmd)
+    app.command("fly")(fly_cmd)

@@ -1,0 +1,131 @@
+"""`ciphernav demo`: one encrypted flight end to end on this machine.
+
+It starts a navigation server on loopback (a child process holding only public material),
+makes the drone's keys, uploads the public evaluation keys, flies one evaluation world with
+every action computed on ciphertexts, prints a line per step and a summary table, writes the
+GIF and the JSON, and stops the server. Without a shipped Program it stops with a clear
+message: no stand-in model is ever made up.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
+from rich.table import Table
+
+from ciphernav.provenance import write_json
+from ciphernav.serve.client import DroneSession, NavClient
+from ciphernav.serve.flight import StepRecord, fly
+from ciphernav.serve.models import shipped_models_dir
+from ciphernav.serve.process import ServerProcess
+
+#: A shipped Program folder may carry its closed-loop evaluation here; the demo flies the
+#: Program with the highest recorded success rate (folder name breaks ties).
+EVALUATION_FILE = "evaluation.json"
+
+
+class DemoError(RuntimeError):
+    """The demo cannot run (no shipped Program, server failed to start)."""
+
+
+def _success_rate(folder: Path) -> float:
+    try:
+        return float(json.loads((folder / EVALUATION_FILE).read_text())["success_rate"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return float("-inf")
+
+
+def best_model(models_dir: Path) -> str:
+    """The shipped Program to fly: highest recorded success rate, else the first by name."""
+    folders = sorted(p for p in models_dir.iterdir() if (p / "program.json").is_file()) \
+        if models_dir.is_dir() else []
+    if not folders:
+        raise DemoError(f"no shipped Program under {models_dir}: the demo flies the FHE-aware "
+                        "student exported by the distillation stage, and none has been shipped "
+                        "yet (no model is invented). Export one into that folder first.")
+    return max(folders, key=_success_rate).name
+
+
+def _step_line(console: Console, rec: StepRecord) -> None:
+    if rec.fault is not None:
+        console.print(f"step {rec.step:3d}  [red]fault[/]: {rec.fault} -> hover")
+        return
+    a, p = rec.action, rec.plain_action
+    console.print(f"step {rec.step:3d}  action ({a[0]:+.3f}, {a[1]:+.3f})  plaintext "
+                  f"({p[0]:+.3f}, {p[1]:+.3f})  diff {rec.action_diff:.1e}  "
+                  f"{rec.step_seconds:.2f} s (server {rec.server_seconds:.2f} s)  "
+                  f"{rec.bytes_up / 2**20:.1f} MiB up / {rec.bytes_down / 2**20:.2f} MiB down")
+
+
+def summary_table(result: dict[str, Any]) -> Table:
+    """The demo's final table."""
+    table = Table(title="encrypted flight")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    ep = result["per_episode"][0]
+    rows = [
+        ("model", result["model"]),
+        ("steps", str(result["steps"])),
+        ("success", "yes" if ep["success"] else "no"),
+        ("distance (m)", f"{ep['distance']:.1f}"),
+        ("median step latency (s)", f"{result['median_step_seconds']:.3f}"
+         if result["median_step_seconds"] is not None else "-"),
+        ("p95 step latency (s)", f"{result['p95_step_seconds']:.3f}"
+         if result["p95_step_seconds"] is not None else "-"),
+        ("max |action - plaintext|", f"{result['max_action_diff']:.2e}"
+         if result["max_action_diff"] is not None else "-"),
+        ("bytes up / down per step", f"{result['bytes_up_per_step'] / 2**20:.2f} / "
+         f"{result['bytes_down_per_step'] / 2**20:.2f} MiB"
+         if result["bytes_up_per_step"] is not None else "-"),
+        ("key upload", f"{result['key_upload_bytes'] / 2**20:.1f} MiB in "
+         f"{result['key_upload_seconds']:.1f} s"),
+        ("faults (hovered)", str(result["faults"])),
+    ]
+    for k, v in rows:
+        table.add_row(k, v)
+    return table
+
+
+def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = None,
+             threads: int | None = None) -> dict[str, Any]:
+    """Serve, fly one encrypted episode, report; writes demo.gif and demo.json under `out`."""
+    folder = models_dir or shipped_models_dir()
+    name = best_model(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    console.print(f"[bold]ciphernav demo[/]: starting a navigation server on 127.0.0.1 "
+                  f"(it compiles the shipped Programs; model to fly: {name})")
+    server = ServerProcess(folder, threads=threads, log_path=out / "server.log")
+    try:
+        server.start()
+    except RuntimeError as exc:
+        raise DemoError(f"the navigation server did not start: {exc}") from exc
+    try:
+        client = NavClient(server.url)
+        with Progress("[progress.description]{task.description}", BarColumn(),
+                      DownloadColumn(), TransferSpeedColumn(), console=console,
+                      transient=True) as bar:
+            task = bar.add_task("uploading evaluation keys", total=None)
+            session = DroneSession.open(
+                client, name, log=console.print,
+                progress=lambda done, total: bar.update(task, completed=done, total=total))
+        up = session.upload
+        console.print(f"keys made in {up.keygen_seconds:.1f} s; "
+                      f"{up.upload_bytes / 2**20:.1f} MiB uploaded in {up.upload_seconds:.1f} s; "
+                      f"session {session.session_id[:8]}")
+        console.print(f"flying evaluation world {seed}, every action computed encrypted")
+        try:
+            result = fly(session, 1, seed, gif=out / "demo.gif",
+                         on_step=lambda r: _step_line(console, r))
+        finally:
+            session.close()
+            client.close()
+    finally:
+        server.stop()
+    path = write_json(out / "demo.json", {**result, "server": "loopback child process"})
+    console.print(summary_table(result))
+    console.print(f"GIF: {out / 'demo.gif'}, figures: {path}")
+    return result

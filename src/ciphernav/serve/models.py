@@ -1,0 +1,122 @@
+"""The Programs a server offers: loaded and compiled once at start-up, described to clients.
+
+Each subfolder of the models folder holding a `program.json` is one model, named after the
+folder. A model's Program is compiled here (the same deterministic compile the drone runs),
+then re-saved with its CKKS parameters filled in: those exact bytes are what the drone
+downloads and what the advertised SHA-256 digest covers, so both sides run the same Program.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ciphernav.config import CKKSConfig
+from ciphernav.fhe import backend
+from ciphernav.fhe import program as fprogram
+from ciphernav.fhe.compile import Plan, compile
+from ciphernav.serve.envelope import Kind, open_, seal
+
+#: Security levels OpenFHE calls standard; anything else is a test-only ring.
+SECURE_LEVELS = ("HEStd_128_classic", "HEStd_192_classic", "HEStd_256_classic",
+                 "HEStd_128_quantum", "HEStd_192_quantum", "HEStd_256_quantum")
+
+
+class ModelError(ValueError):
+    """A models folder or Program the server cannot serve."""
+
+
+@dataclass
+class Model:
+    """One served Program: its plan, the bytes the drone downloads, and its CKKS context.
+
+    Context serialisation is deterministic (public parameters only), so a drone's uploaded
+    context must equal `context_bytes` byte for byte; the server then evaluates in its own
+    `context` (OpenFHE shares one context per parameter set anyway) and never parses a
+    client's context bytes.
+    """
+
+    name: str
+    plan: Plan
+    bundle: bytes
+    digest: str
+    context: backend.Context
+    context_bytes: bytes
+
+    def describe(self) -> dict[str, Any]:
+        """What a drone needs to know before it makes keys for this model."""
+        plan, params = self.plan, self.plan.params
+        shapes = plan.program.shapes()
+        return {
+            "name": self.name,
+            "digest": self.digest,
+            "input_shape": list(plan.program.input_shape),
+            "input_encoding": "uint8 frame / 255, float in [0, 1]",
+            "input_layout": {"ciphertexts": plan.input_layout.num_cts, "slots": params.slots,
+                             "level": plan.input_level},
+            "output_shape": list(shapes[-1]),
+            "ckks": params.to_dict(),
+            "depth": plan.depth,
+            "eval_keys": {
+                "relinearization": True,
+                "rotations": [int(r) for r in plan.rotations],
+                "bootstrapping_slots": list(params.bootstrap.slots) if params.bootstrap else [],
+            },
+        }
+
+
+def shipped_models_dir() -> Path:
+    """The Programs shipped inside the package."""
+    return Path(str(resources.files("ciphernav") / "assets" / "programs"))
+
+
+def program_bundle(folder: Path) -> bytes:
+    """A Program folder's two files as one PROGRAM envelope."""
+    return seal(Kind.PROGRAM, [(folder / "program.json").read_bytes(),
+                               (folder / "weights.npz").read_bytes()])
+
+
+def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool) -> Model:
+    """Load, compile and bundle one Program folder."""
+    try:
+        program = fprogram.load(folder)
+        plan = compile(program, ckks)
+    except (fprogram.ProgramError, ValueError) as exc:
+        raise ModelError(f"model {folder.name!r}: {exc}") from exc
+    level = plan.params.security_level
+    if level not in SECURE_LEVELS and not allow_insecure:
+        raise ModelError(f"model {folder.name!r} is compiled at security level {level!r}, "
+                         "below 128 bits; refusing to serve it")
+    with tempfile.TemporaryDirectory() as tmp:
+        bundle = program_bundle(fprogram.save(plan.program, tmp))
+    ctx = backend.Context.create(plan.params)
+    return Model(folder.name, plan, bundle, hashlib.sha256(bundle).hexdigest(), ctx,
+                 backend.context_to_bytes(ctx))
+
+
+def load_models(folder: Path, ckks: CKKSConfig | None = None,
+                allow_insecure: bool = False) -> dict[str, Model]:
+    """Every Program under `folder`, by name; a clear error when there is none."""
+    folder = Path(folder)
+    subdirs = sorted(p for p in folder.iterdir() if (p / "program.json").is_file()) \
+        if folder.is_dir() else []
+    if not subdirs:
+        raise ModelError(f"no Program folders (subfolders with program.json) under {folder}; "
+                         "export and ship a model first (no model is invented)")
+    cfg = ckks or CKKSConfig()
+    return {p.name: load_model(p, cfg, allow_insecure) for p in subdirs}
+
+
+def program_from_bundle(bundle: bytes) -> fprogram.Program:
+    """The drone's side of `program_bundle`: the Program the server advertised."""
+    parts = open_(bundle, Kind.PROGRAM, max_parts=2).parts
+    if len(parts) != 2:
+        raise ModelError(f"a Program bundle has 2 parts, got {len(parts)}")
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "program.json").write_bytes(parts[0])
+        (Path(tmp) / "weights.npz").write_bytes(parts[1])
+        return fprogram.load(tmp)

@@ -1,0 +1,269 @@
+"""Live sessions: one drone's evaluation keys, MAC key and token, bound to one model.
+
+A session is created from a KEYS envelope with five parts: a JSON header (model name, the
+model's digest, the drone's X25519 public value), the crypto context, the public key, the
+relinearisation keys and the rotation keys (bootstrapping keys included). There is no part
+for a secret key, and every part must parse as exactly what it claims to be.
+
+Keys are bound to the session by their OpenFHE key tag: the upload must carry the public
+key's tag only, no live session may share it, and every observation is checked to be
+encrypted under it, so one session's keys never evaluate another's ciphertexts. All OpenFHE
+work (key loading, evaluation, removal) runs under one lock, because the evaluation keys live
+in process-global maps that `KeyCache` rebuilds on every change.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import hmac
+import json
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from ciphernav.config import ServerConfig
+from ciphernav.fhe import backend, execute
+from ciphernav.serve import auth
+from ciphernav.serve.envelope import EnvelopeError, Kind, open_, seal
+from ciphernav.serve.errors import ServeError
+from ciphernav.serve.keycache import KeyCache, KeyUploadError
+from ciphernav.serve.models import Model
+
+UPLOAD_PARTS = ("header", "context", "public_key", "eval_mult_keys", "rotation_keys")
+_TOMBSTONES = 4096
+
+
+@dataclass
+class Session:
+    """Server-side state of one drone session (no secret key: the server never has one)."""
+
+    id: str
+    model: Model
+    token_digest: bytes
+    mac_key: bytes
+    key_tag: str
+    key_bytes: int
+    last_used: float
+    last_seq: int = 0
+    steps: int = 0
+    alive: bool = True
+
+
+def _parse_header(raw: bytes) -> dict[str, Any]:
+    try:
+        header = json.loads(raw.decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ServeError(400, "bad_header", f"session header is not JSON: {exc}") from exc
+    if not isinstance(header, dict):
+        raise ServeError(400, "bad_header", "session header must be a JSON object")
+    allowed = {"model", "digest", "x25519"}
+    extra = sorted(set(header) - allowed)
+    if extra:
+        raise ServeError(400, "bad_header", f"unknown session header field(s) {extra}; the "
+                         f"header takes {sorted(allowed)} (there is no field for a secret key)")
+    for key in allowed:
+        if not isinstance(header.get(key), str):
+            raise ServeError(400, "bad_header", f"session header needs a string {key!r}")
+    return header
+
+
+class SessionStore:
+    """Creates, authorises, runs, expires and deletes sessions under the server's caps."""
+
+    def __init__(self, models: dict[str, Model], config: ServerConfig,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.models = models
+        self.config = config
+        self.clock = clock
+        self._sessions: dict[str, Session] = {}
+        self._gone: collections.OrderedDict[str, str] = collections.OrderedDict()
+        self._table = threading.Lock()
+        self._fhe = threading.Lock()
+        self._keys = KeyCache()
+
+    # -- bookkeeping ----------------------------------------------------------------------
+    def _bury(self, sid: str, why: str) -> None:
+        self._gone[sid] = why
+        while len(self._gone) > _TOMBSTONES:
+            self._gone.popitem(last=False)
+
+    def live(self) -> int:
+        """Number of live sessions."""
+        with self._table:
+            return len(self._sessions)
+
+    def key_bytes(self) -> int:
+        """Evaluation-key bytes held for all live sessions."""
+        with self._table:
+            return sum(s.key_bytes for s in self._sessions.values())
+
+    def reap(self) -> list[str]:
+        """Expire sessions idle for longer than the configured time; return their ids."""
+        now = self.clock()
+        with self._table:
+            old = [s for s in self._sessions.values()
+                   if now - s.last_used > self.config.session_idle_seconds]
+            for s in old:
+                del self._sessions[s.id]
+                s.alive = False
+                self._bury(s.id, "expired")
+        for s in old:
+            with self._fhe:
+                self._keys.remove(s.key_tag)
+        return [s.id for s in old]
+
+    # -- create ---------------------------------------------------------------------------
+    def create(self, body: bytes) -> dict[str, Any]:
+        """A new session from a KEYS envelope; returns the creation response (JSON-ready)."""
+        self.reap()
+        try:
+            msg = open_(body, Kind.KEYS, max_parts=len(UPLOAD_PARTS))
+        except EnvelopeError as exc:
+            raise ServeError(400, "bad_envelope", str(exc)) from exc
+        if len(msg.parts) != len(UPLOAD_PARTS):
+            raise ServeError(400, "bad_upload", f"a key upload has {len(UPLOAD_PARTS)} parts "
+                             f"({', '.join(UPLOAD_PARTS)}), got {len(msg.parts)}")
+        header_raw, ctx_raw, pk_raw, mult_raw, rot_raw = msg.parts
+        header = _parse_header(header_raw)
+        model = self.models.get(header["model"])
+        if model is None:
+            raise ServeError(404, "unknown_model", f"no model {header['model']!r}; this "
+                             f"server offers {sorted(self.models)}")
+        if header["digest"] != model.digest:
+            raise ServeError(409, "model_mismatch", f"model {model.name!r} is now "
+                             f"{model.digest[:12]}, the drone compiled {header['digest'][:12]}; "
+                             "fetch the Program again")
+        try:
+            peer = bytes.fromhex(header["x25519"])
+        except ValueError:
+            peer = b""
+        if len(peer) != 32:
+            raise ServeError(400, "bad_header", "x25519 must be 32 bytes in hex")
+        if not hmac.compare_digest(ctx_raw, model.context_bytes):
+            raise ServeError(422, "context_mismatch", "the uploaded crypto context is not the "
+                             f"one model {model.name!r} is compiled for")
+        key_bytes = len(mult_raw) + len(rot_raw)
+        with self._table:
+            if len(self._sessions) >= self.config.max_sessions:
+                raise ServeError(429, "too_many_sessions", f"{len(self._sessions)} sessions are "
+                                 "live, the server's cap; retry after one ends")
+            held = sum(s.key_bytes for s in self._sessions.values())
+        if held + key_bytes > self.config.max_total_key_bytes:
+            raise ServeError(429, "key_memory_full", f"holding {key_bytes} more key bytes would "
+                             f"exceed the server's cap of {self.config.max_total_key_bytes}")
+        try:
+            public = backend.public_key_from_bytes(pk_raw)
+        except (backend.SerializationError, RuntimeError, MemoryError) as exc:
+            raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
+        tag = str(public.GetKeyTag())
+        with self._fhe:
+            try:
+                self._keys.install(model.context, tag, mult_raw, rot_raw, model.plan.rotations)
+            except KeyUploadError as exc:
+                status = 409 if "live session" in str(exc) else 400
+                raise ServeError(status, "bad_eval_keys", str(exc)) from exc
+        server_private, server_public = auth.keypair()
+        sid = secrets.token_hex(16)
+        token = auth.new_token()
+        transcript = hashlib.sha256(body).digest()
+        try:
+            shared = auth.shared_secret(server_private, peer)
+        except ValueError as exc:
+            with self._fhe:
+                self._keys.remove(tag)
+            raise ServeError(400, "bad_header", str(exc)) from exc
+        mac_key = auth.session_mac_key(shared, transcript, sid)
+        session = Session(sid, model, auth.token_digest(token), mac_key, tag, key_bytes,
+                          self.clock())
+        with self._table:
+            full = len(self._sessions) >= self.config.max_sessions
+            if not full:
+                self._sessions[sid] = session
+        if full:
+            with self._fhe:
+                self._keys.remove(tag)
+            raise ServeError(429, "too_many_sessions", "the server's session cap was reached "
+                             "while this session was being set up; retry after one ends")
+        confirm = auth.mac(mac_key, b"ciphernav/v1 session created",
+                           transcript + sid.encode() + token.encode() + server_public)
+        return {"session_id": sid, "token": token, "server_x25519": server_public.hex(),
+                "model": model.name, "key_tag": tag, "key_bytes": key_bytes,
+                "idle_timeout_seconds": self.config.session_idle_seconds,
+                "confirm": confirm.hex()}
+
+    # -- use ------------------------------------------------------------------------------
+    def authorize(self, sid: str, token: str | None) -> Session:
+        """The live session `sid` if `token` is its bearer token."""
+        self.reap()
+        with self._table:
+            session = self._sessions.get(sid)
+            why = self._gone.get(sid)
+        if session is None:
+            if why == "expired":
+                raise ServeError(410, "session_expired", f"session {sid} expired after "
+                                 f"{self.config.session_idle_seconds:.0f} s idle; open a new one")
+            raise ServeError(404, "unknown_session", f"no live session {sid!r}")
+        if not token or not hmac.compare_digest(auth.token_digest(token),
+                                                session.token_digest):
+            raise ServeError(401, "bad_token", "missing or wrong bearer token for this session")
+        session.last_used = self.clock()
+        return session
+
+    def act(self, session: Session, body: bytes) -> bytes:
+        """One encrypted decision: OBSERVATION envelope in, ACTION envelope out."""
+        plan = session.model.plan
+        n = plan.input_layout.num_cts
+        try:
+            msg = open_(body, Kind.OBSERVATION, key=session.mac_key, session_id=session.id)
+        except EnvelopeError as exc:
+            raise ServeError(400, "bad_envelope", str(exc)) from exc
+        if len(msg.parts) != n:
+            raise ServeError(422, "wrong_ciphertext_count", f"model {session.model.name!r} "
+                             f"takes {n} ciphertext(s), got {len(msg.parts)}")
+        with self._fhe:
+            if msg.seq <= session.last_seq:
+                raise ServeError(409, "replayed", f"sequence number {msg.seq} is not after "
+                                 f"{session.last_seq} (replayed or reordered observation)")
+            session.last_seq = msg.seq
+            if not session.alive:
+                raise ServeError(410, "session_expired", f"session {session.id} ended")
+            try:
+                cts = [backend.ciphertext_from_bytes(p) for p in msg.parts]
+            except (backend.SerializationError, RuntimeError, MemoryError) as exc:
+                raise ServeError(400, "bad_ciphertext", str(exc)) from exc
+            t0 = time.perf_counter()
+            try:
+                result = execute.run(session.model.context, plan, cts, key_tag=session.key_tag)
+            except execute.ExecutionError as exc:
+                raise ServeError(422, "bad_ciphertext", str(exc)) from exc
+            except RuntimeError as exc:
+                raise ServeError(422, "evaluation_failed", f"OpenFHE refused to evaluate "
+                                 f"these ciphertexts: {exc}") from exc
+            seconds = time.perf_counter() - t0
+            out = [backend.ciphertext_to_bytes(c) for c in result.outputs]
+        session.steps += 1
+        session.last_used = self.clock()
+        meta = json.dumps({"server_seconds": seconds, "step": session.steps}).encode()
+        return seal(Kind.ACTION, [meta, *out], seq=msg.seq, key=session.mac_key,
+                    session_id=session.id)
+
+    def delete(self, session: Session) -> None:
+        """End a session and drop its keys."""
+        with self._table:
+            if self._sessions.pop(session.id, None) is None:
+                return
+            session.alive = False
+            self._bury(session.id, "deleted")
+        with self._fhe:
+            self._keys.remove(session.key_tag)
+
+    def close(self) -> None:
+        """Drop every session (server shutdown)."""
+        with self._table:
+            sessions = list(self._sessions.values())
+        for s in sessions:
+            self.delete(s)

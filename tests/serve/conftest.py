@@ -1,0 +1,83 @@
+"""Tiny Programs for the service tests, compiled through the shared `insecure_ckks` fixture.
+
+`tiny` takes a (1, 4, 6) frame (ring 2^12: milliseconds per decision); `flight8` takes the
+(1, 8, 24) stacked frames of an 8-pixel camera, so whole flights stay fast. Both are a dense
+layer and a low-degree polynomial; `flight8` steers hard left so episodes end quickly.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from ciphernav.config import ServerConfig, SimConfig
+from ciphernav.fhe import compile as fcompile
+from ciphernav.fhe import program as P
+from ciphernav.serve.app import create_app
+from ciphernav.serve.client import NavClient
+
+FLIGHT_SIM = SimConfig(frame_size=8, max_steps=25)
+
+
+def _program(shape: tuple[int, ...], seed: int, bias: tuple[float, float]) -> P.Program:
+    rng = np.random.default_rng(seed)
+    n = int(np.prod(shape))
+    return P.Program(shape, [
+        P.flatten("flat"),
+        P.dense("fc1", rng.normal(0, 1 / np.sqrt(n), (4, n)), rng.normal(0, 0.1, 4)),
+        P.poly("act", [0.0, 1.0, 0.0, -0.2], (-2.0, 2.0), replaces="tanh"),
+        P.dense("fc2", rng.normal(0, 0.3, (2, 4)), np.asarray(bias)),
+        P.output(),
+    ])
+
+
+def build_models(folder: Path, ckks, names: dict[str, P.Program]) -> Path:
+    """Compile each Program with the test ring and save it as a Program folder."""
+    for name, program in names.items():
+        fcompile.compile(program, ckks)
+        P.save(program, folder / name)
+    return folder
+
+
+@pytest.fixture(scope="session")
+def models_dir(tmp_path_factory, insecure_ckks) -> Path:
+    return build_models(tmp_path_factory.mktemp("models"), insecure_ckks, {
+        "tiny": _program((1, 4, 6), 0, (0.1, -0.1)),
+        "flight8": _program((1, 8, 24), 1, (0.9, 0.0)),
+    })
+
+
+@pytest.fixture(scope="session")
+def frame_models_dir(tmp_path_factory, insecure_ckks) -> Path:
+    """A Program on the real (1, 50, 150) camera stack."""
+    return build_models(tmp_path_factory.mktemp("frame_models"), insecure_ckks,
+                        {"frame": _program((1, 50, 150), 2, (0.9, 0.0))})
+
+
+def server_config(**kw) -> ServerConfig:
+    return ServerConfig(allow_insecure_params=True, **kw)
+
+
+@pytest.fixture()
+def make_server(models_dir):
+    """A factory of in-process servers (FastAPI TestClient) with chosen caps."""
+    clients: list[TestClient] = []
+
+    def make(**kw) -> tuple[TestClient, NavClient]:
+        app = create_app(server_config(models_dir=str(models_dir), **kw))
+        tc = TestClient(app)
+        tc.__enter__()
+        clients.append(tc)
+        return tc, NavClient(http=tc)
+
+    yield make
+    for tc in clients:
+        tc.__exit__(None, None, None)
+
+
+@pytest.fixture()
+def server(make_server):
+    return make_server()

@@ -1,0 +1,67 @@
+"""The envelope and the session secrets, without a server."""
+
+from __future__ import annotations
+
+import pytest
+
+from ciphernav.serve import auth
+from ciphernav.serve.envelope import EnvelopeError, Kind, open_, peek, seal
+
+KEY = b"k" * 32
+
+
+def test_x25519_matches_rfc7748_vector_and_agrees():
+    scalar = bytes.fromhex("a546e36bf0527c9d3b16154b82465edd62144c0ac1fc5a18506a2244ba449ac4")
+    point = bytes.fromhex("e6db6867583030db3594c1a424b15f7c726624ec26b3353b10a903a6d0ab1c4c")
+    assert auth.x25519(scalar, point).hex() == (
+        "c3da55379de9c6908e94ea4df28d084f32eccf03491c71f754b4075577a28552")
+    (a, pa), (b, pb) = auth.keypair(), auth.keypair()
+    assert auth.shared_secret(a, pb) == auth.shared_secret(b, pa)
+    with pytest.raises(ValueError, match="small order"):
+        auth.shared_secret(a, bytes(32))
+
+
+def test_hkdf_matches_rfc5869_case_1():
+    okm = auth.hkdf(bytes.fromhex("0b" * 22), bytes.fromhex("000102030405060708090a0b0c"),
+                    bytes.fromhex("f0f1f2f3f4f5f6f7f8f9"), 42)
+    assert okm.hex() == ("3cb25f25faacd57a90434f64d0362f2a2d2d0a90cf1a5a4c5db02d56ecc4c5bf"
+                         "34007208d5b887185865")
+
+
+def test_envelope_round_trip_and_header():
+    data = seal(Kind.OBSERVATION, [b"abc", b"", b"x" * 1000], seq=7, key=KEY, session_id="s")
+    assert peek(data) == (Kind.OBSERVATION, 7)
+    msg = open_(data, Kind.OBSERVATION, key=KEY, session_id="s")
+    assert msg.parts == [b"abc", b"", b"x" * 1000] and msg.seq == 7
+
+
+@pytest.mark.parametrize("mangle, match", [
+    (lambda d: d[:-1], "declares"),
+    (lambda d: d + b"\0", "declares"),
+    (lambda d: d[:10], "too short"),
+    (lambda d: b"XXXX" + d[4:], "magic"),
+    (lambda d: d[:4] + b"\x09" + d[5:], "version"),
+    (lambda d: d[:5] + b"\x03" + d[6:], "expected a OBSERVATION"),
+    (lambda d: d[:40] + bytes([d[40] ^ 1]) + d[41:], "authentication failed"),
+    (lambda d: d[:8] + b"\x08" + d[9:], "authentication failed"),
+])
+def test_envelope_refuses_mangled_bytes(mangle, match):
+    data = seal(Kind.OBSERVATION, [b"payload" * 10], seq=1, key=KEY, session_id="s")
+    with pytest.raises(EnvelopeError, match=match):
+        open_(mangle(data), Kind.OBSERVATION, key=KEY, session_id="s")
+
+
+def test_envelope_is_bound_to_key_and_session():
+    data = seal(Kind.ACTION, [b"a"], seq=1, key=KEY, session_id="s1")
+    for key, sid in ((b"j" * 32, "s1"), (KEY, "s2")):
+        with pytest.raises(EnvelopeError, match="authentication failed"):
+            open_(data, Kind.ACTION, key=key, session_id=sid)
+
+
+def test_unauthenticated_kinds_catch_corruption():
+    data = seal(Kind.KEYS, [b"header", b"key"])
+    assert open_(data, Kind.KEYS).parts == [b"header", b"key"]
+    with pytest.raises(EnvelopeError, match="checksum"):
+        open_(data[:-40] + b"Y" + data[-39:], Kind.KEYS)
+    with pytest.raises(EnvelopeError, match="authenticated"):
+        seal(Kind.OBSERVATION, [b"x"])
