@@ -14,7 +14,7 @@ import hashlib
 import os
 import struct
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -140,6 +140,7 @@ class Context:
         self.params = params
         self.slots = int(cc.GetRingDimension()) // 2
         self._boot_ready: set[int] = set()
+        self._plaintexts: dict[Hashable, Any] = {}
 
     @classmethod
     def create(cls, params: CKKSParams) -> Context:
@@ -246,6 +247,24 @@ class Context:
     def add_plain(self, a: Any, values: np.ndarray) -> Any:
         """a + plaintext(values), encoded at a's level and scale degree (no level)."""
         return self.cc.EvalAdd(a, self.encode(values, a.GetLevel(), a.GetNoiseScaleDeg()))
+
+    def mult_plain_cached(self, a: Any, values: np.ndarray, key: Hashable | None) -> Any:
+        """mult_plain, keeping the encoded plaintext under `key` (None: no caching).
+
+        Encoding costs about as much as the product itself; a server answering many frames
+        encodes each layer's diagonals once per level (memory: one plaintext per diagonal).
+        """
+        if key is None:
+            return self.mult_plain(a, values)
+        k = (key, a.GetLevel())
+        pt = self._plaintexts.get(k)
+        if pt is None:
+            pt = self._plaintexts[k] = self.encode(values, a.GetLevel())
+        return self.cc.EvalMult(a, pt)
+
+    def clear_plaintexts(self) -> None:
+        """Drop cached plaintexts."""
+        self._plaintexts.clear()
 
     def rotate(self, a: Any, k: int) -> Any:
         """Left rotation by k slots (needs the rotation key for k)."""

@@ -88,9 +88,9 @@ def check_inputs(ctx: backend.Context, plan: Plan, cts: list[Any], key_tag: str 
                                  f"at level {plan.input_level}")
 
 
-def _step(ctx: backend.Context, step: Step, cts: list[Any]) -> list[Any]:
+def _step(ctx: backend.Context, step: Step, cts: list[Any], cache: bool) -> list[Any]:
     if step.kind == "linear":
-        return linear.apply(ctx, step.linear, cts)
+        return linear.apply(ctx, step.linear, cts, cache)
     if step.kind == "poly":
         return [activations.eval_chebyshev(ctx, c, step.coeffs) for c in cts]
     if step.kind == "relu":
@@ -108,18 +108,20 @@ def _step(ctx: backend.Context, step: Step, cts: list[Any]) -> list[Any]:
 
 
 def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None = None,
-        secret_key: Any = None) -> RunResult:
+        secret_key: Any = None, cache_plaintexts: bool = True) -> RunResult:
     """Server: evaluate the plan on the input ciphertexts.
 
     Per-op wall time is always recorded; with `secret_key` (evaluation runs only) every op's
-    output is also decrypted and decoded into `values`, keyed by op name.
+    output is also decrypted and decoded into `values`, keyed by op name. With
+    `cache_plaintexts` the layers' encoded diagonals stay in `ctx` for the next frame (faster,
+    one plaintext of memory per diagonal).
     """
     check_inputs(ctx, plan, cts, key_tag)
     result = RunResult(outputs=cts)
     names = [op.name for op in plan.program.ops]
     for step in plan.steps:
         t0 = time.perf_counter()
-        cts = _step(ctx, step, cts)
+        cts = _step(ctx, step, cts, cache_plaintexts)
         name = names[step.op] if step.op is not None else step.kind
         result.times[name] = result.times.get(name, 0.0) + time.perf_counter() - t0
         if secret_key is not None and step.op is not None:

@@ -60,8 +60,11 @@ def prepare(lmap: LinearMap) -> LinearPlan:
     return LinearPlan(lmap, split, [dict(t) for t in terms])
 
 
-def apply(ctx: Context, plan: LinearPlan, cts: list[Any]) -> list[Any]:
-    """Evaluate the layer on input ciphertexts `cts`; returns the output ciphertexts."""
+def apply(ctx: Context, plan: LinearPlan, cts: list[Any], cache: bool = True) -> list[Any]:
+    """Evaluate the layer on input ciphertexts `cts`; returns the output ciphertexts.
+
+    With `cache`, each diagonal's encoded plaintext is kept in `ctx` for later frames.
+    """
     if len(cts) != plan.map.in_cts:
         raise ValueError(f"layer expects {plan.map.in_cts} ciphertexts, got {len(cts)}")
     need: dict[int, set[int]] = defaultdict(set)
@@ -75,8 +78,9 @@ def apply(ctx: Context, plan: LinearPlan, cts: list[Any]) -> list[Any]:
         acc = None
         for g in sorted(t):
             inner = None
-            for i, b, v in t[g]:
-                prod = ctx.mult_plain(baby[i][b], v)
+            for j, (i, b, v) in enumerate(t[g]):
+                key = (id(plan), o, g, j) if cache else None
+                prod = ctx.mult_plain_cached(baby[i][b], v, key)
                 inner = prod if inner is None else ctx.add(inner, prod)
             inner = ctx.rotate(inner, g)
             acc = inner if acc is None else ctx.add(acc, inner)
