@@ -19,7 +19,11 @@ from ciphernav.fhe import program as P
 from ciphernav.serve.app import create_app
 from ciphernav.serve.client import NavClient
 
-FLIGHT_SIM = SimConfig(frame_size=8, max_steps=25)
+
+@pytest.fixture(scope="session")
+def flight_sim() -> SimConfig:
+    """An 8-pixel camera and short episodes, for the `flight8` model."""
+    return SimConfig(frame_size=8, max_steps=25)
 
 
 def _program(shape: tuple[int, ...], seed: int, bias: tuple[float, float]) -> P.Program:

@@ -1,0 +1,172 @@
+"""A real uvicorn server in a child process on 127.0.0.1: fuzzing, concurrent drones, a
+server that disappears mid-flight, and the `fly` / `demo` commands."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import httpx
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ciphernav.cli.main import app
+from ciphernav.fhe import plain
+from ciphernav.serve.client import DroneSession, NavClient, encode_observation
+from ciphernav.serve.demo import DemoError, best_model
+from ciphernav.serve.envelope import Kind, seal
+from ciphernav.serve.flight import fly
+from ciphernav.serve.process import ServerProcess
+
+INSECURE = ["--allow-insecure-params"]
+
+
+@pytest.fixture(scope="module")
+def live(models_dir, tmp_path_factory):
+    log = tmp_path_factory.mktemp("live") / "server.log"
+    with ServerProcess(models_dir, extra_args=INSECURE, threads=1, log_path=log) as srv:
+        yield srv
+
+
+def check_actions(session: DroneSession, steps: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
+        want = plain.run(session.program, encode_observation(obs, obs.shape)).output
+        np.testing.assert_allclose(session.act(obs).action, want, atol=1e-4)
+
+
+def _malformed(rng: np.random.Generator, i: int, good: DroneSession, upload: bytes,
+               obs: bytes) -> tuple[str, str, dict]:
+    """Request i of the fuzz: (method, path, httpx kwargs), cycling through kinds of fault."""
+    act = f"/v1/sessions/{good.session_id}/act"
+    auth = {"Authorization": f"Bearer {good.token}"}
+    kind = i % 10
+    junk = rng.integers(0, 256, int(rng.integers(0, 4096))).astype(np.uint8).tobytes()
+    if kind == 0:
+        return "POST", act, {"content": junk, "headers": auth}
+    if kind == 1:
+        return "POST", act, {"content": obs[: int(rng.integers(0, len(obs)))], "headers": auth}
+    if kind == 2:
+        b = bytearray(obs)
+        b[int(rng.integers(0, len(b)))] ^= int(rng.integers(1, 256))
+        return "POST", act, {"content": bytes(b), "headers": auth}
+    if kind == 3:
+        return "POST", act, {"content": obs, "headers": {"Authorization": "Bearer forged"}}
+    if kind == 4:
+        return "POST", f"/v1/sessions/{junk[:8].hex() or 'x'}/act", {"content": obs,
+                                                                        "headers": auth}
+    if kind == 5:
+        return "POST", "/v1/sessions", {"content": junk}
+    if kind == 6:
+        b = bytearray(upload)
+        b[int(rng.integers(0, len(b)))] ^= int(rng.integers(1, 256))
+        return "POST", "/v1/sessions", {"content": bytes(b)}
+    if kind == 7:
+        return "POST", "/v1/sessions", {"content": upload[: int(rng.integers(0, len(upload)))]}
+    if kind == 8:
+        return "POST", act, {"content": seal(Kind.KEYS, [junk]), "headers": auth}
+    return "DELETE", f"/v1/sessions/{good.session_id}", {"headers": {"Authorization": "x"}}
+
+
+def test_fuzz_then_sessions_still_get_correct_actions(live):
+    client = NavClient(live.url)
+    bystander = DroneSession.open(client, "tiny")
+    check_actions(bystander, 1, 0)
+    upload = seal(Kind.KEYS, [b'{"model": "tiny"}', b"ctx", b"pk", b"mk", b"rk"])
+    obs = bystander.seal_observation(
+        encode_observation(np.zeros((1, 4, 6), np.uint8), (1, 4, 6)))
+    rng = np.random.default_rng(0)
+    statuses: dict[int, int] = {}
+    with httpx.Client(base_url=live.url, timeout=30) as http:
+        for i in range(1200):
+            method, path, kw = _malformed(rng, i, bystander, upload, obs)
+            resp = http.request(method, path, **kw)
+            statuses[resp.status_code] = statuses.get(resp.status_code, 0) + 1
+            assert 400 <= resp.status_code < 500, (i, resp.status_code, resp.text[:200])
+            assert resp.json()["error"]["message"]
+    assert sum(statuses.values()) == 1200
+    check_actions(bystander, 2, 1)
+    fresh = DroneSession.open(client, "tiny")
+    check_actions(fresh, 2, 2)
+    for s in (bystander, fresh):
+        s.close()
+
+
+def test_four_drones_fly_at_once(live):
+    errors: list[BaseException] = []
+    before = NavClient(live.url).health()["sessions"]
+
+    def drone(k: int) -> None:
+        try:
+            session = DroneSession.open(NavClient(live.url), "tiny")
+            check_actions(session, 6, 10 + k)
+            session.close()
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=drone, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    assert not errors, errors
+    assert NavClient(live.url).health()["sessions"] == before
+
+
+def test_a_vanished_server_makes_the_drone_hover_not_crash(models_dir, flight_sim):
+    srv = ServerProcess(models_dir, extra_args=INSECURE, threads=1).start()
+    try:
+        session = DroneSession.open(NavClient(srv.url, timeout=10), "flight8")
+
+        def pull_the_plug(rec) -> None:
+            if rec.step == 3:
+                srv.kill()
+
+        result = fly(session, 1, seed=0, sim=flight_sim, on_step=pull_the_plug)
+    finally:
+        srv.stop()
+    steps = result["per_step"]
+    assert all(s["fault"] is None for s in steps[:4])
+    later = steps[4:]
+    assert later and all(s["fault"] and "ServerUnavailable" in s["fault"] for s in later)
+    assert all(s["action"] == [0.0, 0.0] for s in later)
+    assert result["faults"] == len(later) and "unreachable" in result["first_fault"]
+
+
+def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim):
+    import ciphernav.serve.flight as flight
+
+    real = flight.fly
+    monkeypatch.setattr(flight, "fly", lambda s, n, seed, gif=None: real(
+        s, n, seed, sim=flight_sim, gif=gif))
+    out, gif = tmp_path / "fly.json", tmp_path / "fly.gif"
+    result = CliRunner().invoke(app, ["fly", "--server", live.url, "--model", "flight8",
+                                      "--episodes", "2", "--json", str(out), "--gif", str(gif)])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(out.read_text())
+    for key in ("success_rate", "median_step_seconds", "p95_step_seconds", "max_action_diff",
+                "bytes_up_per_step", "bytes_down_per_step", "key_upload_bytes",
+                "key_upload_seconds"):
+        assert figures[key] is not None, key
+    assert figures["episodes"] == 2 and len(figures["per_episode"]) == 2
+    assert figures["max_action_diff"] < 1e-3 and figures["faults"] == 0
+    assert figures["provenance"]["commit"] and gif.stat().st_size > 0
+
+
+def test_real_camera_frames_fly_encrypted(frame_models_dir):
+    with ServerProcess(frame_models_dir, extra_args=INSECURE, threads=1) as srv:
+        session = DroneSession.open(NavClient(srv.url), "frame")
+        result = fly(session, 1, seed=0)
+        session.close()
+    assert session.program.input_shape == (1, 50, 150)
+    assert result["faults"] == 0 and result["max_action_diff"] < 1e-3
+
+
+def test_demo_without_a_shipped_program_fails_clearly(tmp_path):
+    with pytest.raises(DemoError, match="no shipped Program"):
+        best_model(tmp_path)
+    result = CliRunner().invoke(app, ["demo", "--models", str(tmp_path), "--out",
+                                      str(tmp_path / "demo")])
+    assert result.exit_code == 2 and "no shipped Program" in result.output
