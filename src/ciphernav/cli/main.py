@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import typer
 
-from ciphernav.cli import distill_commands, fhe_commands, rl_commands, serve_commands
+from ciphernav.cli import (
+    distill_commands,
+    fhe_commands,
+    report_commands,
+    rl_commands,
+    serve_commands,
+)
 
 app = typer.Typer(
     help="Secure drone navigation: PPO policies evaluated on CKKS-encrypted camera frames.",
@@ -15,6 +21,7 @@ rl_commands.register(app)
 distill_commands.register(app)
 fhe_commands.register(app)
 serve_commands.register(app)
+report_commands.register(app)
 
 if __name__ == "__main__":
     app()

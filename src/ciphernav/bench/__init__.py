@@ -1,0 +1,1 @@
+"""Benchmarks: plaintext torch and encrypted latency of each network, keys, memory, bytes."""

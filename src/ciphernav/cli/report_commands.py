@@ -1,0 +1,76 @@
+"""`ciphernav report` (report.md from a run folder's JSON) and `ciphernav bench` (bench.json)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+
+console = Console()
+
+NAMES = ("teacher", "student1", "student2", "fhe_student")
+
+
+def report_cmd(
+    runs: Path = typer.Option(..., "--runs", help="run folder, e.g. runs/NAME"),
+    out: Path = typer.Option(Path("report"), "--out", help="where report.md and PNGs go"),
+) -> None:
+    """Paper-style tables and figures from the JSON files in RUNS (nothing is re-measured)."""
+    from ciphernav.report.build import build_report
+
+    path = build_report(runs, out)
+    console.print(f"-> {path}")
+
+
+def model_files(models: list[str], folder: Path | None) -> dict[str, Path]:
+    """name -> model file: `name=path` pairs, else the files found in `folder` (or assets)."""
+    from ciphernav.bench.harness import ASSET_FILES
+
+    if models:
+        out = {}
+        for item in models:
+            name, sep, path = item.partition("=")
+            if not sep or name not in NAMES:
+                raise typer.BadParameter(f"--model takes NAME=PATH with NAME one of "
+                                         f"{', '.join(NAMES)}; got {item!r}")
+            out[name] = Path(path)
+        return out
+    if folder is None:
+        folder = Path(__file__).resolve().parents[1] / "assets"
+    found = {n: folder / f for n, f in ASSET_FILES.items() if (folder / f).is_file()}
+    if not found:
+        raise typer.BadParameter(f"no model files ({', '.join(ASSET_FILES.values())}) in "
+                                 f"{folder}; give --model NAME=PATH or --models-dir")
+    return found
+
+
+def bench_cmd(
+    model: list[str] = typer.Option([], "--model", help="NAME=PATH (repeatable); NAME: "
+                                    + "/".join(NAMES)),
+    models_dir: Path = typer.Option(None, "--models-dir", help="folder with teacher.pt, "
+                                    "student1.pt, student2.pt, student_fhe.pt (default: the "
+                                    "shipped assets)"),
+    encrypted: str = typer.Option("fhe_student,student2", help="comma-separated networks to "
+                                  "run encrypted too (the teacher takes long)"),
+    repeats: int = typer.Option(3, help="encrypted decisions timed per network"),
+    warmup: int = typer.Option(1, help="encrypted decisions run first and not counted"),
+    plain_repeats: int = typer.Option(50, help="torch decisions timed per network"),
+    seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
+    isolate: bool = typer.Option(True, help="each encrypted run in a fresh process"),
+    peer: list[Path] = typer.Option([], "--peer", help="peer JSON to merge (bench/peers)"),
+    out: Path = typer.Option(Path("runs/bench/bench.json"), "--out"),
+) -> None:
+    """Latency of every network, plaintext and encrypted, keys, memory, bytes -> bench.json."""
+    from ciphernav.bench.harness import run_bench
+
+    files = model_files(model, models_dir)
+    enc = [n.strip() for n in encrypted.split(",") if n.strip()]
+    run_bench(files, enc, out, repeats, warmup, plain_repeats, seed, isolate, peers=peer,
+              log=console.print)
+    console.print(f"-> {out}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("report")(report_cmd)
+    app.command("bench")(bench_cmd)

@@ -1,0 +1,31 @@
+"""`ciphernav report` and the model-file lookup of `ciphernav bench`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from ciphernav.cli.main import app
+from ciphernav.cli.report_commands import model_files
+
+FIXTURES = Path(__file__).parent / "fixtures" / "run"
+
+
+def test_report_command_writes_markdown_and_figures(tmp_path: Path) -> None:
+    res = CliRunner().invoke(app, ["report", "--runs", str(FIXTURES), "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    md = (tmp_path / "report.md").read_text()
+    assert "paper Table 2" in md and (tmp_path / "sweep.png").is_file()
+
+
+def test_bench_model_lookup(tmp_path: Path) -> None:
+    (tmp_path / "student2.pt").write_bytes(b"x")
+    assert model_files([], tmp_path) == {"student2": tmp_path / "student2.pt"}
+    assert model_files(["fhe_student=a/b.pt"], None) == {"fhe_student": Path("a/b.pt")}
+    with pytest.raises(typer.BadParameter):
+        model_files(["nobody=a.pt"], None)
+    with pytest.raises(typer.BadParameter):
+        model_files([], tmp_path / "empty")
