@@ -185,7 +185,8 @@ class ServerConfig:
 
     `models_dir` "" serves the Programs shipped in the package. The caps bound what one client
     can make the server hold: live sessions, bytes of one request body, bytes of evaluation keys
-    per session and in total (keys dominate memory: ~100 MB per session at ring 2^14).
+    per session and in total (keys dominate memory: 1.7 GB per session for the FHE-aware
+    student at ring 2^15 with 50 rotations).
     `allow_insecure_params` admits Programs compiled below 128-bit security (tests only).
     """
 
@@ -195,8 +196,8 @@ class ServerConfig:
     max_sessions: int = 8
     session_idle_seconds: float = 600.0
     max_act_body_bytes: int = 64 * 2**20
-    max_key_upload_bytes: int = 1536 * 2**20
-    max_total_key_bytes: int = 6 * 2**30
+    max_key_upload_bytes: int = 3 * 2**30
+    max_total_key_bytes: int = 8 * 2**30
     allow_insecure_params: bool = False
 
     def __post_init__(self) -> None:
@@ -206,3 +207,40 @@ class ServerConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if not 0 <= self.port < 65536:
             raise ValueError(f"port must be in [0, 65535], got {self.port}")
+
+
+AIRSIM_DEPTH_IMAGES = ("DepthPerspective", "DepthPlanar")
+
+
+@dataclasses.dataclass(frozen=True)
+class AirSimConfig:
+    """The AirSim adapter (`ciphernav/AirSimNav-v0`): which simulator, vehicle and camera to use.
+
+    `vehicle` and `camera` are names from the simulator's settings.json ("" is its default
+    vehicle). `depth_image` is the depth the camera reports: distance along the ray
+    (DepthPerspective) or along the optical axis (DepthPlanar, what the built-in world's camera
+    sees). With `pause_stepping` the simulation stands still between steps and runs exactly one
+    control period per step (simPause/simContinueForTime), so an episode does not depend on how
+    fast the policy answers; without it the drone flies in real time. `connect_timeout` bounds
+    the first probe of the address, so that a missing simulator is an error, not a hang;
+    `rpc_timeout` bounds every later call (take-off included).
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 41451
+    vehicle: str = ""
+    camera: str = "front_center"
+    depth_image: str = "DepthPerspective"
+    pause_stepping: bool = True
+    connect_timeout: float = 3.0
+    rpc_timeout: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.depth_image not in AIRSIM_DEPTH_IMAGES:
+            raise ValueError(f"unknown depth_image {self.depth_image!r}: choose one of "
+                             f"{', '.join(AIRSIM_DEPTH_IMAGES)}")
+        if not 0 < self.port < 65536:
+            raise ValueError(f"port must be in [1, 65535], got {self.port}")
+        for name in ("connect_timeout", "rpc_timeout"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")

@@ -174,7 +174,14 @@ def test_bad_key_uploads(make_server):
     short = [backend.public_key_to_bytes(z), backend.eval_mult_keys_to_bytes(z),
              backend.rotation_keys_to_bytes(z)]
     status, code, message = post([parts[0], parts[1], *short])
-    assert (status, code) == (400, "bad_eval_keys") and "missing" in message
+    assert (status, code) == (400, "bad_eval_keys") and "rotation_keys" in message
+    # a checksum-valid public key whose header was changed (sizes that would make OpenFHE
+    # allocate gigabytes): refused by its byte shape before OpenFHE parses it
+    raw = bytearray(backend.ofhe.Serialize(s.keys.public, backend.ofhe.BINARY))
+    raw[60] ^= 0x40
+    crafted = backend._wrap("public_key", bytes(raw))
+    status, code, message = post([parts[0], parts[1], crafted, *parts[3:]])
+    assert (status, code) == (400, "bad_public_key") and "structure differs" in message
     other = DroneSession.open(client, "flight8")
     assert_correct(s)
     assert_correct(other)

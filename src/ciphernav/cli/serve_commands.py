@@ -13,6 +13,17 @@ from ciphernav.config import ServerConfig
 console = Console()
 
 
+def _openmp(threads: int | None) -> None:
+    """OpenMP settings; OpenMP reads them once, when OpenFHE loads, so this runs first.
+
+    Passive waiting by default: measured here on 2 loaded cores, spinning OpenMP threads
+    made a ring-2^12 decision take 1.2-1.7 s instead of 10 ms.
+    """
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    if threads is not None:
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+
+
 def serve_cmd(
     host: str = typer.Option(ServerConfig.host, help="address to listen on"),
     port: int = typer.Option(ServerConfig.port),
@@ -28,9 +39,7 @@ def serve_cmd(
                                                "128-bit security (tests only)"),
 ) -> None:
     """Serve compiled Programs: drones upload public keys, send ciphertexts, get ciphertexts."""
-    if threads is not None:
-        # OpenMP reads this when OpenFHE loads, which happens below.
-        os.environ["OMP_NUM_THREADS"] = str(threads)
+    _openmp(threads)
     if (tls_key is None) != (tls_cert is None):
         raise typer.BadParameter("give both --tls-key and --tls-cert, or neither")
     import uvicorn
@@ -66,6 +75,7 @@ def fly_cmd(
     secret_key: Path = typer.Option(None, help="also keep the secret key in this file (0600)"),
 ) -> None:
     """Fly the built-in world with every action computed encrypted on SERVER."""
+    _openmp(None)
     from ciphernav.provenance import write_json
     from ciphernav.serve.client import DroneSession, NavClient
     from ciphernav.serve.errors import ServeError
@@ -95,9 +105,10 @@ def demo_cmd(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="where the GIF and JSON go"),
     seed: int = typer.Option(0, help="evaluation world to fly"),
     models: Path = typer.Option(None, "--models", help="Program folders (default: shipped)"),
-    threads: int = typer.Option(None, help="OpenMP threads for the server's OpenFHE"),
+    threads: int = typer.Option(None, help="OpenMP threads for OpenFHE (server and drone)"),
 ) -> None:
     """Encrypted flight end to end: loopback server, keys, one episode, GIF and JSON."""
+    _openmp(threads)
     from ciphernav.serve.demo import DemoError, run_demo
 
     try:

@@ -37,22 +37,35 @@ BINARY = "application/octet-stream"
 
 
 async def read_body(request: Request, limit: int) -> bytes:
-    """The request body, refused with 413 as soon as it is known to exceed `limit` bytes."""
+    """The request body, refused with 413 as soon as it is known to exceed `limit` bytes.
+
+    With a Content-Length the body goes straight into one buffer of that size (key uploads
+    are gigabytes: no second copy while joining chunks).
+    """
     declared = request.headers.get("content-length")
-    if declared is not None:
-        if not declared.isdigit():
-            raise ServeError(400, "bad_length", "Content-Length is not a number")
-        if int(declared) > limit:
-            raise ServeError(413, "body_too_large", f"body of {declared} bytes exceeds the "
-                             f"limit of {limit} bytes for this endpoint")
-    chunks, size = [], 0
+    if declared is not None and not declared.isdigit():
+        raise ServeError(400, "bad_length", "Content-Length is not a number")
+    if declared is not None and int(declared) > limit:
+        raise ServeError(413, "body_too_large", f"body of {declared} bytes exceeds the "
+                         f"limit of {limit} bytes for this endpoint")
+    buf = bytearray(int(declared)) if declared is not None else bytearray()
+    size = 0
     async for chunk in request.stream():
-        size += len(chunk)
-        if size > limit:
+        end = size + len(chunk)
+        if end > limit:
             raise ServeError(413, "body_too_large", f"body exceeds the limit of {limit} bytes "
                              "for this endpoint")
-        chunks.append(chunk)
-    return b"".join(chunks)
+        if declared is None:
+            buf += chunk
+        elif end > len(buf):
+            raise ServeError(400, "bad_length", "body is longer than its Content-Length")
+        else:
+            buf[size:end] = chunk
+        size = end
+    if size != len(buf):
+        raise ServeError(400, "bad_length", f"body of {size} bytes, Content-Length said "
+                         f"{len(buf)}")
+    return bytes(buf) if declared is None else buf
 
 
 def _bearer(request: Request) -> str | None:

@@ -111,11 +111,13 @@ def token_digest(token: str) -> bytes:
     return hashlib.sha256(token.encode()).digest()
 
 
-def mac(key: bytes, label: bytes, data: bytes) -> bytes:
+def mac(key: bytes, label: bytes, data: bytes | memoryview) -> bytes:
     """HMAC-SHA256 of `data` under `key`, domain-separated by `label`."""
-    return hmac.new(key, label + b"\x00" + data, hashlib.sha256).digest()
+    h = hmac.new(key, label + b"\x00", hashlib.sha256)
+    h.update(data)
+    return h.digest()
 
 
-def verify(key: bytes, label: bytes, data: bytes, tag: bytes) -> bool:
+def verify(key: bytes, label: bytes, data: bytes | memoryview, tag: bytes | memoryview) -> bool:
     """Constant-time check of a tag made by `mac`."""
     return hmac.compare_digest(mac(key, label, data), tag)

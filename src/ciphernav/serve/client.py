@@ -200,13 +200,16 @@ class DroneSession:
                      "eval_mult_keys": backend.eval_mult_keys_to_bytes(keys),
                      "rotation_keys": backend.rotation_keys_to_bytes(keys)}
         keygen = time.perf_counter() - t0
+        say(f"keys made and serialised in {keygen:.1f} s")
         if secret_key_path is not None:
             backend.save_secret_key(keys, secret_key_path)
             say(f"secret key written to {secret_key_path} (mode 0600)")
         private, public = auth.keypair()
         header = json.dumps({"model": description["name"], "digest": description["digest"],
                              "x25519": public.hex()}).encode()
+        sizes = {k: len(v) for k, v in parts.items()}
         body = seal(Kind.KEYS, [header, *parts.values()])
+        del parts  # gigabytes at 128-bit rings: keep one copy, the body
         say(f"uploading {len(body) / 2**20:.1f} MiB of public evaluation keys "
             "(the secret key stays on the drone)")
         t0 = time.perf_counter()
@@ -224,7 +227,7 @@ class DroneSession:
                            bytes.fromhex(resp["confirm"])):
             raise IntegrityError("session confirmation failed: the server did not receive "
                                  "our exact keys, or the exchange was tampered with")
-        upload = KeyUpload(keygen, len(body), seconds, {k: len(v) for k, v in parts.items()})
+        upload = KeyUpload(keygen, len(body), seconds, sizes)
         return cls(client, description, program, plan, ctx, keys, sid, token, mac_key, upload)
 
     @property
@@ -252,7 +255,7 @@ class DroneSession:
             raise IntegrityError(f"action rejected: {exc}") from exc
         if msg.seq != self.seq or not msg.parts:
             raise IntegrityError(f"action answers observation {msg.seq}, we sent {self.seq}")
-        meta = json.loads(msg.parts[0].decode())
+        meta = json.loads(bytes(msg.parts[0]).decode())
         cts = [backend.ciphertext_from_bytes(p) for p in msg.parts[1:]]
         out = execute.decrypt_output(self.ctx, self.plan, self.keys.secret, cts)
         return np.asarray(out, dtype=np.float64), meta

@@ -18,7 +18,8 @@ from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColu
 from rich.table import Table
 
 from ciphernav.provenance import write_json
-from ciphernav.serve.client import DroneSession, NavClient
+from ciphernav.serve.client import DroneSession, IntegrityError, NavClient, ServerUnavailable
+from ciphernav.serve.errors import ServeError
 from ciphernav.serve.flight import StepRecord, fly
 from ciphernav.serve.models import shipped_models_dir
 from ciphernav.serve.process import ServerProcess
@@ -123,6 +124,8 @@ def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = N
         finally:
             session.close()
             client.close()
+    except (ServeError, ServerUnavailable, IntegrityError) as exc:
+        raise DemoError(f"{type(exc).__name__}: {exc}") from exc
     finally:
         server.stop()
     path = write_json(out / "demo.json", {**result, "server": "loopback child process"})

@@ -16,7 +16,8 @@ Layout, little-endian::
                    only catches truncation and corruption, not forgery)
 
 A message is parsed completely (header, every length, exact total size, tag) before any part
-reaches OpenFHE, so truncated, padded, corrupted or foreign bodies are refused cheaply.
+reaches OpenFHE, so truncated, padded, corrupted or foreign bodies are refused cheaply. Parts
+are views into the body, not copies (key uploads are gigabytes).
 Ciphertext and key parts are `ciphernav.fhe.backend` serialisations (their own magic, kind,
 length and checksum inside).
 """
@@ -59,7 +60,7 @@ class Message:
 
     kind: Kind
     seq: int
-    parts: list[bytes]
+    parts: list[memoryview]
 
 
 def _label(kind: Kind, session_id: str) -> bytes:
@@ -116,17 +117,18 @@ def open_(data: bytes, expected: Kind, *, key: bytes | None = None, session_id: 
     if len(data) != end + TAG_BYTES:
         raise EnvelopeError(f"envelope declares {end + TAG_BYTES} bytes, body has {len(data)} "
                             "(truncated or padded)")
-    body, tag = data[:end], data[end:]
+    view = memoryview(data)
+    body, tag = view[:end], view[end:]
     if expected in _AUTHENTICATED:
         if key is None:
             raise EnvelopeError(f"{expected.name} messages need the session key to verify")
         if not auth.verify(key, _label(expected, session_id), body, tag):
             raise EnvelopeError("message authentication failed (tampered, or another "
                                 "session's key)")
-    elif hashlib.sha256(body).digest() != tag:
+    elif hashlib.sha256(body).digest() != bytes(tag):
         raise EnvelopeError("envelope checksum mismatch (corrupted in transit)")
     parts, pos = [], start
     for length in lengths:
-        parts.append(data[pos:pos + length])
+        parts.append(view[pos:pos + length])
         pos += length
     return Message(kind, seq, parts)

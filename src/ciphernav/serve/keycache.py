@@ -29,7 +29,8 @@ class _Entry:
     rotations: Any | None
 
 
-def _clear_global_maps(cc: Any) -> None:
+def clear_global_maps(cc: Any) -> None:
+    """Empty OpenFHE's relinearisation and rotation key maps (every tag)."""
     # The binding exposes only whole-map clears. fhe.backend has no wrapper for them yet,
     # so this reaches for its openfhe module rather than importing openfhe here.
     backend.ofhe.ClearEvalMultKeys()
@@ -55,7 +56,7 @@ class KeyCache:
             raise KeyUploadError("these keys' tag already belongs to a live session; make a "
                                  "fresh key pair per session")
         cc = ctx.cc
-        _clear_global_maps(cc)
+        clear_global_maps(cc)
         try:
             try:
                 backend.eval_mult_keys_from_bytes(mult_bytes)
@@ -88,7 +89,7 @@ class KeyCache:
             self._rebuild(entry.cc)
 
     def _rebuild(self, cc: Any) -> None:
-        _clear_global_maps(cc)
+        clear_global_maps(cc)
         for tag, e in self._entries.items():
             e.cc.InsertEvalMultKey(e.mult, tag)
             if e.rotations is not None:

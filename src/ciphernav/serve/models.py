@@ -15,11 +15,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ciphernav.config import CKKSConfig
-from ciphernav.fhe import backend
+from ciphernav.fhe import backend, execute
 from ciphernav.fhe import program as fprogram
 from ciphernav.fhe.compile import Plan, compile
 from ciphernav.serve.envelope import Kind, open_, seal
+from ciphernav.serve.keycache import clear_global_maps
+from ciphernav.serve.shapes import SAMPLES, ByteShape
 
 #: Security levels OpenFHE calls standard; anything else is a test-only ring.
 SECURE_LEVELS = ("HEStd_128_classic", "HEStd_192_classic", "HEStd_256_classic",
@@ -37,7 +41,8 @@ class Model:
     Context serialisation is deterministic (public parameters only), so a drone's uploaded
     context must equal `context_bytes` byte for byte; the server then evaluates in its own
     `context` (OpenFHE shares one context per parameter set anyway) and never parses a
-    client's context bytes.
+    client's context bytes. `shapes` are the byte shapes every uploaded key and every input
+    ciphertext must have before OpenFHE parses it (`serve.shapes`).
     """
 
     name: str
@@ -46,6 +51,7 @@ class Model:
     digest: str
     context: backend.Context
     context_bytes: bytes
+    shapes: dict[str, ByteShape]
 
     def describe(self) -> dict[str, Any]:
         """What a drone needs to know before it makes keys for this model."""
@@ -95,7 +101,35 @@ def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool) -> Model:
         bundle = program_bundle(fprogram.save(plan.program, tmp))
     ctx = backend.Context.create(plan.params)
     return Model(folder.name, plan, bundle, hashlib.sha256(bundle).hexdigest(), ctx,
-                 backend.context_to_bytes(ctx))
+                 backend.context_to_bytes(ctx), learn_shapes(ctx, plan))
+
+
+def _sample(ctx: backend.Context, plan: Plan) -> dict[str, bytes]:
+    keys = ctx.keygen()
+    ctx.rotation_keygen(keys, plan.rotations)
+    ctx.bootstrap_keygen(keys)
+    zero = np.zeros(tuple(plan.program.input_shape))
+    return {"public_key": backend.public_key_to_bytes(keys),
+            "eval_mult_keys": backend.eval_mult_keys_to_bytes(keys),
+            "rotation_keys": backend.rotation_keys_to_bytes(keys),
+            "ciphertext": backend.ciphertext_to_bytes(
+                execute.encrypt_input(ctx, plan, keys.public, zero)[0])}
+
+
+def learn_shapes(ctx: backend.Context, plan: Plan) -> dict[str, ByteShape]:
+    """The byte shapes of this model's keys and input ciphertexts, from throwaway keys.
+
+    The throwaway keys land in OpenFHE's global maps; they are cleared before any session.
+    """
+    first = _sample(ctx, plan)
+    second = _sample(ctx, plan)
+    shapes = {k: ByteShape.learn(k, first[k], second[k]) for k in first}
+    del first, second
+    for _ in range(SAMPLES - 2):
+        more = _sample(ctx, plan)
+        shapes = {k: shape.refine(more[k]) for k, shape in shapes.items()}
+    clear_global_maps(ctx.cc)
+    return shapes
 
 
 def load_models(folder: Path, ckks: CKKSConfig | None = None,

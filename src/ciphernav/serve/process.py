@@ -48,7 +48,8 @@ class ServerProcess:
         self._log = open(self.log_path, "wb") if self.log_path else None  # noqa: SIM115
         self.proc = subprocess.Popen(self.args, stdout=self._log or subprocess.DEVNULL,
                                      stderr=subprocess.STDOUT,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                     env={"OMP_WAIT_POLICY": "PASSIVE", **os.environ,
+                                          "PYTHONUNBUFFERED": "1"})
         deadline = time.monotonic() + self.start_timeout
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:

@@ -3,7 +3,8 @@
 A session is created from a KEYS envelope with five parts: a JSON header (model name, the
 model's digest, the drone's X25519 public value), the crypto context, the public key, the
 relinearisation keys and the rotation keys (bootstrapping keys included). There is no part
-for a secret key, and every part must parse as exactly what it claims to be.
+for a secret key; the context must equal the model's byte for byte, and every key and
+ciphertext must have the model's byte shape (`serve.shapes`) before OpenFHE parses it.
 
 Keys are bound to the session by their OpenFHE key tag: the upload must carry the public
 key's tag only, no live session may share it, and every observation is checked to be
@@ -32,6 +33,7 @@ from ciphernav.serve.envelope import EnvelopeError, Kind, open_, seal
 from ciphernav.serve.errors import ServeError
 from ciphernav.serve.keycache import KeyCache, KeyUploadError
 from ciphernav.serve.models import Model
+from ciphernav.serve.shapes import ShapeError
 
 UPLOAD_PARTS = ("header", "context", "public_key", "eval_mult_keys", "rotation_keys")
 _TOMBSTONES = 4096
@@ -53,9 +55,9 @@ class Session:
     alive: bool = True
 
 
-def _parse_header(raw: bytes) -> dict[str, Any]:
+def _parse_header(raw: memoryview) -> dict[str, Any]:
     try:
-        header = json.loads(raw.decode())
+        header = json.loads(bytes(raw).decode())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ServeError(400, "bad_header", f"session header is not JSON: {exc}") from exc
     if not isinstance(header, dict):
@@ -155,6 +157,16 @@ class SessionStore:
         if held + key_bytes > self.config.max_total_key_bytes:
             raise ServeError(429, "key_memory_full", f"holding {key_bytes} more key bytes would "
                              f"exceed the server's cap of {self.config.max_total_key_bytes}")
+        shapes = model.shapes
+        try:
+            shapes["public_key"].check(pk_raw)
+        except ShapeError as exc:
+            raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
+        try:
+            shapes["eval_mult_keys"].check(mult_raw)
+            shapes["rotation_keys"].check(rot_raw)
+        except ShapeError as exc:
+            raise ServeError(400, "bad_eval_keys", f"evaluation keys: {exc}") from exc
         try:
             public = backend.public_key_from_bytes(pk_raw)
         except (backend.SerializationError, RuntimeError, MemoryError) as exc:
@@ -232,8 +244,10 @@ class SessionStore:
             if not session.alive:
                 raise ServeError(410, "session_expired", f"session {session.id} ended")
             try:
+                for p in msg.parts:
+                    session.model.shapes["ciphertext"].check(p)
                 cts = [backend.ciphertext_from_bytes(p) for p in msg.parts]
-            except (backend.SerializationError, RuntimeError, MemoryError) as exc:
+            except (ShapeError, backend.SerializationError, RuntimeError, MemoryError) as exc:
                 raise ServeError(400, "bad_ciphertext", str(exc)) from exc
             t0 = time.perf_counter()
             try:

@@ -1,0 +1,85 @@
+"""Byte shapes: refuse crafted OpenFHE serialisations before OpenFHE's parser sees them.
+
+OpenFHE's binary deserialiser trusts the sizes written in its input: measured here, a
+checksum-valid public key or ciphertext with a few header bytes changed made it allocate
+over 4 GB and run for minutes. Key uploads come from unauthenticated clients, so the server
+must never hand such bytes to OpenFHE.
+
+For fixed parameters every serialisation of a given kind has the same length and the same
+bytes wherever the format writes structure (type names, parameters, sizes, levels); only
+polynomial coefficients and the key tag vary. A `ByteShape` learns those fixed stretches from
+several serialisations the server makes itself with throwaway keys, and accepts a client's
+bytes only if they have the same length and match every fixed stretch. Coefficients stay
+free (any value parses; a wrong one only gives a wrong result, which the drone detects).
+
+A stretch counts as fixed when it is at least `MIN_RUN` bytes long and equal in all samples;
+coefficient bytes agree by chance at a stretch's edge with probability 256^-(samples-1), so
+four samples make a false refusal of an honest upload rare (about 1e-4 for thousands of
+stretches).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MIN_RUN = 8
+SAMPLES = 4
+
+
+class ShapeError(ValueError):
+    """Bytes that do not have the shape of the expected serialisation."""
+
+
+def _runs(mask: np.ndarray, offset: int = 0) -> list[tuple[int, int]]:
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return [(offset + int(s), offset + int(e)) for s, e in zip(starts, ends)
+            if e - s >= MIN_RUN]
+
+
+@dataclass(frozen=True)
+class ByteShape:
+    """Length and fixed stretches (offset, bytes) of one kind of serialisation."""
+
+    kind: str
+    length: int
+    fixed: tuple[tuple[int, bytes], ...]
+
+    @classmethod
+    def learn(cls, kind: str, first: bytes, second: bytes) -> ByteShape:
+        """The shape common to two serialisations of the same kind and parameters."""
+        if len(first) != len(second):
+            raise ShapeError(f"{kind} serialisations differ in length ({len(first)} vs "
+                             f"{len(second)}); cannot learn a fixed shape")
+        a, b = np.frombuffer(first, np.uint8), np.frombuffer(second, np.uint8)
+        return cls(kind, len(first), tuple((s, first[s:e]) for s, e in _runs(a == b)))
+
+    def refine(self, sample: bytes) -> ByteShape:
+        """Keep only what `sample` also shares (one more sample: fewer chance agreements)."""
+        if len(sample) != self.length:
+            raise ShapeError(f"{self.kind} sample of {len(sample)} bytes, expected "
+                             f"{self.length}")
+        fixed = []
+        for off, ref in self.fixed:
+            got = np.frombuffer(sample, np.uint8, len(ref), off)
+            for s, e in _runs(got == np.frombuffer(ref, np.uint8), off):
+                fixed.append((s, ref[s - off:e - off]))
+        return ByteShape(self.kind, self.length, tuple(fixed))
+
+    @property
+    def fixed_bytes(self) -> int:
+        """How many bytes the shape pins."""
+        return sum(len(b) for _, b in self.fixed)
+
+    def check(self, data: bytes) -> None:
+        """Raise ShapeError unless `data` has this shape."""
+        if len(data) != self.length:
+            raise ShapeError(f"a {self.kind} for this model is {self.length} bytes, got "
+                             f"{len(data)}")
+        view = memoryview(data)
+        for off, ref in self.fixed:
+            if view[off:off + len(ref)] != ref:
+                raise ShapeError(f"this is not a {self.kind} of the model's parameters "
+                                 f"(structure differs at byte {off})")
