@@ -27,3 +27,25 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(PY) -m pytest -q
+
+# Peers (not part of `make test`): Orion in its own CPython 3.11 environment, measured side by
+# side with ours on the same networks and frames; ours / Orion lands in $(BENCH_OUT)/bench.json.
+PY311 ?= $(shell command -v python3.11 2>/dev/null || ls -d $$HOME/.pyenv/versions/3.11.*/bin/python 2>/dev/null | tail -n 1)
+ORION := bench/peers/orion
+BENCH_MODELS ?= src/ciphernav/assets
+PEER_NETWORKS ?= fhe_student
+BENCH_OUT ?= runs/bench
+ORION_ARGS ?=
+comma := ,
+empty :=
+space := $(empty) $(empty)
+
+.PHONY: bench-peers
+bench-peers: $(STAMP)
+	@test -n "$(PY311)" || { echo "Python 3.11 not found (orion-fhe ships cp311 wheels only): set PY311=/path/to/python3.11"; exit 1; }
+	test -x $(ORION)/.venv/bin/python || $(PY311) -m venv $(ORION)/.venv
+	$(ORION)/.venv/bin/pip install --quiet -r $(ORION)/requirements.txt
+	mkdir -p $(BENCH_OUT)/peers
+	for n in $(PEER_NETWORKS); do $(PY) bench/peers/export_weights.py --models-dir $(BENCH_MODELS) --name $$n --out $(BENCH_OUT)/peers/$$n.npz || exit 1; done
+	$(ORION)/.venv/bin/python $(ORION)/run_orion.py --npz $(foreach n,$(PEER_NETWORKS),$(BENCH_OUT)/peers/$(n).npz) --out $(BENCH_OUT)/peers/orion.json $(ORION_ARGS)
+	$(PY) bench/bench.py --models-dir $(BENCH_MODELS) --encrypted $(subst $(space),$(comma),$(PEER_NETWORKS)) --peer $(BENCH_OUT)/peers/orion.json --out $(BENCH_OUT)/bench.json

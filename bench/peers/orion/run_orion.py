@@ -1,0 +1,227 @@
+"""Run our networks in Orion (orion-fhe, Lattigo backend): latency, memory, error.
+
+Runs in bench/peers/orion/.venv (CPython 3.11; see requirements.txt), never imports ciphernav:
+the network comes from an .npz written by bench/peers/export_weights.py in ciphernav's venv
+(layers with BatchNorm folded, the evaluation frames and our torch outputs on them).
+
+    .venv/bin/python run_orion.py --npz ../out/fhe_student.npz --out ../out/orion.json
+
+Per network: scheme set-up and key generation, orion.fit on the calibration frames, orion.compile
+(packing, bootstrap placement), then for each frame encode at the input level, encrypt, run,
+decrypt, decode; the first --warmup decisions are not counted, the median of the rest is quoted.
+Our polynomial activations are given to Orion as the same polynomials (on.Activation); ReLU is
+Orion's own composite sign ReLU, tanh an Orion Chebyshev fit (--tanh-degree) on its ranges.
+Error is against our torch network's outputs on the same frames. A watchdog ends the run when
+the resident memory passes --max-rss-gb (this machine is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime as dt
+import io
+import json
+import os
+import platform
+import re
+import resource
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import orion
+import orion.nn as on
+import torch
+
+# 128-bit classic security at ring 2^14 allows log(QP) <= 438 (HE standard).
+DEFAULT_LOGQ = [40] + [30] * 10
+DEFAULT_LOGP = [45, 45]
+
+
+def rss_gb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 2**20
+    return 0.0
+
+
+def watchdog(limit_gb: float, out: Path, name: str) -> None:
+    def loop() -> None:
+        while True:
+            if rss_gb() > limit_gb:
+                out.write_text(json.dumps({"peer": "orion", "aborted": name,
+                                           "why": f"resident memory over {limit_gb} GB"}))
+                print(f"orion: {name} over {limit_gb} GB resident, stopping", flush=True)
+                os._exit(3)
+            time.sleep(0.5)
+    threading.Thread(target=loop, daemon=True).start()
+
+
+class Net(on.Module):
+    """The exported layers in order."""
+
+    def __init__(self, spec: dict, arrays, tanh_degree: int) -> None:
+        super().__init__()
+        self.names = []
+        for i, layer in enumerate(spec["layers"]):
+            op = layer["op"]
+            if op in ("conv", "linear"):
+                w = torch.as_tensor(np.asarray(arrays[layer["w"]], np.float32))
+                b = torch.as_tensor(np.asarray(arrays[layer["b"]], np.float32))
+                if op == "conv":
+                    m = on.Conv2d(w.shape[1], w.shape[0], tuple(w.shape[2:]),
+                                  stride=tuple(layer["stride"]), padding=tuple(layer["padding"]))
+                else:
+                    m = on.Linear(w.shape[1], w.shape[0])
+                with torch.no_grad():
+                    m.weight.copy_(w)
+                    m.bias.copy_(b)
+            elif op == "flatten":
+                m = on.Flatten()
+            elif op == "relu":
+                m = on.ReLU()
+            elif op == "tanh":
+                m = on.Chebyshev(tanh_degree, torch.tanh)
+            elif op == "poly":
+                m = on.Activation(list(reversed(layer["coeffs"])))  # Orion: highest first
+            else:
+                raise SystemExit(f"no Orion form for op {op!r}")
+            setattr(self, f"m{i}", m)
+            self.names.append(f"m{i}")
+
+    def forward(self, x):
+        for n in self.names:
+            x = getattr(self, n)(x)
+        return x
+
+
+def stats(v):
+    v = np.asarray(v, float)
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()),
+            "n": int(v.size)}
+
+
+def r2(y, p):
+    y, p = np.asarray(y, float), np.asarray(p, float)
+    ss_tot = float(np.sum((y - y.mean(axis=0)) ** 2))
+    return 1.0 - float(np.sum((y - p) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
+
+
+def run_one(npz: Path, args) -> tuple[str, dict]:
+    data = np.load(npz)
+    spec = json.loads(str(data["spec"]))
+    name = spec["name"]
+    cfg = {"ckks_params": {"LogN": args.logn, "LogQ": args.logq, "LogP": args.logp,
+                           "LogScale": args.logscale, "H": 192, "RingType": "standard"},
+           "boot_params": {"LogP": args.boot_logp},
+           "orion": {"margin": 2, "embedding_method": "hybrid", "backend": "lattigo",
+                     "fuse_modules": True, "debug": False}}
+    torch.manual_seed(0)
+    net = Net(spec, data, args.tanh_degree)
+    net.eval()
+    frames = torch.as_tensor(data["frames"])
+    cal = torch.as_tensor(data["calibration"])
+    log = io.StringIO()
+    t = time.perf_counter()
+    orion.init_scheme(cfg)
+    init_s = time.perf_counter() - t
+    with contextlib.redirect_stdout(log):
+        t = time.perf_counter()
+        orion.fit(net, cal)
+        fit_s = time.perf_counter() - t
+        t = time.perf_counter()
+        input_level = orion.compile(net)
+        compile_s = time.perf_counter() - t
+    m = re.search(r"requires (\d+) bootstrap", log.getvalue())
+    with torch.no_grad():
+        plain = np.stack([net(frames[i:i + 1]).numpy().reshape(-1) for i in range(len(frames))])
+    net.he()
+    secs, outs, enc_s, dec_s = [], [], [], []
+    for i in range(len(frames)):
+        t = time.perf_counter()
+        ct = orion.encrypt(orion.encode(frames[i:i + 1], input_level))
+        enc_s.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        out = net(ct)
+        secs.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        y = out.decrypt().decode()
+        dec_s.append(time.perf_counter() - t)
+        outs.append(np.asarray(y, float).reshape(-1)[: plain.shape[1]])
+        print(f"orion {name}: decision {i} {secs[-1]:.2f} s", flush=True)
+    kept = secs[args.warmup:] or secs
+    enc = np.stack(outs)
+    ref = np.asarray(data["torch_outputs"], float).reshape(enc.shape)
+    fig = {
+        "file": spec.get("file"), "kind": spec.get("kind"),
+        "parameters": int(sum(p.numel() for p in net.parameters())),
+        "ckks": {"logn": args.logn, "logq": args.logq, "logp": args.logp,
+                 "logscale": args.logscale, "h": 192},
+        "input_level": int(input_level) if input_level is not None else None,
+        "bootstraps": int(m.group(1)) if m else None,
+        "seconds": stats(kept), "seconds_all": secs, "warmup": args.warmup,
+        "encrypt_seconds": stats(enc_s), "decrypt_seconds": stats(dec_s),
+        "init_seconds": init_s, "fit_seconds": fit_s, "compile_seconds": compile_s,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "mae_vs_torch": float(np.mean(np.abs(enc - ref))), "r2_vs_torch": r2(ref, enc),
+        "max_abs_vs_torch": float(np.max(np.abs(enc - ref))),
+        "mae_vs_orion_plain": float(np.mean(np.abs(enc - plain))),
+        "plain_mae_vs_torch": float(np.mean(np.abs(plain - ref))),
+        "outputs": enc.tolist(), "torch_outputs": ref.tolist(),
+    }
+    return name, fig
+
+
+def provenance() -> dict:
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                                text=True, timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        commit = "unknown"
+    cpu = platform.processor()
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            cpu = line.split(":", 1)[1].strip()
+            break
+    return {"commit": commit, "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+            "machine": {"hostname": platform.node(), "cpu": cpu, "cpu_count": os.cpu_count(),
+                        "python": platform.python_version()},
+            "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--npz", type=Path, nargs="+", required=True)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--warmup", type=int, default=1)
+    ap.add_argument("--logn", type=int, default=14)
+    ap.add_argument("--logq", type=int, nargs="+", default=DEFAULT_LOGQ)
+    ap.add_argument("--logp", type=int, nargs="+", default=DEFAULT_LOGP)
+    ap.add_argument("--boot-logp", type=int, nargs="+", default=[61] * 6)
+    ap.add_argument("--logscale", type=int, default=30)
+    ap.add_argument("--tanh-degree", type=int, default=15)
+    ap.add_argument("--max-rss-gb", type=float, default=8.0)
+    args = ap.parse_args()
+    from importlib.metadata import version
+
+    result = {"peer": "orion", "orion_version": version("orion-fhe"),
+              "torch_threads": torch.get_num_threads(), "models": {}}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    watchdog(args.max_rss_gb, args.out, ",".join(p.stem for p in args.npz))
+    for npz in args.npz:
+        name, fig = run_one(npz, args)
+        result["models"][name] = fig
+        print(f"orion {name}: median {fig['seconds']['median']:.3f} s, MAE vs torch "
+              f"{fig['mae_vs_torch']:.2e}, peak {fig['peak_rss_mb']:.0f} MB", flush=True)
+    result["provenance"] = provenance()
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"-> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
