@@ -1,7 +1,8 @@
 """PPO training of the teacher (Schulman et al. 2017) with Stable-Baselines3.
 
 Rollouts come from `n_envs` worlds in parallel processes (SubprocVecEnv), seeded `seed + i`;
-evaluation afterwards uses the reserved evaluation seeds (`ciphernav.sim.evaluation`).
+evaluation afterwards uses the reserved evaluation seeds (`ciphernav.sim.evaluation`). The world
+is the built-in one unless an `EnvFactory` (e.g. AirSim's) is given.
 """
 
 from __future__ import annotations
@@ -21,8 +22,13 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from ciphernav.config import PPOConfig, SimConfig, save, to_dict
 from ciphernav.provenance import write_json
 from ciphernav.rl.policy import TeacherPolicy
-from ciphernav.sim.evaluation import EVAL_SEED_BASE, evaluate_policy, straight_policy
-from ciphernav.sim.obstacle_nav import ObstacleNavEnv
+from ciphernav.sim.evaluation import (
+    BUILTIN,
+    EVAL_SEED_BASE,
+    EnvFactory,
+    evaluate_policy,
+    straight_policy,
+)
 
 
 class RichProgress(BaseCallback):
@@ -62,14 +68,17 @@ class RichProgress(BaseCallback):
         self.bar.stop()
 
 
-def make_model(cfg: PPOConfig, sim: SimConfig | None = None) -> PPO:
+def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory = BUILTIN) -> PPO:
     """A fresh PPO learner on `cfg.n_envs` parallel worlds."""
     if cfg.seed + cfg.n_envs >= EVAL_SEED_BASE:
         raise ValueError("training seeds must stay below the evaluation seeds")
+    if world.max_envs is not None and cfg.n_envs > world.max_envs:
+        raise ValueError(f"the {world.name} world flies at most {world.max_envs} env(s) at once, "
+                         f"n_envs is {cfg.n_envs}")
     sim = sim or SimConfig(difficulty=cfg.difficulty)
     vec_cls = SubprocVecEnv if cfg.n_envs > 1 else DummyVecEnv
     env = make_vec_env(
-        ObstacleNavEnv, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls,
+        world.make, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls,
         env_kwargs={"config": sim},
     )
     return PPO(
@@ -88,13 +97,15 @@ def teacher_batch_policy(model: PPO):
     return act
 
 
-def train(cfg: PPOConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
+def train(
+    cfg: PPOConfig, out: str | Path, progress: bool = True, world: EnvFactory = BUILTIN
+) -> dict[str, Any]:
     """Train a teacher, evaluate it and the straight-flight baseline; write the run folder."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.torch_threads)
     sim = SimConfig(difficulty=cfg.difficulty)
-    model = make_model(cfg, sim)
+    model = make_model(cfg, sim, world)
     start = time.perf_counter()
     model.learn(total_timesteps=cfg.timesteps, callback=RichProgress(cfg.timesteps, progress))
     wall = time.perf_counter() - start
@@ -103,9 +114,11 @@ def train(cfg: PPOConfig, out: str | Path, progress: bool = True) -> dict[str, A
     save(cfg, out / "ppo_config.json")
     save(sim, out / "sim_config.json")
     model.policy.set_training_mode(False)
-    evaluation = evaluate_policy(teacher_batch_policy(model), cfg.eval_episodes, 0, sim)
-    baseline = evaluate_policy(straight_policy, cfg.eval_episodes, 0, sim)
+    evaluation = evaluate_policy(teacher_batch_policy(model), cfg.eval_episodes, 0, sim,
+                                 world=world)
+    baseline = evaluate_policy(straight_policy, cfg.eval_episodes, 0, sim, world=world)
     result = {
+        "world": world.name,
         "timesteps": int(model.num_timesteps),
         "wall_seconds": round(wall, 1),
         "config": to_dict(cfg),

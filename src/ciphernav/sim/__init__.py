@@ -3,8 +3,11 @@
 from gymnasium.envs.registration import register, registry
 
 ENV_ID = "ciphernav/ObstacleNav-v0"
+AIRSIM_ENV_ID = "ciphernav/AirSimNav-v0"
 
 if ENV_ID not in registry:
     register(id=ENV_ID, entry_point="ciphernav.sim.obstacle_nav:ObstacleNavEnv")
+if AIRSIM_ENV_ID not in registry:
+    register(id=AIRSIM_ENV_ID, entry_point="ciphernav.sim.airsim:AirSimNavEnv")
 
-__all__ = ["ENV_ID"]
+__all__ = ["AIRSIM_ENV_ID", "ENV_ID"]

@@ -2,18 +2,37 @@
 
 A policy here is any function from a batch of observations (B, 1, 50, 150) uint8 to actions
 (B, 2); the episodes run in lockstep so that a network is called once per step for all of them.
+The world they fly is an `EnvFactory`: the built-in one by default; a simulator with a single
+vehicle (AirSim) flies its episodes one after another.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
+import gymnasium as gym
 import numpy as np
 
 from ciphernav.config import SimConfig
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvFactory:
+    """How a command makes the world it flies: `make(config)` -> an environment with the built-in
+    world's spaces and info keys. `max_envs` is how many may be alive at once (None: any number;
+    1 for a simulator that flies one vehicle, where a second environment would steer the same
+    drone)."""
+
+    name: str
+    make: Callable[..., gym.Env]
+    max_envs: int | None = None
+
+
+BUILTIN = EnvFactory("builtin", ObstacleNavEnv)
 
 # Training seeds stay below this; evaluation seed S, episode e flies EVAL_SEED_BASE + 1000 S + e.
 EVAL_SEED_BASE = 1_000_000_000
@@ -40,33 +59,47 @@ def evaluate_policy(
     seed: int = 0,
     config: SimConfig | None = None,
     on_episode: Callable[[int], None] | None = None,
+    world: EnvFactory = BUILTIN,
 ) -> dict[str, float | int]:
-    """Fly `episodes` evaluation worlds; success, collision rate, mean return and steps."""
+    """Fly `episodes` evaluation worlds; success, collision rate, mean return and steps.
+
+    The episodes fly in waves of at most `world.max_envs` (all at once in the built-in world).
+    """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    envs = [ObstacleNavEnv(config) for _ in range(episodes)]
-    obs = np.stack([env.reset(seed=evaluation_seed(seed, e))[0] for e, env in enumerate(envs)])
-    alive = np.ones(episodes, bool)
+    wave = episodes if world.max_envs is None else min(episodes, world.max_envs)
     returns = np.zeros(episodes)
     steps = np.zeros(episodes, int)
     success = np.zeros(episodes, bool)
     collision = np.zeros(episodes, bool)
-    while alive.any():
-        idx = np.flatnonzero(alive)
-        actions = np.asarray(policy(obs[idx]), dtype=np.float32)
-        if actions.shape != (idx.size, 2):
-            raise ValueError(f"policy returned shape {actions.shape}, expected {(idx.size, 2)}")
-        for a, e in zip(actions, idx):
-            o, r, term, trunc, info = envs[e].step(a)
-            obs[e] = o
-            returns[e] += r
-            steps[e] += 1
-            if term or trunc:
-                alive[e] = False
-                success[e] = info["is_success"]
-                collision[e] = info["collision"] or info["out_of_corridor"]
-                if on_episode is not None:
-                    on_episode(int(e))
+    envs = [world.make(config) for _ in range(wave)]
+    try:
+        for first in range(0, episodes, wave):
+            episode = np.arange(first, min(first + wave, episodes))
+            obs = np.stack([envs[i].reset(seed=evaluation_seed(seed, int(e)))[0]
+                            for i, e in enumerate(episode)])
+            alive = np.ones(episode.size, bool)
+            while alive.any():
+                idx = np.flatnonzero(alive)
+                actions = np.asarray(policy(obs[idx]), dtype=np.float32)
+                if actions.shape != (idx.size, 2):
+                    raise ValueError(
+                        f"policy returned shape {actions.shape}, expected {(idx.size, 2)}")
+                for a, i in zip(actions, idx):
+                    e = episode[i]
+                    o, r, term, trunc, info = envs[i].step(a)
+                    obs[i] = o
+                    returns[e] += r
+                    steps[e] += 1
+                    if term or trunc:
+                        alive[i] = False
+                        success[e] = info["is_success"]
+                        collision[e] = info["collision"] or info["out_of_corridor"]
+                        if on_episode is not None:
+                            on_episode(int(e))
+    finally:
+        for env in envs:
+            env.close()
     return {
         "episodes": int(episodes),
         "success_rate": float(success.mean()),
