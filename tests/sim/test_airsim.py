@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
 import socket
 import sys
@@ -263,6 +264,16 @@ def test_evaluation_flies_airsim_episodes_one_after_another_on_one_connection():
     assert result["mean_steps"] == 2.0
     assert sim.connections == 2  # the probe, then the client
     assert sim.methods().count("reset") == 3
+
+
+def test_the_client_works_after_other_code_closed_this_threads_event_loop(fake):
+    left_behind = asyncio.new_event_loop()
+    asyncio.set_event_loop(left_behind)
+    left_behind.close()
+    env = _env(fake)
+    obs, _ = env.reset()
+    assert obs.shape == (1, 50, 150)
+    env.close()
 
 
 def test_world_names_choose_the_built_in_world_or_airsim():

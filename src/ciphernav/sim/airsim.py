@@ -66,6 +66,7 @@ is an environment option; an unknown option is an error. The simulator must answ
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import functools
 import math
@@ -143,6 +144,22 @@ def probe(host: str, port: int, timeout: float) -> None:
                                     f"{START_HINT}") from exc
 
 
+def _open_event_loop() -> None:
+    """Give this thread an open asyncio loop before a client is made.
+
+    Why: the client runs every call on the thread's current asyncio loop (through tornado); one
+    that other asyncio code closed and left behind would fail each call with "Event loop is
+    closed".
+    """
+    policy = asyncio.get_event_loop_policy()
+    try:
+        closed = policy.get_event_loop().is_closed()
+    except RuntimeError:  # none set, e.g. after asyncio.run()
+        closed = True
+    if closed:
+        policy.set_event_loop(policy.new_event_loop())
+
+
 def resize_nearest(depth: np.ndarray, size: int) -> np.ndarray:
     """`depth` (h, w) sampled at the centres of a size x size grid (unchanged if already so)."""
     h, w = depth.shape
@@ -193,6 +210,7 @@ class AirSimNavEnv(gym.Env):
         a = self.airsim
         probe(a.host, a.port, a.connect_timeout)
         self._air = air
+        _open_event_loop()
         self.client = air.MultirotorClient(ip=a.host, port=a.port, timeout_value=a.rpc_timeout)
         try:
             self._check_versions()
