@@ -81,6 +81,28 @@ def test_depth_is_requested_as_an_uncompressed_float_perspective_image_of_the_na
     env.close()
 
 
+def test_planar_depth_can_be_asked_for_instead(fake):
+    env = _env(fake, depth_image="DepthPlanar")
+    env.reset()
+    (requests, _), = [p for m, p in fake.calls if m == "simGetImages"]
+    assert requests[0]["image_type"] == 1  # ImageType.DepthPlanar
+    env.close()
+
+
+def test_unknown_depth_image_is_refused():
+    with pytest.raises(ValueError, match="Scene"):
+        AirSimConfig(depth_image="Scene")
+
+
+def test_rendering_shows_the_stacked_frames_the_policy_sees(fake):
+    env = _env(fake, render_mode="rgb_array")
+    obs, _ = env.reset()
+    image = env.render()
+    assert image.shape == (50, 150, 3) and image.dtype == np.uint8
+    np.testing.assert_array_equal(image[:, :, 1], obs[0])
+    env.close()
+
+
 def test_a_larger_camera_image_is_sampled_down_to_50x50_at_pixel_centres():
     depth = np.kron(_ramp(), np.ones((3, 2), np.float32))  # 150 x 100, 3x2 blocks
     with FakeAirSim(depth) as sim:
@@ -237,6 +259,12 @@ def test_no_simulator_at_the_address_fails_fast_naming_it_and_the_flags():
     assert time.monotonic() - start < 3.0
     assert f"127.0.0.1:{port}" in str(err.value)
     assert "--airsim-host/--airsim-port" in str(err.value)
+
+
+def test_a_server_that_is_not_airsim_is_named_as_such(fake):
+    fake.rpc_ping = lambda: False
+    with pytest.raises(AirSimConnectionError, match="not an AirSim simulator"):
+        _env(fake)
 
 
 def test_a_listener_that_never_answers_times_out_instead_of_hanging():
