@@ -36,6 +36,7 @@ import numpy as np
 import orion
 import orion.nn as on
 import torch
+from torch.utils.data import DataLoader, TensorDataset
 
 # 128-bit classic security at ring 2^14 allows log(QP) <= 438 (HE standard).
 DEFAULT_LOGQ = [40] + [30] * 10
@@ -59,6 +60,21 @@ def watchdog(limit_gb: float, out: Path, name: str) -> None:
                 os._exit(3)
             time.sleep(0.5)
     threading.Thread(target=loop, daemon=True).start()
+
+
+class Tee(io.StringIO):
+    """Keeps what Orion prints (the bootstrap count is only printed) and shows it."""
+
+    def __init__(self, stream) -> None:
+        super().__init__()
+        self.stream = stream
+
+    def write(self, s: str) -> int:
+        self.stream.write(s)
+        return super().write(s)
+
+    def flush(self) -> None:
+        self.stream.flush()
 
 
 class Net(on.Module):
@@ -125,13 +141,15 @@ def run_one(npz: Path, args) -> tuple[str, dict]:
     net.eval()
     frames = torch.as_tensor(data["frames"])
     cal = torch.as_tensor(data["calibration"])
-    log = io.StringIO()
+    log = Tee(sys.stdout)
     t = time.perf_counter()
     orion.init_scheme(cfg)
     init_s = time.perf_counter() - t
     with contextlib.redirect_stdout(log):
         t = time.perf_counter()
-        orion.fit(net, cal)
+        # A DataLoader of batch 1: Orion packs for the batch size the fit data has.
+        loader = DataLoader(TensorDataset(cal, torch.zeros(len(cal))), batch_size=1)
+        orion.fit(net, loader, batch_size=128)
         fit_s = time.perf_counter() - t
         t = time.perf_counter()
         input_level = orion.compile(net)
