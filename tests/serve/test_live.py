@@ -9,12 +9,13 @@ import threading
 import httpx
 import numpy as np
 import pytest
+from rich.console import Console
 from typer.testing import CliRunner
 
 from ciphernav.cli.main import app
 from ciphernav.fhe import plain
 from ciphernav.serve.client import DroneSession, NavClient, encode_observation
-from ciphernav.serve.demo import DemoError, best_model
+from ciphernav.serve.demo import DemoError, best_model, run_demo
 from ciphernav.serve.envelope import Kind, seal
 from ciphernav.serve.flight import fly
 from ciphernav.serve.process import ServerProcess
@@ -155,13 +156,27 @@ def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim)
     assert figures["provenance"]["commit"] and gif.stat().st_size > 0
 
 
-def test_real_camera_frames_fly_encrypted(frame_models_dir):
-    with ServerProcess(frame_models_dir, extra_args=INSECURE, threads=1) as srv:
-        session = DroneSession.open(NavClient(srv.url), "frame")
-        result = fly(session, 1, seed=0)
-        session.close()
-    assert session.program.input_shape == (1, 50, 150)
-    assert result["faults"] == 0 and result["max_action_diff"] < 1e-3
+def test_demo_flies_real_camera_frames_encrypted(frame_models_dir, tmp_path):
+    console = Console(record=True, width=120)
+    result = run_demo(tmp_path / "demo", 0, console, frame_models_dir, threads=1,
+                      budget_seconds=0, allow_insecure_params=True)
+    text = console.export_text()
+    assert "making CKKS keys" in text and "uploading" in text and "step   0" in text
+    assert "encrypted flight" in text and "max |action - plaintext|" in text
+    figures = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert figures["ckks"]["ring_dim"] == 16384 and figures["model"] == "frame"
+    assert figures["faults"] == 0 and figures["max_action_diff"] < 1e-3
+    assert figures["steps"] == result["steps"] > 0
+    assert (tmp_path / "demo" / "demo.gif").stat().st_size > 0
+
+
+def test_a_spent_time_budget_stops_the_flight(live, flight_sim):
+    session = DroneSession.open(NavClient(live.url), "flight8")
+    result = fly(session, 1, seed=0, sim=flight_sim, time_budget=0.0)
+    session.close()
+    episode = result["per_episode"][0]
+    assert episode["stopped_by_time_budget"] and not episode["success"]
+    assert result["steps"] == 0 and result["success_rate"] == 0.0
 
 
 def test_demo_without_a_shipped_program_fails_clearly(tmp_path):

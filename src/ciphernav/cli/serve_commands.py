@@ -106,13 +106,15 @@ def demo_cmd(
     seed: int = typer.Option(0, help="evaluation world to fly"),
     models: Path = typer.Option(None, "--models", help="Program folders (default: shipped)"),
     threads: int = typer.Option(None, help="OpenMP threads for OpenFHE (server and drone)"),
+    budget_seconds: float = typer.Option(540.0, help="stop the flight when the demo has run "
+                                         "this long (0: fly the whole episode)"),
 ) -> None:
     """Encrypted flight end to end: loopback server, keys, one episode, GIF and JSON."""
     _openmp(threads)
     from ciphernav.serve.demo import DemoError, run_demo
 
     try:
-        run_demo(out, seed, console, models, threads)
+        run_demo(out, seed, console, models, threads, budget_seconds)
     except DemoError as exc:
         console.print(f"[red]demo cannot run:[/] {exc}")
         raise typer.Exit(2) from exc

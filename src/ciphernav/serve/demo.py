@@ -10,6 +10,7 @@ message: no stand-in model is ever made up.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,8 @@ def summary_table(result: dict[str, Any]) -> Table:
     rows = [
         ("model", result["model"]),
         ("steps", str(result["steps"])),
-        ("success", "yes" if ep["success"] else "no"),
+        ("success", "stopped by the time budget" if ep["stopped_by_time_budget"]
+         else "yes" if ep["success"] else "no"),
         ("distance (m)", f"{ep['distance']:.1f}"),
         ("median step latency (s)", f"{result['median_step_seconds']:.3f}"
          if result["median_step_seconds"] is not None else "-"),
@@ -92,14 +94,24 @@ def summary_table(result: dict[str, Any]) -> Table:
 
 
 def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = None,
-             threads: int | None = None) -> dict[str, Any]:
-    """Serve, fly one encrypted episode, report; writes demo.gif and demo.json under `out`."""
+             threads: int | None = None, budget_seconds: float = 540.0,
+             allow_insecure_params: bool = False) -> dict[str, Any]:
+    """Serve, fly one encrypted episode, report; writes demo.gif and demo.json under `out`.
+
+    The flight stops when `budget_seconds` of wall time (from the demo's start; 0: no limit)
+    run out, so the demo ends in bounded time even where an encrypted step takes seconds;
+    the summary then says the episode was stopped, not that it succeeded.
+    `allow_insecure_params` lets the server take test-ring Programs (tests only).
+    """
+    start = time.monotonic()
     folder = models_dir or shipped_models_dir()
     name = best_model(folder)
     out.mkdir(parents=True, exist_ok=True)
     console.print(f"[bold]ciphernav demo[/]: starting a navigation server on 127.0.0.1 "
                   f"(it compiles the shipped Programs; model to fly: {name})")
-    server = ServerProcess(folder, threads=threads, log_path=out / "server.log")
+    server = ServerProcess(folder, threads=threads, log_path=out / "server.log",
+                           extra_args=["--allow-insecure-params"] if allow_insecure_params
+                           else None)
     try:
         server.start()
     except RuntimeError as exc:
@@ -117,10 +129,13 @@ def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = N
         console.print(f"keys made in {up.keygen_seconds:.1f} s; "
                       f"{up.upload_bytes / 2**20:.1f} MiB uploaded in {up.upload_seconds:.1f} s; "
                       f"session {session.session_id[:8]}")
-        console.print(f"flying evaluation world {seed}, every action computed encrypted")
+        left = budget_seconds - (time.monotonic() - start) if budget_seconds > 0 else None
+        console.print(f"flying evaluation world {seed}, every action computed encrypted"
+                      + (f" (time budget: {left:.0f} s more)" if left is not None else ""))
         try:
             result = fly(session, 1, seed, gif=out / "demo.gif",
-                         on_step=lambda r: _step_line(console, r))
+                         on_step=lambda r: _step_line(console, r),
+                         time_budget=max(left, 0.0) if left is not None else None)
         finally:
             session.close()
             client.close()

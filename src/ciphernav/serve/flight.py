@@ -9,6 +9,7 @@ records the fault and tries again on the next step; it never crashes mid-air.
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -75,17 +76,20 @@ def _decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> 
 
 
 def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | None = None,
-        gif: Path | None = None,
-        on_step: Callable[[StepRecord], None] | None = None) -> dict[str, Any]:
+        gif: Path | None = None, on_step: Callable[[StepRecord], None] | None = None,
+        time_budget: float | None = None) -> dict[str, Any]:
     """Fly `episodes` evaluation worlds encrypted; the figures (JSON-ready).
 
-    `gif` records the first episode (camera view beside the top-down map).
+    `gif` records the first episode (camera view beside the top-down map). With
+    `time_budget` (seconds of wall time for the whole flight) an episode still flying when it
+    runs out is stopped and marked `stopped_by_time_budget` (not a success).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     out_shape = tuple(session.program.shapes()[-1])
     if int(np.prod(out_shape)) != ACTION_SIZE:
         raise ValueError(f"model output {out_shape} is not a {ACTION_SIZE}-value action")
+    start = time.monotonic()
     records: list[StepRecord] = []
     summaries = []
     frames: list[np.ndarray] = []
@@ -96,8 +100,11 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
         obs, info = env.reset(seed=world)
         if record_gif:
             frames.append(env.render())
-        total, done, steps = 0.0, False, []
+        total, done, steps, stopped = 0.0, False, [], False
         while not done:
+            if time_budget is not None and time.monotonic() - start > time_budget:
+                stopped = True
+                break
             rec = _decide(session, obs, e, len(steps))
             steps.append(rec)
             if on_step is not None:
@@ -111,7 +118,8 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
         ok = [s for s in steps if s.fault is None]
         summaries.append({
             "episode": e, "world_seed": world, "steps": len(steps),
-            "success": bool(info["is_success"]), "collision": bool(info["collision"]),
+            "success": bool(info["is_success"]) and not stopped,
+            "stopped_by_time_budget": stopped, "collision": bool(info["collision"]),
             "out_of_corridor": bool(info["out_of_corridor"]), "distance": info["distance"],
             "return": total, "faults": len(steps) - len(ok),
             "median_step_seconds": _median([s.step_seconds for s in ok]),

@@ -109,17 +109,20 @@ def _sample(ctx: backend.Context, plan: Plan) -> dict[str, bytes]:
     ctx.rotation_keygen(keys, plan.rotations)
     ctx.bootstrap_keygen(keys)
     zero = np.zeros(tuple(plan.program.input_shape))
-    return {"public_key": backend.public_key_to_bytes(keys),
-            "eval_mult_keys": backend.eval_mult_keys_to_bytes(keys),
-            "rotation_keys": backend.rotation_keys_to_bytes(keys),
-            "ciphertext": backend.ciphertext_to_bytes(
-                execute.encrypt_input(ctx, plan, keys.public, zero)[0])}
+    sample = {"public_key": backend.public_key_to_bytes(keys),
+              "eval_mult_keys": backend.eval_mult_keys_to_bytes(keys),
+              "rotation_keys": backend.rotation_keys_to_bytes(keys),
+              "ciphertext": backend.ciphertext_to_bytes(
+                  execute.encrypt_input(ctx, plan, keys.public, zero)[0])}
+    clear_global_maps(ctx.cc)  # the throwaway keys: gigabytes at 128-bit rings
+    return sample
 
 
 def learn_shapes(ctx: backend.Context, plan: Plan) -> dict[str, ByteShape]:
     """The byte shapes of this model's keys and input ciphertexts, from throwaway keys.
 
-    The throwaway keys land in OpenFHE's global maps; they are cleared before any session.
+    Runs before any session exists: each sample's keys are cleared from OpenFHE's global maps
+    as soon as they are serialised.
     """
     first = _sample(ctx, plan)
     second = _sample(ctx, plan)
@@ -128,7 +131,6 @@ def learn_shapes(ctx: backend.Context, plan: Plan) -> dict[str, ByteShape]:
     for _ in range(SAMPLES - 2):
         more = _sample(ctx, plan)
         shapes = {k: shape.refine(more[k]) for k, shape in shapes.items()}
-    clear_global_maps(ctx.cc)
     return shapes
 
 
