@@ -116,3 +116,21 @@ def test_plot_functions_return_figures() -> None:
         F.plot_closed_loop(axes[5], ["a", "b"], [0.5, None], [None, 0.4]),
     ]
     assert all(isinstance(o, Figure) and o is fig for o in outs)
+
+
+def test_bench_section_quotes_bench_json(run_dir: Path, tmp_path: Path) -> None:
+    bench = {"models": {"fhe_student": {
+        "plain_seconds": {"median": 0.00125, "n": 50},
+        "encrypted_seconds": {"median": 3.125, "n": 3}, "encrypted_over_plain": 2500.0,
+        "keygen_seconds": 4.5, "key_upload_bytes": 777, "bytes_up": 11, "bytes_down": 22,
+        "peak_rss_mb": 1234.0, "mae_vs_torch": 0.000321, "ours_over_orion": 0.4375},
+        "teacher": {"plain_seconds": {"median": 0.002, "n": 50}}},
+        "peers": {"orion": {"models": {"fhe_student": {
+            "seconds": {"median": 7.142857, "n": 3}, "peak_rss_mb": 4602.0,
+            "mae_vs_torch": 1.9e-06, "bootstraps": 0}}}},
+        "provenance": {"commit": "abc", "date": "2026-12-13", "machine": {"cpu": "c"}}}
+    (run_dir / "bench.json").write_text(json.dumps(bench))
+    md = build_report(run_dir, tmp_path / "out").read_text()
+    assert "3.125 (n=3)" in md and "1.250" in md and "2,500" in md and "777" in md
+    assert "7.143 (n=3)" in md and "0.438" in md and "not run encrypted" in md
+    assert not_measured("bench.json") not in md

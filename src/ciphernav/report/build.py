@@ -276,19 +276,38 @@ class Report:
         if b is None:
             self.add("## Benchmarks\n\n" + not_measured("bench.json") + ".")
             return
-        rows = []
+        rows, peer_rows = [], []
         for m, r in b.get("models", {}).items():
-            o = (b.get("peers", {}).get("orion", {}).get("models", {}) or {}).get(m, {})
-            rows.append([TITLES.get(m, m), fmt(r.get("plain_seconds", {}).get("median"), ".2e"),
-                         fmt(r.get("encrypted_seconds", {}).get("median"), ".3f"),
+            enc = r.get("encrypted_seconds")
+            rows.append([TITLES.get(m, m),
+                         fmt(1e3 * r["plain_seconds"]["median"], ".3f") if r.get(
+                             "plain_seconds") else "–",
+                         fmt(enc["median"], ".3f") + f" (n={enc['n']})" if enc else
+                         "not run encrypted",
                          fmt(r.get("encrypted_over_plain"), ",.0f"),
                          fmt(r.get("keygen_seconds"), ".2f"),
-                         fmt(r.get("peak_rss_mb"), ",.0f"),
-                         fmt(o.get("seconds", {}).get("median"), ".3f") if o else "–",
-                         fmt(r.get("ours_over_orion"), ".2f")])
-        self.add("## Benchmarks (bench.json)\n\n" + md_table(
-            ["Network", "torch s", "encrypted s (median)", "enc / torch", "keygen s",
-             "peak RSS MB", "Orion s", "ours / Orion"], rows))
+                         fmt(r.get("key_upload_bytes"), ",d"),
+                         f"{fmt(r.get('bytes_up'), ',d')} / {fmt(r.get('bytes_down'), ',d')}",
+                         fmt(r.get("peak_rss_mb"), ",.0f"), fmt(r.get("mae_vs_torch"), ".2e")])
+            for peer, body in (b.get("peers") or {}).items():
+                o = (body.get("models") or {}).get(m)
+                if o:
+                    peer_rows.append([TITLES.get(m, m), peer, fmt(o["seconds"]["median"], ".3f")
+                                      + f" (n={o['seconds']['n']})",
+                                      fmt(o.get("peak_rss_mb"), ",.0f"),
+                                      fmt(o.get("mae_vs_torch"), ".2e"),
+                                      str(o.get("bootstraps", "–")),
+                                      fmt(r.get(f"ours_over_{peer}"), ".3f")])
+        text = ("## Benchmarks (bench.json)\n\n" + provenance_line("bench.json", b) + "\n\n"
+                + md_table(["Network", "torch ms", "encrypted s (median)", "enc / torch",
+                            "keygen s", "key bytes", "bytes up / down", "peak RSS MB",
+                            "MAE vs torch"], rows))
+        if peer_rows:
+            text += ("\n\nPeers on the same networks and frames, in the same run:\n\n"
+                     + md_table(["Network", "peer", "peer s (median)", "peer peak RSS MB",
+                                 "peer MAE vs torch", "peer bootstraps", "ours / peer"],
+                                peer_rows))
+        self.add(text)
 
     # ---- helpers --------------------------------------------------------------------------
 
