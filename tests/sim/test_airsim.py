@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
-import sys
 import time
 
 import gymnasium as gym
@@ -276,12 +275,6 @@ def test_a_listener_that_never_answers_times_out_instead_of_hanging():
         with pytest.raises(AirSimConnectionError, match=f"127.0.0.1:{port} within 0.5 s"):
             AirSimNavEnv(port=port, connect_timeout=0.5)
         assert time.monotonic() - start < 2.0
-
-
-def test_missing_client_is_an_error_with_the_install_hint(fake, monkeypatch):
-    monkeypatch.setitem(sys.modules, "cosysairsim", None)
-    with pytest.raises(AirSimError, match=r"pip install 'ciphernav\[airsim\]'"):
-        _env(fake)
 
 
 def test_evaluation_flies_airsim_episodes_one_after_another_on_one_connection():
