@@ -76,6 +76,7 @@ def sweep_cmd(
     epochs1: int = typer.Option(None, help="Student1 epochs"),
     epochs2: int = typer.Option(None, help="Student2 epochs"),
     episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes, 0: none"),
+    max_train: int = typer.Option(None, help="use only the first N training steps"),
 ) -> None:
     """Student2 for each filter count: sweep.json and sweep.png (MAE, R2, MACs vs filters)."""
     from ciphernav.distill.sweep import run_sweep
@@ -83,7 +84,7 @@ def sweep_cmd(
     fs = [int(f) for f in filters.split(",") if f.strip()]
     result = run_sweep(teacher, fs, out, _cfg(steps=steps, eval_episodes=episodes), data,
                        features, trunk, epochs1, epochs2, episodes > 0,
-                       progress=sys.stderr.isatty())
+                       progress=sys.stderr.isatty(), max_train=max_train)
     for r in result["results"]:
         console.print(f"F={r['filters']}: MAE {r['holdout_vs_teacher']['mae']:.4f} "
                       f"R2 {r['holdout_vs_teacher']['r2']:.4f} MACs {r['macs']['total']:,}")

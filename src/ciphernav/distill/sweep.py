@@ -13,6 +13,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from ciphernav.config import DistillConfig, SimConfig, to_dict  # noqa: E402
@@ -99,6 +100,7 @@ def run_sweep(
     cfg: DistillConfig | None = None, data: str | Path | None = None,
     features_dim: int = 128, trunk_hidden: int = 64, epochs1: int | None = None,
     epochs2: int | None = None, closed_loop: bool = True, progress: bool = True,
+    max_train: int | None = None,
 ) -> dict[str, Any]:
     cfg = cfg or DistillConfig()
     out = Path(out)
@@ -110,6 +112,9 @@ def run_sweep(
     else:
         ds = load_dataset(data)
     train, hold = ds.split(False), ds.split(True)
+    if max_train is not None and max_train < len(train):
+        # the first max_train training steps, in collection order
+        train = train.subset(np.arange(max_train))
     rows = []
     for f in filters:
         t = time.perf_counter()
@@ -131,7 +136,7 @@ def run_sweep(
                       f"{row['holdout_vs_teacher']['mae']:.4f}, {row['macs']['total']:,} MACs")
     result = {
         "teacher_source": str(teacher_path), "data": str(data),
-        "holdout_steps": len(hold), "training_steps": len(train),
+        "holdout_steps": len(hold), "training_steps": len(train), "max_train": max_train,
         "student2_shape": [features_dim, trunk_hidden],
         "epochs": {"student1": epochs1 or cfg.student1_epochs,
                    "student2": epochs2 or cfg.student2_epochs},

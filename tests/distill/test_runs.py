@@ -1,0 +1,59 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ciphernav.config import DistillConfig
+from ciphernav.distill.data import Dataset, save_dataset, teacher_labels
+from ciphernav.distill.pipeline import run_distill
+from ciphernav.distill.sweep import PAPER_SWEEP, run_sweep
+from ciphernav.models.files import load_model, save_model
+from ciphernav.models.student import ConvPolicyNet
+
+CFG = DistillConfig(batch_size=16, student1_epochs=1, student2_epochs=1, head_epochs=2,
+                    head_hidden=8, fhe_epochs=1, student2_candidates=((16, 8), (8, 8)),
+                    eval_episodes=0, torch_threads=1, filters=4)
+
+
+@pytest.fixture(scope="module")
+def teacher_and_data(tmp_path_factory):
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    d = tmp_path_factory.mktemp("run")
+    teacher = ConvPolicyNet().eval()
+    save_model(d / "teacher_in.pt", teacher, "teacher-export")
+    obs = np.random.default_rng(0).integers(0, 256, (48, 1, 50, 150), dtype=np.uint8)
+    f, z, a = teacher_labels(teacher, obs)
+    ep = np.repeat(np.arange(6), 8).astype(np.int32)
+    ds = Dataset(obs, f.astype(np.float16), z, a, ep, np.zeros(48, bool), ep >= 5,
+                 {"data_version": 1, "episodes": 6, "perturbed_share": 0.0})
+    return d, save_dataset(ds, d / "data.npz")
+
+
+def test_distill_run_writes_students_heads_and_figures(teacher_and_data, tmp_path):
+    d, data = teacher_and_data
+    res = run_distill(d / "teacher_in.pt", tmp_path, CFG, data, fhe_aware=True, progress=False)
+    for f in ("teacher.pt", "student1.pt", "student2.pt", "student_fhe.pt", "teacher_head.pt",
+              "student1_head.pt", "student2_head.pt"):
+        assert (tmp_path / f).is_file()
+    saved = json.loads((tmp_path / "distill.json").read_text())
+    assert set(saved["provenance"]) >= {"commit", "command", "machine"}
+    for name in ("teacher", "student1", "student2", "fhe_student"):
+        assert {"parameters", "macs", "holdout_vs_teacher"} <= set(saved[name])
+    assert saved["teacher"]["holdout_vs_teacher"]["r2"] == pytest.approx(1.0)
+    assert saved["student2_selection"]["chosen"] in ([16, 8], [8, 8])
+    assert load_model(tmp_path / "student1.pt")[1]["dtype"] == "float16"
+    assert res["fhe_student_training"]["spec"]["depth"] == 8
+
+
+def test_sweep_writes_json_with_the_papers_figures_and_a_png(teacher_and_data, tmp_path):
+    d, data = teacher_and_data
+    res = run_sweep(d / "teacher_in.pt", [2, 4], tmp_path, CFG, data, features_dim=8,
+                    trunk_hidden=8, closed_loop=False, progress=False)
+    saved = json.loads((tmp_path / "sweep.json").read_text())
+    assert [r["filters"] for r in saved["results"]] == [2, 4]
+    assert saved["paper"]["r2"] == PAPER_SWEEP["r2"] and "not measured" in saved["paper"]["source"]
+    assert saved["results"][1]["macs"]["conv"] == 2 * saved["results"][0]["macs"]["conv"]
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
+    assert res["figure"].endswith("sweep.png")
