@@ -138,10 +138,14 @@ def run_bench(
     models: dict[str, Path], encrypted: Sequence[str], out: str | Path,
     repeats: int = 3, warmup: int = 1, plain_repeats: int = 50, seed: int = 0,
     isolate: bool = True, config: CKKSConfig | None = None, peers: Sequence[Path] = (),
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = print, torch_threads: int = 1,
 ) -> dict[str, Any]:
     """Bench each model file (name -> path), encrypted for the names in `encrypted`; merge
-    peer JSON files (`bench/peers/*`); write `out` (bench.json) with provenance."""
+    peer JSON files (`bench/peers/*`); write `out` (bench.json) with provenance.
+
+    Torch runs on `torch_threads` threads (1 by default: on a shared machine a second thread
+    that is descheduled stalls every parallel op, which measures the load, not the network)."""
+    torch.set_num_threads(torch_threads)
     from ciphernav.cli.fhe_commands import calibration_frames, held_out_frames
     from ciphernav.models.teacher import INPUT_SHAPE
     from ciphernav.provenance import write_json
@@ -149,7 +153,8 @@ def run_bench(
     result: dict[str, Any] = {
         "cpu_count": os.cpu_count(), "load_average_start": list(os.getloadavg()),
         "settings": {"repeats": repeats, "warmup": warmup, "plain_repeats": plain_repeats,
-                     "seed": seed, "isolate": isolate, "encrypted": list(encrypted)},
+                     "seed": seed, "isolate": isolate, "encrypted": list(encrypted),
+                     "torch_threads": torch_threads},
         "models": {},
     }
     for name, path in models.items():

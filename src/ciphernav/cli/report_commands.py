@@ -59,6 +59,7 @@ def bench_cmd(
     seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
     isolate: bool = typer.Option(True, help="each encrypted run in a fresh process"),
     peer: list[Path] = typer.Option([], "--peer", help="peer JSON to merge (bench/peers)"),
+    torch_threads: int = typer.Option(1, help="torch threads for the plaintext latency"),
     out: Path = typer.Option(Path("runs/bench/bench.json"), "--out"),
 ) -> None:
     """Latency of every network, plaintext and encrypted, keys, memory, bytes -> bench.json."""
@@ -67,7 +68,7 @@ def bench_cmd(
     files = model_files(model, models_dir)
     enc = [n.strip() for n in encrypted.split(",") if n.strip()]
     run_bench(files, enc, out, repeats, warmup, plain_repeats, seed, isolate, peers=peer,
-              log=console.print)
+              log=console.print, torch_threads=torch_threads)
     console.print(f"-> {out}")
 
 
