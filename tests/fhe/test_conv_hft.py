@@ -1,0 +1,135 @@
+"""The paper's Fourier-domain convolution (kernels.conv_hft) on a small insecure ring."""
+
+import numpy as np
+import pytest
+
+from ciphernav.fhe import backend, plain
+from ciphernav.fhe.kernels import conv_hft as H
+
+
+@pytest.fixture(scope="module")
+def hft_ctx(insecure_ckks):
+    """Depth 10 (the unfolded HFT convolution at 2 + 2 levels per transform), ring 2^12."""
+    params = backend.CKKSParams(insecure_ckks.ring_dim, 10, 40, 52, insecure_ckks.security_level)
+    ctx = backend.Context.create(params)
+    return ctx, ctx.keygen()
+
+
+def _dec(ctx, keys, ct):
+    return ctx.decrypt(keys.secret, ct)
+
+
+def _cdec(ctx, keys, z):
+    re = _dec(ctx, keys, z[0])
+    return re + 1j * _dec(ctx, keys, z[1]) if z[1] is not None else re
+
+
+def test_cooley_tukey_factors_are_the_dft():
+    for n in (2, 8, 64):
+        x = np.random.default_rng(n).normal(size=n) + 1j
+        y = x
+        for m in H.dif_stages(n):
+            assert len(H.diagonals(m)) <= 3
+            y = m @ y
+        assert np.allclose(y, np.fft.fft(x)[H.bitrev(n)])
+        for levels in (1, 2, 3):
+            f = x
+            for m in H.forward_factors(n, levels):
+                f = m @ f
+            assert np.allclose(f, np.fft.fft(x)[H.bitrev(n)] / n)
+            back = f
+            for m in H.inverse_factors(n, levels):
+                back = m @ back
+            assert np.allclose(back, x)
+
+
+def test_encrypted_row_dft_and_inverse(hft_ctx):
+    ctx, keys = hft_ctx
+    n, slots = 16, ctx.slots
+    x = np.random.default_rng(1).random(n)
+    fwd = [H.row_stage(m, slots, False) for m in H.forward_factors(n, 2)]
+    inv = [H.row_stage(m, slots, True) for m in H.inverse_factors(n, 2)]
+    ctx.rotation_keygen(keys, set().union(*(s.rotations() for s in fwd + inv)))
+    ct = ctx.encrypt(keys.public, np.tile(x, slots // n))
+    spec = H.row_transform(ctx, (ct, None), fwd)
+    got = _cdec(ctx, keys, spec)
+    want = np.fft.fft(x)[H.bitrev(n)] / n
+    assert np.abs(got - np.tile(want, slots // n)).max() < 1e-6
+    back = _cdec(ctx, keys, H.row_transform(ctx, spec, inv))
+    assert np.abs(back - np.tile(x, slots // n)).max() < 1e-6
+
+
+def test_inverse_on_blocks_that_differ(hft_ctx):
+    """Channel-batched blocks: block-cyclic rotations keep every block's transform apart."""
+    ctx, keys = hft_ctx
+    n, slots = 16, ctx.slots
+    z = np.random.default_rng(2).normal(size=(slots // n, n)) + 1j * np.random.default_rng(
+        3).normal(size=(slots // n, n))
+    inv = [H.row_stage(m, slots, True) for m in H.inverse_factors(n, 2)]
+    ctx.rotation_keygen(keys, set().union(*(s.rotations() for s in inv)))
+    zc = (ctx.encrypt(keys.public, z.real.ravel()), ctx.encrypt(keys.public, z.imag.ravel()))
+    got = _cdec(ctx, keys, H.row_transform(ctx, zc, inv)).reshape(z.shape)
+    want = np.fft.ifft(z[:, np.argsort(H.bitrev(n))], axis=1) * n
+    assert np.abs(got - want).max() < 1e-6
+
+
+def test_encrypted_column_dft_across_ciphertexts(hft_ctx):
+    ctx, keys = hft_ctx
+    n, rows = 8, 6
+    x = np.random.default_rng(4).random((rows, n))
+    cts = [(ctx.encrypt(keys.public, np.tile(r, ctx.slots // n)), None) for r in x]
+    padded = cts + [None] * (n - rows)
+    out = H.column_transform(ctx, padded, H.forward_factors(n, 2))
+    got = np.array([_cdec(ctx, keys, z)[:n] for z in out])
+    xp = np.zeros((n, n))
+    xp[:rows] = x
+    assert np.abs(got - np.fft.fft(xp, axis=0)[H.bitrev(n)] / n).max() < 1e-6
+
+
+def test_transpose_across_row_ciphertexts(hft_ctx):
+    ctx, keys = hft_ctx
+    rows, cols, period = 5, 8, 8
+    x = np.random.default_rng(5).random((rows, cols))
+    ctx.rotation_keygen(keys, H.transpose_rotations(rows, cols, ctx.slots))
+    cts = [ctx.encrypt(keys.public, np.tile(r, ctx.slots // period)) for r in x]
+    out = H.transpose(ctx, cts, cols, period)
+    got = np.array([_dec(ctx, keys, c)[:rows] for c in out])
+    assert got.shape == (cols, rows)
+    assert np.abs(got - x.T).max() < 1e-6
+
+
+@pytest.mark.parametrize("stride,shift", [(1, 0), (2, 3), (4, 15)])
+def test_strided_extraction(hft_ctx, stride, shift):
+    ctx, keys = hft_ctx
+    n, blocks, width = 16, 3, 3
+    z = np.random.default_rng(stride).random(ctx.slots)
+    ctx.rotation_keygen(keys, [shift, shift - n])
+    out = _dec(ctx, keys, H.extract_strided(ctx, ctx.encrypt(keys.public, z), n, shift, stride,
+                                            width, blocks))
+    zb, ob = z.reshape(-1, n), out.reshape(-1, n)
+    for b in range(zb.shape[0]):
+        want = np.zeros(n)
+        if b < blocks:
+            j = np.arange(width) * stride
+            want[j] = np.roll(zb[b], -shift)[j]
+        assert np.abs(ob[b] - want).max() < 1e-6
+
+
+@pytest.mark.parametrize("shape,k,s,p,fold", [((16, 16), 8, 4, 0, True),
+                                               ((10, 16), 4, 2, 0, True),
+                                               ((10, 14), 3, 1, 0, True),
+                                               ((9, 13), 3, 1, 1, False)])
+def test_hft_convolution_matches_numpy(hft_ctx, shape, k, s, p, fold):
+    ctx, keys = hft_ctx
+    rng = np.random.default_rng(k + s)
+    x = rng.random((1, *shape))
+    w, b = rng.normal(size=(3, 1, k, k)) / k, rng.normal(size=3)
+    plan = H.plan_hft_conv(shape, w, b, (s, s), (p, p), ctx.slots, fold=fold)
+    ctx.rotation_keygen(keys, plan.rotations())
+    rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
+    out = H.apply_hft_conv(ctx, plan, rows)
+    assert ctx.level(out[0][0]) <= plan.depth
+    got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
+    want = plain.conv2d(x, w, b, (s, s), (p, p))
+    assert got.shape == want.shape
+    assert np.abs(got - want).max() <= 1e-3
