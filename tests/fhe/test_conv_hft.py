@@ -133,3 +133,17 @@ def test_hft_convolution_matches_numpy(hft_ctx, shape, k, s, p, fold):
     want = plain.conv2d(x, w, b, (s, s), (p, p))
     assert got.shape == want.shape
     assert np.abs(got - want).max() <= 1e-3
+
+
+@pytest.mark.parametrize("k,s,p", [(4, 2, 0), (3, 1, 1)])
+def test_spatial_baseline_matches_numpy(hft_ctx, k, s, p):
+    ctx, keys = hft_ctx
+    rng = np.random.default_rng(7)
+    x = rng.random((1, 9, 13))
+    w, b = rng.normal(size=(3, 1, k, k)), rng.normal(size=3)
+    plan = H.plan_spatial_conv((9, 13), w, b, (s, s), (p, p), ctx.slots)
+    ctx.rotation_keygen(keys, plan.rotations())
+    rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
+    out = H.apply_spatial_conv(ctx, plan, rows)
+    got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
+    assert np.abs(got - plain.conv2d(x, w, b, (s, s), (p, p))).max() < 1e-5

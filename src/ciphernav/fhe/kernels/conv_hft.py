@@ -505,7 +505,7 @@ def apply_filters(ctx: Context, plan: HFTPlan, spec: list[CT | None], g: int) ->
     return outs
 
 
-def decode_output(plan: HFTPlan, vecs: list[list[np.ndarray]]) -> np.ndarray:
+def decode_output(plan: HFTPlan | SpatialPlan, vecs: list[list[np.ndarray]]) -> np.ndarray:
     """(C_out, H_out, W_out) from decrypted output rows (`apply_hft_conv`'s layout)."""
     ho, wo = plan.out_hw
     out = np.zeros((plan.cout, ho, wo))
@@ -526,3 +526,94 @@ def encode_rows(x: np.ndarray, n: int, slots: int) -> list[np.ndarray]:
     pad = np.zeros((x.shape[0], n))
     pad[:, :x.shape[1]] = x
     return [np.tile(r, slots // n) for r in pad]
+
+
+# -- the spatial baseline on the same layout ----------------------------------------------------
+@dataclass
+class SpatialPlan:
+    """Direct per-tap convolution on row-wise ciphertexts, output as `apply_hft_conv`'s."""
+
+    in_shape: tuple[int, int]
+    n: int
+    cout: int
+    stride: tuple[int, int]
+    padding: tuple[int, int]
+    out_hw: tuple[int, int]
+    per_group: int
+    #: per group, per output row: [(input row, rotation, plaintext)]
+    taps: list[list[list[tuple[int, int, np.ndarray]]]]
+    bias: list[np.ndarray]
+    depth: int = 1
+
+    def rotations(self) -> set[int]:
+        """Rotation indices to generate keys for."""
+        return {r for g in self.taps for row in g for _, r, _ in row if r}
+
+
+def plan_spatial_conv(in_shape: tuple[int, int], weight: np.ndarray, bias: np.ndarray,
+                      stride: tuple[int, int], padding: tuple[int, int], slots: int,
+                      n: int | None = None) -> SpatialPlan:
+    """The spatial-domain method the paper's Table 1 prices at O(m^2 n^2) products:
+
+    y[o, i, j] = b[o] + sum_{di, dj} w[o, di, dj] x[i s - p + di, j s - p + dj], evaluated per
+    output row i as sum_{di, dj} P_{di, dj} * rot(x_{i s - p + di}, dj - p): one rotation
+    (hoisted, shared by every output row and channel) and one plaintext product per kernel
+    tap, P_{di, dj} holding w[o, di, dj] at slots (o % per_group) * N + j s (the stride mask
+    folded in). Depth 1. Rotations: H * (k_w - 1) (those with dj != p). Products: per channel
+    group, H_out * k_h * k_w (taps on padding rows skipped).
+    """
+    h, w = in_shape
+    cout, cin, kh, kw = weight.shape
+    if cin != 1:
+        raise ValueError("one input channel expected")
+    (sh, sw), (ph, pw) = stride, padding
+    n = n or max(next_pow2(w + pw), 4)
+    ho, wo = (h + 2 * ph - kh) // sh + 1, (w + 2 * pw - kw) // sw + 1
+    per_group = slots // n
+    pos = np.arange(slots) % n
+    blk = np.arange(slots) // n
+    strided = (pos % sw == 0) & (pos // sw < wo)
+    taps, biases = [], []
+    for g0 in range(0, cout, per_group):
+        chans = list(range(g0, min(cout, g0 + per_group)))
+        sel = [(blk == k) & strided for k in range(len(chans))]
+        rows = []
+        for i in range(ho):
+            lst = []
+            for di in range(kh):
+                r = i * sh - ph + di
+                if not 0 <= r < h:
+                    continue
+                for dj in range(kw):
+                    p = np.zeros(slots)
+                    for k, o in enumerate(chans):
+                        p[sel[k]] = weight[o, 0, di, dj]
+                    if np.any(p):
+                        lst.append((r, int(signed(dj - pw, slots)), p))
+            rows.append(lst)
+        taps.append(rows)
+        b = np.zeros(slots)
+        for k, o in enumerate(chans):
+            b[sel[k]] = bias[o]
+        biases.append(b)
+    return SpatialPlan((h, w), n, cout, (sh, sw), (ph, pw), (ho, wo), per_group, taps, biases)
+
+
+def apply_spatial_conv(ctx: Context, plan: SpatialPlan, rows: list[Any]) -> list[list[Any]]:
+    """Evaluate `plan_spatial_conv` on H row ciphertexts (layout of `apply_hft_conv`)."""
+    need: dict[int, set[int]] = {}
+    for g in plan.taps:
+        for row in g:
+            for r, rot, _ in row:
+                need.setdefault(r, set()).add(rot)
+    rot = {r: ctx.hoisted_rotations(rows[r], sorted(ks)) for r, ks in need.items()}
+    outs = []
+    for g, grp in enumerate(plan.taps):
+        cts = []
+        for row in grp:
+            acc = None
+            for r, k, p in row:
+                acc = _acc(ctx, acc, ctx.mult_plain(rot[r][k], p))
+            cts.append(ctx.add_plain(acc, plan.bias[g]))
+        outs.append(cts)
+    return outs
