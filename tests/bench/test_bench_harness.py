@@ -56,3 +56,26 @@ def test_merge_peer_gives_ratio_per_network() -> None:
     assert bench["models"]["fhe_student"]["ours_over_orion"] == pytest.approx(0.5)
     assert "ours_over_orion" not in bench["models"]["student2"]
     assert bench["peers"]["orion"]["models"]["student2"]["seconds"]["median"] == 9.0
+
+
+def test_combine_rounds_takes_medians(tmp_path) -> None:
+    import json
+
+    from ciphernav.bench.harness import combine_rounds
+
+    paths = []
+    for i, (ours, theirs) in enumerate([(2.0, 4.0), (3.0, 3.0), (10.0, 5.0)]):
+        b = {"models": {"fhe_student": {"encrypted_seconds": {"median": ours},
+                                        "plain_seconds": {"median": 1e-3}}}}
+        merge_peer(b, {"peer": "orion", "models": {"fhe_student": {"seconds": {"median": theirs}}}})
+        p = tmp_path / f"r{i}.json"
+        p.write_text(json.dumps(b))
+        paths.append(p)
+    out = combine_rounds(paths, tmp_path / "bench.json")
+    fig = out["models"]["fhe_student"]
+    assert fig["ours_over_orion_rounds"] == [0.5, 1.0, 2.0]
+    assert fig["ours_over_orion_median_of_rounds"] == 1.0
+    assert fig["encrypted_seconds_median_of_rounds"] == 3.0
+    assert fig["orion_seconds_median_of_rounds"] == 4.0
+    assert out["settings"]["rounds"] == 3 and "provenance" in json.loads(
+        (tmp_path / "bench.json").read_text())

@@ -190,3 +190,42 @@ def merge_peer(bench: dict[str, Any], peer: dict[str, Any]) -> dict[str, Any]:
         if mine and their:
             ours[f"ours_over_{name}"] = mine / their
     return bench
+
+
+def combine_rounds(paths: Sequence[str | Path], out: str | Path) -> dict[str, Any]:
+    """Several bench.json rounds of the same networks (each measured ours and peers side by
+    side) -> one bench.json: the first round's figures, every round's medians and ratios, and
+    per network the median over rounds of encrypted seconds and of ours / peer."""
+    from ciphernav.provenance import write_json
+
+    rounds = [load_json(p) for p in paths]
+    if not rounds:
+        raise ValueError("no rounds to combine")
+    base = {k: v for k, v in rounds[0].items() if k != "provenance"}
+    base["rounds"] = []
+    for p, r in zip(paths, rounds):
+        entry: dict[str, Any] = {"file": str(p), "date": (r.get("provenance") or {}).get("date"),
+                                 "commit": (r.get("provenance") or {}).get("commit"),
+                                 "load_average_start": r.get("load_average_start"),
+                                 "models": {}}
+        for net, fig in r.get("models", {}).items():
+            e = {k: v for k, v in fig.items() if k.startswith("ours_over_")}
+            if fig.get("encrypted_seconds"):
+                e["encrypted_seconds"] = fig["encrypted_seconds"]["median"]
+            e["plain_seconds"] = (fig.get("plain_seconds") or {}).get("median")
+            for peer, body in (r.get("peers") or {}).items():
+                o = (body.get("models") or {}).get(net)
+                if o:
+                    e[f"{peer}_seconds"] = o["seconds"]["median"]
+            entry["models"][net] = e
+        base["rounds"].append(entry)
+    for net, fig in base.get("models", {}).items():
+        per = [rd["models"].get(net, {}) for rd in base["rounds"]]
+        for key in sorted({k for e in per for k in e}):
+            vals = [e[key] for e in per if e.get(key) is not None]
+            if vals:
+                fig[f"{key}_median_of_rounds"] = float(np.median(vals))
+                fig[f"{key}_rounds"] = vals
+    base["settings"] = {**base.get("settings", {}), "rounds": len(rounds)}
+    write_json(out, base)
+    return base

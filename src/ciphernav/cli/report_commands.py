@@ -60,10 +60,17 @@ def bench_cmd(
     isolate: bool = typer.Option(True, help="each encrypted run in a fresh process"),
     peer: list[Path] = typer.Option([], "--peer", help="peer JSON to merge (bench/peers)"),
     torch_threads: int = typer.Option(1, help="torch threads for the plaintext latency"),
+    combine: list[Path] = typer.Option([], "--combine", help="measure nothing: combine these "
+                                       "bench.json rounds (medians over rounds) into OUT"),
     out: Path = typer.Option(Path("runs/bench/bench.json"), "--out"),
 ) -> None:
     """Latency of every network, plaintext and encrypted, keys, memory, bytes -> bench.json."""
-    from ciphernav.bench.harness import run_bench
+    from ciphernav.bench.harness import combine_rounds, run_bench
+
+    if combine:
+        combine_rounds(combine, out)
+        console.print(f"{len(combine)} rounds -> {out}")
+        return
 
     files = model_files(model, models_dir)
     enc = [n.strip() for n in encrypted.split(",") if n.strip()]

@@ -297,7 +297,11 @@ class Report:
                                       fmt(o.get("peak_rss_mb"), ",.0f"),
                                       fmt(o.get("mae_vs_torch"), ".2e"),
                                       str(o.get("bootstraps", "–")),
-                                      fmt(r.get(f"ours_over_{peer}"), ".3f")])
+                                      fmt(r.get(f"ours_over_{peer}_median_of_rounds",
+                                                r.get(f"ours_over_{peer}")), ".3f"),
+                                      ", ".join(fmt(v, ".3f") for v in
+                                                r.get(f"ours_over_{peer}_rounds", []))
+                                      or "–"])
         text = ("## Benchmarks (bench.json)\n\n" + provenance_line("bench.json", b) + "\n\n"
                 + md_table(["Network", "torch ms", "encrypted s (median)", "enc / torch",
                             "keygen s", "key bytes", "bytes up / down", "peak RSS MB",
@@ -305,7 +309,8 @@ class Report:
         if peer_rows:
             text += ("\n\nPeers on the same networks and frames, in the same run:\n\n"
                      + md_table(["Network", "peer", "peer s (median)", "peer peak RSS MB",
-                                 "peer MAE vs torch", "peer bootstraps", "ours / peer"],
+                                 "peer MAE vs torch", "peer bootstraps",
+                                 "ours / peer (median of rounds)", "per round"],
                                 peer_rows))
         self.add(text)
 
