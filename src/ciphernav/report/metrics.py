@@ -23,7 +23,10 @@ BLOCK_RULE = (
     "trunk), 2 for the FHE-aware student; **action head** = everything after (the 3-layer "
     "action head, the paper's 'OpenAI Gym Library Blackbox', or the single action layer). "
     "Block MAE = mean of the per-op MAE vs the plaintext oracle over the block's ops (the "
-    "paper's 'layer-wise average'); block time = sum of the per-op median seconds."
+    "paper's 'layer-wise average'); block time = sum of the per-op median seconds. Our per-op "
+    "MAE is against the oracle `fhe.plain` (the same polynomials in numpy), so it is the CKKS "
+    "error alone; the approximation error of the polynomials shows in the end-to-end figures "
+    "against torch (R2 table)."
 )
 
 
