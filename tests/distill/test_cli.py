@@ -1,0 +1,29 @@
+import json
+
+import torch
+from typer.testing import CliRunner
+
+from ciphernav.cli.main import app
+from ciphernav.models.files import save_model
+from ciphernav.models.student import ConvPolicyNet, student2
+
+runner = CliRunner()
+
+
+def test_collect_command_writes_data_and_its_json(tmp_path):
+    torch.manual_seed(0)
+    save_model(tmp_path / "t.pt", ConvPolicyNet().eval(), "teacher-export")
+    res = runner.invoke(app, ["collect", "--policy", str(tmp_path / "t.pt"), "--steps", "40",
+                              "--out", str(tmp_path / "d.npz")])
+    assert res.exit_code == 0, res.output
+    meta = json.loads((tmp_path / "d.json").read_text())
+    assert meta["steps"] == 40 and "provenance" in meta
+
+
+def test_evaluate_command_flies_a_student_file(tmp_path):
+    torch.manual_seed(0)
+    save_model(tmp_path / "s.pt", student2(filters=4, features_dim=8, trunk_hidden=8), "student2")
+    res = runner.invoke(app, ["evaluate", "--policy", str(tmp_path / "s.pt"), "--episodes", "2",
+                              "--json", str(tmp_path / "e.json")])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 2
