@@ -1,7 +1,10 @@
 """Measure the CKKS runtime on random-weight Programs of the paper's shapes.
 
-    python bench/fhe_runtime.py --network fhe_aware student2 teacher --frames 3 --out runs/bench
+    python bench/fhe_runtime.py --network fhe_student student2 teacher --frames 5 --out runs/bench
 
+`fhe_student` is the FHE-aware student of `models.fhe_student` (depth 8, ring 2^14); `fhe_aware`
+the older deeper FHE-aware-style shape (Student2's trunk with quadratics and odd cubics).
+OpenFHE runs with `--threads` OpenMP threads (default 2, passive waiting) for one inference.
 For each network: build a Program in numpy (He-initialised weights; every activation calibrated
 on random frames in [0, 1] exactly as the exporter does: ReLU scale = 1.1 max|x| with the
 shallowest Cheon comparator reaching ReLU MAE 0.005, tanh on the paper's [-2, 2] polynomial
@@ -9,7 +12,9 @@ with the layer before rescaled so its inputs stay within +-1.5, FHE-aware activa
 least-squares quadratics / odd cubics on the calibrated range), compile at 128-bit security,
 generate keys, run `--frames` encrypted frames, and write one JSON per network with the
 parameters, per-layer MAE against the plain oracle, per-layer seconds, R2 of the outputs,
-latency, key generation time and peak memory, stamped with commit, command and machine.
+latency (wall and CPU seconds), key generation time, bytes each way, key bytes, the plaintext
+cache and peak memory, with the load average and the busiest other processes seen while it ran,
+stamped with commit, command and machine.
 """
 
 from __future__ import annotations
@@ -17,18 +22,33 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
-from ciphernav.config import CKKSConfig
-from ciphernav.fhe import compile as fcompile
-from ciphernav.fhe import execute, plain, polys
-from ciphernav.fhe import program as P
-from ciphernav.fhe.program import ProgramError
-from ciphernav.provenance import write_json
+def _threads_from_argv(argv: list[str]) -> str:
+    for i, a in enumerate(argv):
+        if a == "--threads" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--threads="):
+            return a.split("=", 1)[1]
+    return "2"
+
+
+# OpenMP reads these once, when openfhe loads it: set them before any ciphernav.fhe import
+os.environ["OMP_NUM_THREADS"] = _threads_from_argv(sys.argv)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+
+from ciphernav.config import CKKSConfig  # noqa: E402
+from ciphernav.fhe import backend, execute, plain, polys  # noqa: E402
+from ciphernav.fhe import compile as fcompile  # noqa: E402
+from ciphernav.fhe import program as P  # noqa: E402
+from ciphernav.fhe.program import ProgramError  # noqa: E402
+from ciphernav.provenance import write_json  # noqa: E402
 
 INPUT = (1, 50, 150)
 
@@ -61,8 +81,51 @@ def _activation(kind: str, name: str, ops: list[P.Op], frames: np.ndarray) -> P.
     return P.poly(name, [0.0, c1, 0.0, c3], (-m, m), replaces="tanh")
 
 
+def _fit(ops: list[P.Op], frames: np.ndarray, radius: float) -> None:
+    """Rescale the last linear layer so its outputs on `frames` stay within 0.9 radius."""
+    m = float(np.abs(_outputs(ops, frames)).max())
+    ops[-1].arrays["weight"] *= 0.9 * radius / m
+    ops[-1].arrays["bias"] *= 0.9 * radius / m
+
+
+def _poly(name: str, fn, degree: int, radius: float, odd: bool, replaces: str) -> P.Op:
+    x = np.linspace(-radius, radius, 2001)
+    powers = [k for k in range(degree + 1) if not odd or k % 2 == 1]
+    sol = np.linalg.lstsq(np.stack([x**k for k in powers], 1), fn(x), rcond=None)[0]
+    coeffs = [0.0] * (degree + 1)
+    for k, c in zip(powers, sol):
+        coeffs[k] = float(c)
+    return P.poly(name, coeffs, (-radius, radius), replaces=replaces)
+
+
+def build_fhe_student(seed: int, calib: int) -> P.Program:
+    """The FHE-aware student (models.fhe_student) with random weights, depth 8.
+
+    conv(1->20, k8, s4) + quadratic on [-4, 4], flatten (7920), dense 7920->64 + quadratic on
+    [-4, 4], dense 64->64 + odd cubic on [-2, 2], dense 64->2; each layer rescaled so its
+    outputs on the calibration frames stay within 0.9 of the next polynomial's interval (what
+    the trained student's range penalty does).
+    """
+    rng = np.random.default_rng(seed)
+    frames = rng.random((calib, *INPUT))
+    relu = lambda v: np.maximum(v, 0.0)  # noqa: E731
+    ops: list[P.Op] = [P.conv2d("conv", _he(rng, (20, 1, 8, 8)), rng.normal(0, 0.05, 20), 4)]
+    _fit(ops, frames, 4.0)
+    ops += [_poly("act1", relu, 2, 4.0, False, "relu"), P.flatten("flatten"),
+            P.dense("fc1", _he(rng, (64, 7920)), rng.normal(0, 0.05, 64))]
+    _fit(ops, frames, 4.0)
+    ops += [_poly("act2", relu, 2, 4.0, False, "relu"),
+            P.dense("fc2", _he(rng, (64, 64)), rng.normal(0, 0.05, 64))]
+    _fit(ops, frames, 2.0)
+    ops += [_poly("act3", np.tanh, 3, 2.0, True, "tanh"),
+            P.dense("head", _he(rng, (2, 64)), rng.normal(0, 0.05, 2)), P.output()]
+    return P.Program(INPUT, ops)
+
+
 def build(network: str, width: int, seed: int, calib: int) -> P.Program:
     """A random-weight Program of the named shape, activations calibrated on random frames."""
+    if network == "fhe_student":
+        return build_fhe_student(seed, calib)
     rng = np.random.default_rng(seed)
     frames = rng.random((calib, *INPUT))
     filters = 20 if network == "fhe_aware" else 32
@@ -93,6 +156,18 @@ def r2(y: np.ndarray, pred: np.ndarray) -> float:
     return 1.0 - float(np.sum((y - pred) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
 
 
+def _load() -> dict:
+    """Load average and the busiest other processes (the machine is shared)."""
+    try:
+        ps = subprocess.run(["ps", "-eo", "pid,pcpu,rss,args", "--sort=-pcpu"],
+                            capture_output=True, text=True, timeout=5).stdout.splitlines()[1:6]
+    except (OSError, subprocess.SubprocessError):
+        ps = []
+    me = str(os.getpid())
+    return {"loadavg": list(os.getloadavg()),
+            "top_processes": [p.strip()[:160] for p in ps if p.split()[0] != me]}
+
+
 def measure(network: str, frames: int, width: int, seed: int, calib: int,
             cache: bool) -> dict:
     """Compile, key, run and compare one network; the figures as a dict."""
@@ -101,7 +176,8 @@ def measure(network: str, frames: int, width: int, seed: int, calib: int,
     built = time.perf_counter() - t0
     out: dict = {"network": network, "width": width, "frames": frames, "seed": seed,
                  "omp_num_threads": os.environ.get("OMP_NUM_THREADS", "unset"),
-                 "cache_plaintexts": cache,
+                 "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset"),
+                 "cache_plaintexts": cache, "load_before": _load(),
                  "ops": [{"name": op.name, "kind": op.kind,
                           **({"scale": op.attrs["scale"], "comparator_depth":
                               polys.stages_depth(op.attrs["stages"])}
@@ -119,29 +195,49 @@ def measure(network: str, frames: int, width: int, seed: int, calib: int,
     ctx = execute.make_context(plan)
     keys = execute.make_keys(ctx, plan)
     out["keygen_seconds"] = time.perf_counter() - t0
+    out["key_upload_bytes"] = (len(backend.context_to_bytes(ctx))
+                               + len(backend.public_key_to_bytes(keys))
+                               + len(backend.eval_mult_keys_to_bytes(keys))
+                               + backend.rotation_keys_nbytes(keys))
+    t0 = time.perf_counter()
+    out["cached_plaintexts"] = execute.prepare(ctx, plan) if cache else 0
+    out["prepare_seconds"] = time.perf_counter() - t0
+    out["plaintext_cache_bytes"] = ctx.plaintext_cache_bytes()
     rng = np.random.default_rng(seed + 1)
-    enc, ref, lat, layer_mae, layer_s = [], [], [], {}, {}
+    enc, ref, lat, cpu, up, down, layer_mae, layer_s = [], [], [], [], [], [], {}, {}
     for _ in range(frames):
         x = rng.random(INPUT)
         cts = execute.encrypt_input(ctx, plan, keys.public, x)
+        up.append(sum(len(backend.ciphertext_to_bytes(c)) for c in cts))
+        c0, w0 = time.process_time(), time.perf_counter()
         res = execute.run(ctx, plan, cts, key_tag=ctx.key_tag(keys), secret_key=keys.secret,
                           cache_plaintexts=cache)
+        wall = time.perf_counter() - w0
+        cpu.append(time.process_time() - c0)
+        # per-layer decryption (evaluation only) is outside the steps' times
         lat.append(sum(res.times.values()))
+        down.append(sum(len(backend.ciphertext_to_bytes(c)) for c in res.outputs))
         oracle = plain.run(program, x, keep_layers=True, warn=False)
         enc.append(execute.decrypt_output(ctx, plan, keys.secret, res.outputs))
         ref.append(oracle.output)
         for name, v in res.values.items():
             layer_mae.setdefault(name, []).append(float(np.mean(np.abs(v - oracle.layers[name]))))
             layer_s.setdefault(name, []).append(res.times[name])
-        print(f"{network}: frame latency {lat[-1]:.1f} s", file=sys.stderr, flush=True)
+        print(f"{network}: frame latency {lat[-1]:.2f} s (cpu {cpu[-1]:.2f} s, with per-layer "
+              f"decryption {wall:.2f} s)", file=sys.stderr, flush=True)
     enc_a, ref_a = np.array(enc), np.array(ref)
     out.update({
-        "latency_seconds": {"median": float(np.median(lat)), "all": lat},
+        "latency_seconds": {"median": float(np.median(lat)), "min": float(np.min(lat)),
+                            "all": lat},
+        "cpu_seconds_per_decision": {"median": float(np.median(cpu)), "all": cpu,
+                                     "note": "process CPU time incl. per-layer decryption"},
         "layers": [{"name": n, "mae_vs_plain": float(np.mean(v)),
                     "seconds_median": float(np.median(layer_s[n]))} for n, v in layer_mae.items()],
         "r2_vs_plain": r2(ref_a, enc_a),
         "max_abs_vs_plain": float(np.abs(enc_a - ref_a).max()),
+        "bytes_up": int(np.median(up)), "bytes_down": int(np.median(down)),
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "load_after": _load(),
         "encrypted_outputs": enc_a.tolist(), "plain_outputs": ref_a.tolist(),
     })
     return out
@@ -149,9 +245,11 @@ def measure(network: str, frames: int, width: int, seed: int, calib: int,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--network", nargs="+", default=["fhe_aware", "student2"],
-                    choices=["fhe_aware", "student2", "teacher"])
+    ap.add_argument("--network", nargs="+", default=["fhe_student", "student2"],
+                    choices=["fhe_student", "fhe_aware", "student2", "teacher"])
     ap.add_argument("--frames", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2,
+                    help="OpenMP threads OpenFHE uses for one inference (set before it loads)")
     ap.add_argument("--width", type=int, default=128, help="Student2's first dense width")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--calib", type=int, default=16, help="random calibration frames")

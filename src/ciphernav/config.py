@@ -168,7 +168,8 @@ class CKKSConfig:
 
     `ring_dim` 0 picks the smallest ring that holds the Program's modulus chain at
     `security_level`; the scaling size is then the largest in [min, max] that keeps that ring,
-    and the first modulus is scaling + `headroom_bits` (at most 60).
+    and the first modulus is scaling + `headroom_bits` (at most 60). `threads`: OpenMP threads
+    OpenFHE uses in `fhe.evaluation` (0: OpenMP's default, all cores unless OMP_NUM_THREADS).
     """
 
     security_level: str = "HEStd_128_classic"
@@ -177,6 +178,7 @@ class CKKSConfig:
     min_scaling_bits: int = 33
     max_scaling_bits: int = 50
     headroom_bits: int = 12
+    threads: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -70,3 +70,46 @@ def test_secret_key_file_is_private(tiny_context, tmp_path):
     assert stat.S_IMODE(os.stat(path).st_mode) == 0o600
     ct = ctx.encrypt(keys.public, np.full(4, 0.25))
     assert ctx.decrypt(backend.load_secret_key(path), ct, 4) == pytest.approx([0.25] * 4, abs=1e-6)
+
+
+def test_rescale_drops_one_level_and_keeps_the_values(tiny_context):
+    ctx, keys = tiny_context
+    x = np.random.default_rng(3).random(ctx.slots)
+    sq = ctx.square(ctx.encrypt(keys.public, x))
+    assert sq.GetNoiseScaleDeg() == 2 and ctx.level(sq) == 0
+    r = ctx.rescale(sq)
+    assert r.GetNoiseScaleDeg() == 1 and ctx.level(r) == 1
+    assert ctx.mult_level(sq) == ctx.mult_level(r) == 1
+    assert np.abs(ctx.decrypt(keys.secret, r) - x * x).max() < 1e-6
+    fresh = ctx.encrypt(keys.public, x)
+    assert ctx.rescale(fresh) is fresh
+
+
+def test_cached_plaintexts_are_counted_and_products_match(tiny_context):
+    ctx, keys = tiny_context
+    ctx.clear_plaintexts()
+    x = np.random.default_rng(4).random(ctx.slots)
+    w = np.random.default_rng(5).random(ctx.slots)
+    ct = ctx.rescale(ctx.square(ctx.encrypt(keys.public, x)))
+    a = ctx.mult_plain_cached(ct, w, "w")
+    b = ctx.mult_plain_cached(ct, w, "w")
+    assert np.abs(ctx.decrypt(keys.secret, a) - x * x * w).max() < 1e-6
+    assert np.abs(ctx.decrypt(keys.secret, b) - x * x * w).max() < 1e-6
+    # one plaintext (plus the rescale's zero), each of depth + 1 - level limbs
+    limbs = ctx.params.depth + 1 - 1
+    assert ctx.plaintext_cache_bytes() == 2 * limbs * ctx.params.ring_dim * 8
+    ctx.clear_plaintexts()
+    assert ctx.plaintext_cache_bytes() == 0
+
+
+def test_rotation_key_bytes_are_counted_without_the_bytes(tiny_context):
+    ctx, keys = tiny_context
+    ctx.rotation_keygen(keys, [1, 5])
+    assert backend.rotation_keys_nbytes(keys) == len(backend.rotation_keys_to_bytes(keys))
+
+
+def test_thread_count_can_be_read_and_set():
+    n = backend.set_threads(0)
+    assert n >= 1
+    assert backend.set_threads(1) == 1
+    backend.set_threads(n)

@@ -69,3 +69,28 @@ def test_activation_scaling_is_folded_into_the_previous_layer():
     assert plan.decode[0][:2] == (pytest.approx(0.2), 0.0)
     assert plan.decode[1][:2] == (pytest.approx(0.2), 0.0)
     assert plan.decode[2][:2] == (1.0, 0.0)
+
+
+def fhe_student() -> P.Program:
+    """The FHE-aware student of models.fhe_student: conv+quad, dense 7920->64+quad, cubic."""
+    rng = np.random.default_rng(1)
+    quad = dict(coeffs=[0.47, 0.5, 0.09], interval=(-4, 4), replaces="relu")
+    cube = dict(coeffs=[0.0, 0.85, 0.0, -0.07], interval=(-2, 2), replaces="tanh")
+    return P.Program((1, 50, 150), [
+        P.conv2d("conv", rng.normal(0, 0.05, (20, 1, 8, 8)), np.zeros(20), 4),
+        P.poly("act1", **quad), P.flatten("flat"),
+        P.dense("fc1", rng.normal(0, 0.01, (64, 7920)), np.zeros(64)), P.poly("act2", **quad),
+        P.dense("fc2", rng.normal(0, 0.1, (64, 64)), np.zeros(64)), P.poly("act3", **cube),
+        P.dense("head", rng.normal(0, 0.1, (2, 64)), np.zeros(2)), P.output(),
+    ])
+
+
+def test_the_fhe_student_fits_ring_2_14_at_128_bit_with_depth_8():
+    plan = C.compile(fhe_student())
+    assert plan.depth == 8 and plan.params.depth == 8 and plan.input_level == 0
+    assert plan.params.ring_dim == 1 << 14 and plan.params.security_level == "HEStd_128_classic"
+    assert plan.params.bootstrap is None and plan.input_layout.num_cts == 1
+    fc1 = next(s for s in plan.steps if s.op is not None and plan.program.ops[s.op].name == "fc1")
+    # rectangular diagonals: 64 per input ciphertext, then log2(8192 / 64) rotate-and-sum steps
+    assert fc1.linear.map.num_diagonals == 64 * fc1.linear.map.in_cts
+    assert len(fc1.linear.map.fold) == 7

@@ -94,3 +94,17 @@ def test_quadratic_activation_costs_one_level_and_matches_the_oracle(insecure_ck
     ref = plain.run(prog, x, keep_layers=True)
     assert np.abs(res.values["q"] - ref.layers["q"]).max() < 1e-5
     assert np.abs(E.decrypt_output(ctx, plan, keys.secret, res.outputs) - ref.output).max() < 1e-5
+
+
+def test_prepared_plaintexts_leave_nothing_to_encode_during_a_run(session):
+    prog, plan, ctx, keys = session
+    ctx.clear_plaintexts()
+    n = E.prepare(ctx, plan)
+    assert n >= sum(s.linear.map.num_diagonals for s in plan.steps if s.linear is not None)
+    x = np.random.default_rng(7).random((1, 8, 24))
+    res = E.run(ctx, plan, E.encrypt_input(ctx, plan, keys.public, x))
+    # only the rescales' zero plaintexts may be new; no diagonal or bias is encoded again
+    new = {k for k in ctx._plaintexts if k[0] != ("zero",)}
+    assert len(new) == n
+    out = E.decrypt_output(ctx, plan, keys.secret, res.outputs)
+    assert np.abs(out - plain.run(prog, x).output).max() < 1e-4

@@ -35,6 +35,7 @@ except ImportError as _exc:  # pragma: no cover - depends on the interpreter
 DEFAULT_SECURITY = "HEStd_128_classic"
 _MAGIC = b"CNFHE\x01"
 _KINDS = ("context", "public_key", "eval_mult_keys", "rotation_keys", "ciphertext")
+_HEADER_BYTES = len(_MAGIC) + 9 + 32  # magic, kind and length, SHA-256
 
 
 class SerializationError(ValueError):
@@ -220,6 +221,10 @@ class Context:
         """a - b (ciphertexts)."""
         return self.cc.EvalSub(a, b)
 
+    def add_inplace(self, a: Any, b: Any) -> None:
+        """a += b (ciphertexts; `a` must not be shared)."""
+        self.cc.EvalAddInPlace(a, b)
+
     def negate(self, a: Any) -> Any:
         """-a (no level)."""
         return self.cc.EvalNegate(a)
@@ -241,26 +246,63 @@ class Context:
         return self.cc.EvalMult(a, float(c))
 
     def mult_plain(self, a: Any, values: np.ndarray) -> Any:
-        """a * plaintext(values), the plaintext encoded at a's level (one level)."""
-        return self.cc.EvalMult(a, self.encode(values, a.GetLevel()))
+        """a * plaintext(values), the plaintext encoded at the product's level (one level)."""
+        return self.cc.EvalMult(a, self.encode(values, self.mult_level(a)))
 
     def add_plain(self, a: Any, values: np.ndarray) -> Any:
         """a + plaintext(values), encoded at a's level and scale degree (no level)."""
         return self.cc.EvalAdd(a, self.encode(values, a.GetLevel(), a.GetNoiseScaleDeg()))
 
+    def add_plain_cached(self, a: Any, values: np.ndarray, key: Hashable | None) -> Any:
+        """add_plain, keeping the encoded plaintext under `key` (None: no caching)."""
+        if key is None:
+            return self.add_plain(a, values)
+        pt = self.cached_plaintext(key, values, int(a.GetLevel()), int(a.GetNoiseScaleDeg()))
+        return self.cc.EvalAdd(a, pt)
+
     def mult_plain_cached(self, a: Any, values: np.ndarray, key: Hashable | None) -> Any:
         """mult_plain, keeping the encoded plaintext under `key` (None: no caching).
 
-        Encoding costs about as much as the product itself; a server answering many frames
-        encodes each layer's diagonals once per level (memory: one plaintext per diagonal).
+        Encoding costs several times the product itself; a server answering many frames
+        encodes each layer's diagonals once, at the level where they are consumed (memory: one
+        plaintext of that level's limbs per diagonal, see `plaintext_cache_bytes`).
         """
+        level = self.mult_level(a)
         if key is None:
-            return self.mult_plain(a, values)
-        k = (key, a.GetLevel())
+            return self.cc.EvalMult(a, self.encode(values, level))
+        return self.cc.EvalMult(a, self.cached_plaintext(key, values, level))
+
+    def cached_plaintext(self, key: Hashable, values: np.ndarray, level: int,
+                         scale_deg: int = 1) -> Any:
+        """The plaintext of `values` at `level` kept under `key` (encoded on first use)."""
+        k = (key, level, scale_deg)
         pt = self._plaintexts.get(k)
         if pt is None:
-            pt = self._plaintexts[k] = self.encode(values, a.GetLevel())
-        return self.cc.EvalMult(a, pt)
+            pt = self._plaintexts[k] = self.encode(values, level, scale_deg)
+        return pt
+
+    def mult_level(self, a: Any) -> int:
+        """The level a plaintext factor of `a` must have: a's level after its pending rescale."""
+        return int(a.GetLevel()) + (1 if int(a.GetNoiseScaleDeg()) > 1 else 0)
+
+    def rescale(self, a: Any) -> Any:
+        """`a` with its pending rescale done (FLEXIBLEAUTO rescales lazily, inside the next
+        product; doing it once here saves it in every product of a rotated copy of `a`).
+
+        Rescale and ModReduce are no-ops under FLEXIBLEAUTO, but adding a zero plaintext of scale
+        degree 1 one level down makes OpenFHE rescale `a` first: same values, one level lower,
+        scale degree 1, one limb fewer for every later rotation and product.
+        """
+        if int(a.GetNoiseScaleDeg()) < 2 or int(a.GetLevel()) + 1 >= self.params.depth:
+            return a
+        level = int(a.GetLevel()) + 1
+        zero = self.cached_plaintext(("zero",), np.zeros(1), level)
+        return self.cc.EvalAdd(a, zero)
+
+    def plaintext_cache_bytes(self) -> int:
+        """Approximate memory of the cached plaintexts (limbs x ring x 8 bytes each)."""
+        towers = self.params.depth + 1
+        return sum((towers - k[1]) * self.params.ring_dim * 8 for k in self._plaintexts)
 
     def clear_plaintexts(self) -> None:
         """Drop cached plaintexts."""
@@ -294,6 +336,33 @@ class Context:
     def level(self, a: Any) -> int:
         """Levels consumed so far (0 = fresh at the top of the chain)."""
         return int(a.GetLevel())
+
+
+def set_threads(n: int) -> int:
+    """Let OpenFHE's OpenMP loops use `n` threads from now on (0: leave as is); returns the count.
+
+    OMP_NUM_THREADS is read once, when OpenMP starts; this sets it for later parallel regions
+    of the calling thread (libgomp's omp_set_num_threads).
+    """
+    lib = _gomp()
+    if lib is None:
+        return 0
+    if n > 0:
+        lib.omp_set_num_threads(int(n))
+    return int(lib.omp_get_max_threads())
+
+
+def _gomp() -> Any:
+    import ctypes
+    import ctypes.util
+
+    for name in ("libgomp.so.1", ctypes.util.find_library("gomp")):
+        if name:
+            try:
+                return ctypes.CDLL(name)
+            except OSError:
+                continue
+    return None
 
 
 def _signed(k: int, slots: int) -> int:
@@ -382,6 +451,22 @@ def rotation_keys_to_bytes(keys: Keys) -> bytes:
     """All rotation (automorphism) keys of this key pair, bootstrapping keys included."""
     tag = str(keys.public.GetKeyTag())
     return _wrap("rotation_keys", ofhe.SerializeEvalAutomorphismKeyString(ofhe.BINARY, tag))
+
+
+def rotation_keys_nbytes(keys: Keys) -> int:
+    """len(rotation_keys_to_bytes(keys)) without holding the bytes in memory.
+
+    OpenFHE streams the keys into a temporary file (the string form of all rotation keys is
+    gigabytes at ring 2^16); the envelope adds a fixed header.
+    """
+    import tempfile
+
+    tag = str(keys.public.GetKeyTag())
+    with tempfile.TemporaryDirectory(prefix="ciphernav-keys-") as tmp:
+        path = os.path.join(tmp, "rotation_keys.bin")
+        if not ofhe.CryptoContext.SerializeEvalAutomorphismKey(path, ofhe.BINARY, tag):
+            raise BackendError("OpenFHE could not serialise the rotation keys")
+        return os.path.getsize(path) + _HEADER_BYTES
 
 
 def rotation_keys_from_bytes(data: bytes) -> None:

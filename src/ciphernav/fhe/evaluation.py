@@ -18,7 +18,14 @@ import numpy as np
 from ciphernav.config import CKKSConfig
 from ciphernav.fhe import backend, plain
 from ciphernav.fhe.compile import Plan, compile
-from ciphernav.fhe.execute import decrypt_output, encrypt_input, make_context, make_keys, run
+from ciphernav.fhe.execute import (
+    decrypt_output,
+    encrypt_input,
+    make_context,
+    make_keys,
+    prepare,
+    run,
+)
 from ciphernav.fhe.program import Program
 
 
@@ -42,25 +49,36 @@ def evaluate_encrypted(
     config: CKKSConfig | None = None,
     per_layer: bool = True,
     on_sample: Callable[[int, float], None] | None = None,
+    cache_plaintexts: bool = True,
 ) -> dict[str, Any]:
     """Run `frames` (N, *input_shape, values as the Program expects) encrypted.
 
     Returns the figures `ciphernav fhe-eval` writes: parameters, per-layer MAE against the
     oracle and seconds, output MAE and R2 against the oracle (and `reference` when given),
-    seconds per inference, key generation time, peak memory and bytes each way.
+    seconds per inference, key generation time, peak memory and bytes each way. With
+    `cache_plaintexts` every layer's diagonals are encoded once before the first frame
+    (`execute.prepare`; its time and memory are reported) instead of in every frame.
+    OpenMP threads: `config.threads` when set, else OpenMP's own setting (all cores unless
+    OMP_NUM_THREADS says otherwise).
     """
     frames = np.asarray(frames, dtype=float)
     if frames.ndim != len(program.input_shape) + 1 or frames.shape[1:] != program.input_shape:
         raise ValueError(f"frames must have shape (N, *{program.input_shape}), "
                          f"got {frames.shape}")
     plan: Plan = compile(program, config)
+    threads = backend.set_threads((config or CKKSConfig()).threads)
     t0 = time.perf_counter()
     ctx = make_context(plan)
     keys = make_keys(ctx, plan)
     keygen = time.perf_counter() - t0
+    # rotation keys are counted from a file OpenFHE streams them into: their bytes object would
+    # be as large as the keys themselves (11 GB at ring 2^16) and dominate peak memory
     key_bytes = (len(backend.context_to_bytes(ctx)) + len(backend.public_key_to_bytes(keys))
                  + len(backend.eval_mult_keys_to_bytes(keys))
-                 + len(backend.rotation_keys_to_bytes(keys)))
+                 + backend.rotation_keys_nbytes(keys))
+    t0 = time.perf_counter()
+    cached = prepare(ctx, plan) if cache_plaintexts else 0
+    prepare_seconds = time.perf_counter() - t0
     tag = ctx.key_tag(keys)
     names = [op.name for op in program.ops if op.kind not in ("flatten", "reshape", "output")]
     kinds = {op.name: op.kind for op in program.ops}
@@ -70,7 +88,8 @@ def evaluate_encrypted(
     for i, x in enumerate(frames):
         cts = encrypt_input(ctx, plan, keys.public, x)
         up.append(sum(len(backend.ciphertext_to_bytes(c)) for c in cts))
-        result = run(ctx, plan, cts, key_tag=tag, secret_key=keys.secret if per_layer else None)
+        result = run(ctx, plan, cts, key_tag=tag, secret_key=keys.secret if per_layer else None,
+                     cache_plaintexts=cache_plaintexts)
         seconds.append(sum(result.times.values()))
         down.append(sum(len(backend.ciphertext_to_bytes(c)) for c in result.outputs))
         enc_out.append(decrypt_output(ctx, plan, keys.secret, result.outputs))
@@ -101,6 +120,10 @@ def evaluate_encrypted(
         "seconds_per_inference": {"median": float(np.median(seconds)),
                                   "min": float(np.min(seconds)), "max": float(np.max(seconds))},
         "keygen_seconds": keygen,
+        "prepare_seconds": prepare_seconds,
+        "cached_plaintexts": cached,
+        "plaintext_cache_bytes": ctx.plaintext_cache_bytes(),
+        "omp_threads": threads,
         "key_upload_bytes": key_bytes,
         "peak_rss_mb": peak_rss_mb(),
         "bytes_up": int(np.median(up)),

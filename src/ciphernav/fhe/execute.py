@@ -46,6 +46,22 @@ def make_keys(ctx: backend.Context, plan: Plan) -> backend.Keys:
     return keys
 
 
+def prepare(ctx: backend.Context, plan: Plan) -> int:
+    """Server: encode every layer's diagonals once, at the level where they are consumed.
+
+    `run(..., cache_plaintexts=True)` would encode them lazily during the first frame; this
+    does it ahead (e.g. when a session opens), so no frame pays for it. Returns the number of
+    plaintexts now cached; their memory is `ctx.plaintext_cache_bytes()`.
+    """
+    level = plan.input_level
+    n = 0
+    for step in plan.steps:
+        if step.kind == "linear":
+            n += linear.prepare_plaintexts(ctx, step.linear, level)
+        level += step.depth
+    return n
+
+
 def encrypt_input(ctx: backend.Context, plan: Plan, public_key: Any, x: np.ndarray) -> list[Any]:
     """Client: encrypt one observation in the plan's input layout, at its input level."""
     x = np.asarray(x, dtype=float)
@@ -126,5 +142,6 @@ def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None
         result.times[name] = result.times.get(name, 0.0) + time.perf_counter() - t0
         if secret_key is not None and step.op is not None:
             result.values[name] = decode(ctx, plan, secret_key, cts, step.op)
-    result.outputs = cts
+    # the pending rescale done here: one limb fewer on the way back to the client
+    result.outputs = [ctx.rescale(c) for c in cts]
     return result

@@ -9,14 +9,17 @@ Rotations: |baby| per input + |giant| per output + len(fold) per output.
 
 from __future__ import annotations
 
+import itertools
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ciphernav.fhe.backend import Context
 from ciphernav.fhe.packing import BSGS, LinearMap, bsgs_split, signed
+
+_TOKENS = itertools.count()
 
 
 @dataclass
@@ -27,6 +30,8 @@ class LinearPlan:
     split: BSGS
     #: per output ct: {g: [(input ct, b, pre-rotated diagonal)]}
     terms: list[dict[int, list[tuple[int, int, np.ndarray]]]]
+    #: names this layer's cached plaintexts in a Context (unique per process)
+    token: int = field(default_factory=lambda: next(_TOKENS))
 
     def rotations(self) -> set[int]:
         """Rotation indices this layer needs keys for."""
@@ -63,10 +68,13 @@ def prepare(lmap: LinearMap) -> LinearPlan:
 def apply(ctx: Context, plan: LinearPlan, cts: list[Any], cache: bool = True) -> list[Any]:
     """Evaluate the layer on input ciphertexts `cts`; returns the output ciphertexts.
 
-    With `cache`, each diagonal's encoded plaintext is kept in `ctx` for later frames.
+    Inputs are rescaled once first (their pending FLEXIBLEAUTO rescale would otherwise be
+    repeated in every product of every rotated copy). With `cache`, each diagonal's encoded
+    plaintext is kept in `ctx` for later frames, at the level where it is consumed.
     """
     if len(cts) != plan.map.in_cts:
         raise ValueError(f"layer expects {plan.map.in_cts} ciphertexts, got {len(cts)}")
+    cts = [ctx.rescale(c) for c in cts]
     need: dict[int, set[int]] = defaultdict(set)
     for t in plan.terms:
         for lst in t.values():
@@ -79,17 +87,42 @@ def apply(ctx: Context, plan: LinearPlan, cts: list[Any], cache: bool = True) ->
         for g in sorted(t):
             inner = None
             for j, (i, b, v) in enumerate(t[g]):
-                key = (id(plan), o, g, j) if cache else None
+                key = ("diag", plan.token, o, g, j) if cache else None
                 prod = ctx.mult_plain_cached(baby[i][b], v, key)
-                inner = prod if inner is None else ctx.add(inner, prod)
+                if inner is None:
+                    inner = prod
+                else:
+                    ctx.add_inplace(inner, prod)
             inner = ctx.rotate(inner, g)
-            acc = inner if acc is None else ctx.add(acc, inner)
+            if acc is None:
+                acc = inner
+            else:
+                ctx.add_inplace(acc, inner)
         if acc is None:
             raise ValueError(f"output ciphertext {o} of the layer has no diagonals")
         for r in plan.map.fold:
             acc = ctx.add(acc, ctx.rotate(acc, r))
         bias = plan.map.bias[o]
         if bias is not None and np.any(bias):
-            acc = ctx.add_plain(acc, bias)
+            acc = ctx.add_plain_cached(acc, bias, ("bias", plan.token, o) if cache else None)
         outs.append(acc)
     return outs
+
+
+def prepare_plaintexts(ctx: Context, plan: LinearPlan, level: int) -> int:
+    """Encode (cache) every diagonal and bias of the layer for inputs arriving at `level`.
+
+    `level` is the input's level after its rescale (`Context.rescale`): the Program's depth
+    consumed before this layer. Returns the number of plaintexts encoded.
+    """
+    n = 0
+    for o, t in enumerate(plan.terms):
+        for g in sorted(t):
+            for j, (_, _, v) in enumerate(t[g]):
+                ctx.cached_plaintext(("diag", plan.token, o, g, j), v, level)
+                n += 1
+        bias = plan.map.bias[o]
+        if bias is not None and np.any(bias):
+            ctx.cached_plaintext(("bias", plan.token, o), bias, level, 2)
+            n += 1
+    return n
