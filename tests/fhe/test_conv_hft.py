@@ -147,3 +147,14 @@ def test_spatial_baseline_matches_numpy(hft_ctx, k, s, p):
     out = H.apply_spatial_conv(ctx, plan, rows)
     got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
     assert np.abs(got - plain.conv2d(x, w, b, (s, s), (p, p))).max() < 1e-5
+
+
+def test_run_first_conv_figures(insecure_ckks):
+    rng = np.random.default_rng(11)
+    frames = rng.random((2, 1, 9, 12))
+    w, b = rng.normal(size=(2, 1, 4, 4)), rng.normal(size=2)
+    params = backend.CKKSParams(insecure_ckks.ring_dim, 8, 40, 52, insecure_ckks.security_level)
+    fig = H.run_first_conv(params, w, b, (2, 2), (0, 0), frames)
+    assert fig["max_abs_vs_plain"] <= 1e-3
+    assert fig["depth_used"] <= fig["depth_planned"] == 8
+    assert len(fig["seconds"]["all"]) == 2

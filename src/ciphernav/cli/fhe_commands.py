@@ -84,12 +84,17 @@ def fhe_eval_cmd(
     data: Path = typer.Option(None, "--data", help="data.npz from `ciphernav collect`"),
     seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
+    conv: str = typer.Option("packed", "--conv", help="packed: the runtime's kernels only; "
+                             "hft: also the first conv2d layer by the paper's Fourier-domain "
+                             "method on row-wise ciphertexts, compared and timed separately"),
 ) -> None:
     """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes."""
     from ciphernav.export.to_program import calibrate
     from ciphernav.fhe.evaluation import evaluate_encrypted
     from ciphernav.provenance import write_json
 
+    if conv not in ("packed", "hft"):
+        raise typer.BadParameter(f"--conv must be packed or hft, got {conv!r}")
     console.print(f"exporting {model}")
     program, report, layers, info = export_model(model, head)
     frames = held_out_frames(model, samples, seed, data)
@@ -101,12 +106,46 @@ def fhe_eval_cmd(
             program, frames, reference,
             on_sample=lambda i, s: bar.update(task, advance=1, description=f"last {s:.1f} s"))
     figures = {"model": str(model), "kind": info["kind"], "activations": report.layers,
-               **figures}
+               "conv": conv, **figures}
+    if conv == "hft":
+        figures["conv_hft"] = hft_first_conv(program, frames, figures)
     write_json(json_out, figures)
     t = figures["seconds_per_inference"]
     console.print(f"R2 vs plain {figures['r2_vs_plain']:.5f}, vs torch "
                   f"{figures['r2_vs_torch']:.5f}; median {t['median']:.2f} s per decision; "
                   f"peak {figures['peak_rss_mb']:.0f} MB -> {json_out}")
+    if conv == "hft":
+        h = figures["conv_hft"]
+        console.print(f"{h['layer']} by HFT: max abs error {h['max_abs_vs_plain']:.2e}, "
+                      f"median {h['seconds']['median']:.2f} s (packed: {h['packed_seconds']})")
+
+
+def hft_first_conv(program: Any, frames: np.ndarray, figures: dict[str, Any]) -> dict[str, Any]:
+    """The Program's first conv2d by the paper's HFT kernel, in its own 128-bit context."""
+    from ciphernav.config import CKKSConfig
+    from ciphernav.fhe.compile import choose_params
+    from ciphernav.fhe.kernels import conv_hft
+    from ciphernav.fhe.packing import next_pow2
+
+    k, op = next(((k, op) for k, op in enumerate(program.ops) if op.kind == "conv2d"),
+                 (-1, None))
+    if k != 0 or op.arrays["weight"].shape[1] != 1:
+        raise typer.BadParameter("--conv hft takes a Program starting with a 1-channel conv2d")
+    w, b = op.arrays["weight"], op.arrays["bias"]
+    stride, padding = tuple(op.attrs["stride"]), tuple(op.attrs["padding"])
+    n = next_pow2(frames.shape[3] + padding[1])
+    depth = conv_hft.plan_hft_conv(frames.shape[2:], w, b, stride, padding, 2 * n).depth
+    params = choose_params(depth, CKKSConfig(), 2 * n)
+    if params is None:
+        raise typer.BadParameter(f"no 128-bit ring holds the HFT convolution's depth {depth}")
+    console.print(f"{op.name} by HFT on row-wise ciphertexts (ring {params.ring_dim})")
+    out = conv_hft.run_first_conv(params, w, b, stride, padding, frames)
+    packed = next((lay for lay in figures["layers"] if lay["name"] == op.name), {})
+    return {"scope": "first conv2d layer only: the paper's HFT convolution on row-wise "
+                     "ciphertexts in its own context, against fhe.plain.conv2d; every other "
+                     "figure in this file (the whole network) comes from the packed kernels",
+            "layer": op.name, **out, "packed_seconds": packed.get("seconds"),
+            "packed_mae_vs_plain": packed.get("mae_vs_plain")}
 
 
 def register(app: typer.Typer) -> None:

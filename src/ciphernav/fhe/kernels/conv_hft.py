@@ -617,3 +617,49 @@ def apply_spatial_conv(ctx: Context, plan: SpatialPlan, rows: list[Any]) -> list
             cts.append(ctx.add_plain(acc, plan.bias[g]))
         outs.append(cts)
     return outs
+
+
+def run_first_conv(params: Any, weight: np.ndarray, bias: np.ndarray, stride: tuple[int, int],
+                   padding: tuple[int, int], frames: np.ndarray, row_levels: int = 2,
+                   col_levels: int = 2) -> dict[str, Any]:
+    """Encrypt `frames` (N, 1, H, W) row-wise, convolve by HFT, decrypt, compare with numpy.
+
+    This process plays client and server (it keys, encrypts and decrypts). `params` (a
+    backend.CKKSParams) must hold `plan_hft_conv(...).depth` levels. Returns the figures:
+    parameters, depth planned and used, rotation keys, per-frame seconds, key generation
+    seconds, MAE and max abs error against `plain.conv2d` (same stride and padding).
+    """
+    import time
+
+    from ciphernav.fhe import plain
+
+    frames = np.asarray(frames, float)
+    ctx = Context.create(params)
+    plan = plan_hft_conv(frames.shape[2:], weight, bias, tuple(stride), tuple(padding),
+                         ctx.slots, None, row_levels, col_levels)
+    if plan.depth > params.depth:
+        raise ValueError(f"the HFT convolution needs depth {plan.depth}, params hold "
+                         f"{params.depth}")
+    t0 = time.perf_counter()
+    keys = ctx.keygen()
+    ctx.rotation_keygen(keys, plan.rotations())
+    keygen = time.perf_counter() - t0
+    seconds, mae, worst, used = [], [], 0.0, 0
+    for x in frames:
+        rows = [ctx.encrypt(keys.public, v) for v in encode_rows(x, plan.n, ctx.slots)]
+        t0 = time.perf_counter()
+        out = apply_hft_conv(ctx, plan, rows)
+        seconds.append(time.perf_counter() - t0)
+        used = max(used, max(int(c.GetLevel()) + int(c.GetNoiseScaleDeg()) - 1
+                             for g in out for c in g))
+        got = decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
+        err = np.abs(got - plain.conv2d(x, weight, bias, tuple(stride), tuple(padding)))
+        mae.append(float(err.mean()))
+        worst = max(worst, float(err.max()))
+    return {"ring_dim": params.ring_dim, "depth": params.depth,
+            "scaling_bits": params.scaling_bits, "security": params.security_level,
+            "row_pad": plan.n, "column_pad": plan.nh, "channel_groups": len(plan.groups),
+            "depth_planned": plan.depth, "depth_used": used,
+            "rotation_keys": len(plan.rotations()), "keygen_seconds": keygen,
+            "seconds": {"median": float(np.median(seconds)), "all": seconds},
+            "mae_vs_plain": float(np.mean(mae)), "max_abs_vs_plain": worst}
