@@ -158,3 +158,27 @@ def test_run_first_conv_figures(insecure_ckks):
     assert fig["max_abs_vs_plain"] <= 1e-3
     assert fig["depth_used"] <= fig["depth_planned"] == 8
     assert len(fig["seconds"]["all"]) == 2
+
+
+def test_rowwise_layouts_feed_the_packed_kernels(simulate):
+    """Row-wise -> packed: the HFT output layout is an input layout for dense/conv maps."""
+    from ciphernav.fhe import packing
+    from ciphernav.fhe.kernels.linear import prepare
+
+    rng = np.random.default_rng(12)
+    x = rng.random((1, 5, 9))
+    lay = packing.rowwise_slots_layout(x.shape, 64, 16)
+    assert np.allclose(packing.unpack(lay, packing.pack(lay, x)), x)
+    assert np.allclose(packing.pack(lay, x)[2], np.tile(np.r_[x[0, 2], np.zeros(7)], 4))
+    y = rng.random((6, 3, 4))
+    out = packing.channel_block_layout(y.shape, 64, 16, 2)
+    vecs = packing.pack(out, y)
+    assert len(vecs) == 2 * 3 and np.allclose(packing.unpack(out, vecs), y)
+    w, b = rng.normal(size=(5, y.size)), rng.normal(size=5)
+    plan = prepare(packing.dense_map(out, w, b))
+    got = packing.unpack(plan.map.out, simulate(plan, vecs))
+    assert np.allclose(got, w @ y.ravel() + b)
+    wc, bc = rng.normal(size=(2, 6, 2, 2)), rng.normal(size=2)
+    cplan = prepare(packing.conv_map(out, wc, bc, (1, 1), (0, 0)))
+    got = packing.unpack(cplan.map.out, simulate(cplan, vecs))
+    assert np.allclose(got, plain.conv2d(y, wc, bc, (1, 1), (0, 0)))

@@ -318,3 +318,30 @@ def bsgs_split(offsets: np.ndarray, slots: int, out_cts: int = 1, max_n1: int = 
     b = np.mod(d, n1)
     return BSGS(n1, tuple(int(v) for v in np.unique(b)),
                 tuple(int(v) for v in np.unique(d - b)))
+
+
+def rowwise_slots_layout(shape: tuple[int, int, int], slots: int, pad: int = 256) -> Layout:
+    """The paper's row-wise layout on a ring of `slots` slots: row (c, y) of a (C, H, W) tensor
+    in its own ciphertext, zero-padded to `pad` and replicated with period `pad` (so a rotation
+    by d < pad is a cyclic shift of every row; `pack` fills the replicas)."""
+    if slots % pad:
+        raise ValueError(f"pad {pad} does not divide {slots} slots")
+    lay = rowwise_layout(shape, pad)
+    return Layout(lay.shape, slots, lay.num_cts, lay.ct, lay.slot, pad)
+
+
+def channel_block_layout(shape: tuple[int, int, int], slots: int, pad: int,
+                         stride: int) -> Layout:
+    """The row-wise convolution output of `kernels.conv_hft` (HFT and spatial methods):
+    (o, i, j) in ciphertext (o // G) * H + i, slot (o % G) * pad + j * stride, G = slots // pad
+    channels per ciphertext (one `pad`-slot block each). Any packed kernel (`conv_map`,
+    `dense_map`) takes it as its input layout, which is the row-wise -> packed conversion."""
+    c, h, w = shape
+    per = slots // pad
+    if (w - 1) * stride >= pad:
+        raise ValueError(f"{w} outputs at stride {stride} do not fit a {pad}-slot block")
+    o, i, j = np.meshgrid(np.arange(c), np.arange(h), np.arange(w), indexing="ij")
+    ct = (o // per) * h + i
+    slot = (o % per) * pad + j * stride
+    return Layout((c, h, w), slots, int(ct.max()) + 1, ct.reshape(-1).astype(np.int64),
+                  slot.reshape(-1).astype(np.int64), slots)

@@ -52,7 +52,15 @@ from typing import Any
 import numpy as np
 
 from ciphernav.fhe.backend import Context
-from ciphernav.fhe.packing import next_pow2, signed
+from ciphernav.fhe.packing import (
+    Layout,
+    channel_block_layout,
+    next_pow2,
+    pack,
+    rowwise_slots_layout,
+    signed,
+    unpack,
+)
 
 #: a complex vector as two real ciphertexts (re, im); im None when the vector is real
 CT = tuple[Any, Any]
@@ -505,27 +513,25 @@ def apply_filters(ctx: Context, plan: HFTPlan, spec: list[CT | None], g: int) ->
     return outs
 
 
+def output_layout(plan: HFTPlan | SpatialPlan) -> Layout:
+    """The output's `packing.Layout` (ciphertexts in `apply_hft_conv`'s order, flattened)."""
+    return channel_block_layout((plan.cout, *plan.out_hw), plan.per_group * plan.n, plan.n,
+                                plan.stride[1])
+
+
 def decode_output(plan: HFTPlan | SpatialPlan, vecs: list[list[np.ndarray]]) -> np.ndarray:
     """(C_out, H_out, W_out) from decrypted output rows (`apply_hft_conv`'s layout)."""
-    ho, wo = plan.out_hw
-    out = np.zeros((plan.cout, ho, wo))
-    for o in range(plan.cout):
-        g, k = divmod(o, plan.per_group)
-        for i in range(ho):
-            out[o, i] = np.asarray(vecs[g][i])[k * plan.n + np.arange(wo) * plan.stride[1]]
-    return out
+    return unpack(output_layout(plan), [v for g in vecs for v in g])
 
 
 def encode_rows(x: np.ndarray, n: int, slots: int) -> list[np.ndarray]:
     """Slot vectors of the row-wise layout: row r zero-padded to n, replicated over slots."""
     x = np.asarray(x, float)
-    if x.ndim == 3:
-        if x.shape[0] != 1:
-            raise ValueError("one input channel expected")
-        x = x[0]
-    pad = np.zeros((x.shape[0], n))
-    pad[:, :x.shape[1]] = x
-    return [np.tile(r, slots // n) for r in pad]
+    if x.ndim == 2:
+        x = x[None]
+    if x.shape[0] != 1:
+        raise ValueError("one input channel expected")
+    return pack(rowwise_slots_layout(x.shape, slots, n), x)
 
 
 # -- the spatial baseline on the same layout ----------------------------------------------------
