@@ -255,3 +255,16 @@ def test_a_tampered_action_is_rejected_and_the_drone_hovers(server):
     assert rec.action == [0.0, 0.0] and "IntegrityError" in rec.fault
     s.post_observation = real_post
     assert_correct(s)
+
+
+def test_secret_key_file_is_private_and_upload_reports_progress(server, tmp_path):
+    tc, client = server
+    seen: list[tuple[int, int]] = []
+    path = tmp_path / "drone" / "secret.key"
+    s = DroneSession.open(client, "tiny", secret_key_path=path,
+                          progress=lambda done, total: seen.append((done, total)))
+    assert path.stat().st_mode & 0o777 == 0o600
+    assert seen and seen[-1] == (s.upload.upload_bytes, s.upload.upload_bytes)
+    assert all(a <= b for (a, _), (b, _) in zip(seen, seen[1:]))
+    assert backend.load_secret_key(path) is not None
+    assert_correct(s, 1)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from ciphernav.serve import auth
+from ciphernav.serve import auth, shapes
 from ciphernav.serve.envelope import EnvelopeError, Kind, open_, peek, seal
+from ciphernav.serve.shapes import ByteShape, ShapeError
 
 KEY = b"k" * 32
 
@@ -65,3 +67,24 @@ def test_unauthenticated_kinds_catch_corruption():
         open_(data[:-40] + b"Y" + data[-39:], Kind.KEYS)
     with pytest.raises(EnvelopeError, match="authenticated"):
         seal(Kind.OBSERVATION, [b"x"])
+
+
+def test_byte_shapes_pin_structure_and_free_data(monkeypatch):
+    rng = np.random.default_rng(0)
+    head, mid = b"HEADER--sizes:00000010", b"--more-structure--"
+
+    def sample() -> bytes:
+        return head + rng.bytes(40) + mid + rng.bytes(33)
+
+    monkeypatch.setattr(shapes, "CHUNK", 16)  # runs that cross chunk boundaries
+    shape = ByteShape.learn("thing", sample(), sample())
+    for _ in range(2):
+        shape = shape.refine(sample())
+    assert [b for _, b in shape.fixed] == [head, mid]
+    shape.check(sample())
+    crafted = bytearray(sample())
+    crafted[15] ^= 0x40
+    with pytest.raises(ShapeError, match="structure differs at byte 0"):
+        shape.check(bytes(crafted))
+    with pytest.raises(ShapeError, match="bytes, got"):
+        shape.check(sample() + b"\0")

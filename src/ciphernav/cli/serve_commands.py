@@ -62,7 +62,7 @@ def serve_cmd(
                                         "loopback)"))
     uvicorn.run(app, host=host, port=port, log_level="warning",
                 ssl_keyfile=str(tls_key) if tls_key else None,
-                ssl_certfile=str(tls_cert) if tls_cert else None)
+                ssl_certfile=str(tls_cert) if tls_cert else None, timeout_graceful_shutdown=5)
 
 
 def fly_cmd(
@@ -73,6 +73,7 @@ def fly_cmd(
     json_out: Path = typer.Option(..., "--json", help="write the figures here"),
     gif: Path = typer.Option(None, "--gif", help="GIF of the first episode"),
     secret_key: Path = typer.Option(None, help="also keep the secret key in this file (0600)"),
+    ca_cert: Path = typer.Option(None, help="CA certificate to trust for an https:// server"),
 ) -> None:
     """Fly the built-in world with every action computed encrypted on SERVER."""
     _openmp(None)
@@ -81,7 +82,7 @@ def fly_cmd(
     from ciphernav.serve.errors import ServeError
     from ciphernav.serve.flight import fly
 
-    client = NavClient(server)
+    client = NavClient(server, ca_cert=ca_cert)
     try:
         session = DroneSession.open(client, model, secret_key_path=secret_key,
                                     log=console.print)

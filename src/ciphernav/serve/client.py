@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import ssl
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -70,14 +71,20 @@ class StepResult:
 
 
 class NavClient:
-    """HTTP access to a navigation server (any httpx.Client: a socket, or FastAPI's TestClient)."""
+    """HTTP(S) access to a navigation server (any httpx.Client, or FastAPI's TestClient).
+
+    `ca_cert` trusts a server certificate (e.g. self-signed) for `https://` URLs.
+    """
 
     def __init__(self, base_url: str | None = None, *, http: httpx.Client | None = None,
-                 timeout: float = 300.0) -> None:
+                 timeout: float = 300.0, ca_cert: Path | None = None) -> None:
         if http is None:
             if base_url is None:
                 raise ValueError("give the server's base URL or an httpx client")
-            http = httpx.Client(base_url=base_url, timeout=timeout)
+            verify: ssl.SSLContext | bool = True
+            if ca_cert is not None:
+                verify = ssl.create_default_context(cafile=str(ca_cert))
+            http = httpx.Client(base_url=base_url, timeout=timeout, verify=verify)
         self.http = http
 
     def request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:

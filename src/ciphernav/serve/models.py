@@ -67,6 +67,7 @@ class Model:
             "output_shape": list(shapes[-1]),
             "ckks": params.to_dict(),
             "depth": plan.depth,
+            "shape_checked": sorted(self.shapes),
             "eval_keys": {
                 "relinearization": True,
                 "rotations": [int(r) for r in plan.rotations],
@@ -104,32 +105,44 @@ def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool) -> Model:
                  backend.context_to_bytes(ctx), learn_shapes(ctx, plan))
 
 
-def _sample(ctx: backend.Context, plan: Plan) -> dict[str, bytes]:
+#: Rotation-key shapes are learned only below this estimated size: learning needs several
+#: throwaway key sets in memory at once (the FHE-aware student's are 1.7 GB each).
+MAX_LEARNED_ROTATION_BYTES = 256 * 2**20
+
+
+def _sample(ctx: backend.Context, plan: Plan, rotations: bool) -> dict[str, bytes]:
     keys = ctx.keygen()
-    ctx.rotation_keygen(keys, plan.rotations)
-    ctx.bootstrap_keygen(keys)
     zero = np.zeros(tuple(plan.program.input_shape))
     sample = {"public_key": backend.public_key_to_bytes(keys),
               "eval_mult_keys": backend.eval_mult_keys_to_bytes(keys),
-              "rotation_keys": backend.rotation_keys_to_bytes(keys),
               "ciphertext": backend.ciphertext_to_bytes(
                   execute.encrypt_input(ctx, plan, keys.public, zero)[0])}
-    clear_global_maps(ctx.cc)  # the throwaway keys: gigabytes at 128-bit rings
+    if rotations:
+        ctx.rotation_keygen(keys, plan.rotations)
+        ctx.bootstrap_keygen(keys)
+        sample["rotation_keys"] = backend.rotation_keys_to_bytes(keys)
+    clear_global_maps(ctx.cc)  # the throwaway keys
     return sample
 
 
 def learn_shapes(ctx: backend.Context, plan: Plan) -> dict[str, ByteShape]:
     """The byte shapes of this model's keys and input ciphertexts, from throwaway keys.
 
-    Runs before any session exists: each sample's keys are cleared from OpenFHE's global maps
-    as soon as they are serialised.
+    Runs before any session exists; each sample's keys leave OpenFHE's global maps as soon as
+    they are serialised. Rotation keys are included only when a set is estimated (one
+    relinearisation key's size per rotation) below MAX_LEARNED_ROTATION_BYTES and there is
+    no bootstrapping; otherwise uploads of them are parsed without a shape check.
     """
-    first = _sample(ctx, plan)
-    second = _sample(ctx, plan)
+    first = _sample(ctx, plan, rotations=False)
+    estimate = len(first["eval_mult_keys"]) * len(plan.rotations)
+    rotations = plan.params.bootstrap is None and estimate <= MAX_LEARNED_ROTATION_BYTES
+    if rotations:
+        first = _sample(ctx, plan, rotations=True)
+    second = _sample(ctx, plan, rotations)
     shapes = {k: ByteShape.learn(k, first[k], second[k]) for k in first}
     del first, second
     for _ in range(SAMPLES - 2):
-        more = _sample(ctx, plan)
+        more = _sample(ctx, plan, rotations)
         shapes = {k: shape.refine(more[k]) for k, shape in shapes.items()}
     return shapes
 

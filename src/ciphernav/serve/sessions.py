@@ -164,7 +164,8 @@ class SessionStore:
             raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
         try:
             shapes["eval_mult_keys"].check(mult_raw)
-            shapes["rotation_keys"].check(rot_raw)
+            if "rotation_keys" in shapes:
+                shapes["rotation_keys"].check(rot_raw)
         except ShapeError as exc:
             raise ServeError(400, "bad_eval_keys", f"evaluation keys: {exc}") from exc
         try:

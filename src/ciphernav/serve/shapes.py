@@ -32,11 +32,35 @@ class ShapeError(ValueError):
     """Bytes that do not have the shape of the expected serialisation."""
 
 
-def _runs(mask: np.ndarray, offset: int = 0) -> list[tuple[int, int]]:
-    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return [(offset + int(s), offset + int(e)) for s, e in zip(starts, ends)
-            if e - s >= MIN_RUN]
+CHUNK = 1 << 24
+
+
+def _runs(a: bytes | memoryview, b: bytes | memoryview, offset: int = 0) -> list[tuple[int, int]]:
+    """Stretches [start, end) of length >= MIN_RUN where `a` and `b` agree, plus `offset`.
+
+    Works through the bytes in chunks, so learning from gigabyte key serialisations needs
+    megabytes of scratch memory, not several copies of the keys.
+    """
+    out: list[tuple[int, int]] = []
+    run_start: int | None = None
+    for lo in range(0, len(a), CHUNK):
+        hi = min(lo + CHUNK, len(a))
+        eq = np.frombuffer(a, np.uint8, hi - lo, lo) == np.frombuffer(b, np.uint8, hi - lo, lo)
+        edges = np.diff(eq.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
+        starts = (np.flatnonzero(edges == 1) + lo).tolist()
+        ends = (np.flatnonzero(edges == -1) + lo).tolist()
+        if run_start is not None:
+            if starts and starts[0] == lo:
+                starts[0] = run_start
+            else:  # the run carried over ended exactly at the chunk boundary
+                starts.insert(0, run_start)
+                ends.insert(0, lo)
+            run_start = None
+        if ends and ends[-1] == hi and hi < len(a):
+            run_start = starts.pop()
+            ends.pop()
+        out += [(offset + s, offset + e) for s, e in zip(starts, ends) if e - s >= MIN_RUN]
+    return out
 
 
 @dataclass(frozen=True)
@@ -53,8 +77,8 @@ class ByteShape:
         if len(first) != len(second):
             raise ShapeError(f"{kind} serialisations differ in length ({len(first)} vs "
                              f"{len(second)}); cannot learn a fixed shape")
-        a, b = np.frombuffer(first, np.uint8), np.frombuffer(second, np.uint8)
-        return cls(kind, len(first), tuple((s, first[s:e]) for s, e in _runs(a == b)))
+        return cls(kind, len(first), tuple((s, bytes(first[s:e]))
+                                           for s, e in _runs(first, second)))
 
     def refine(self, sample: bytes) -> ByteShape:
         """Keep only what `sample` also shares (one more sample: fewer chance agreements)."""
@@ -62,9 +86,9 @@ class ByteShape:
             raise ShapeError(f"{self.kind} sample of {len(sample)} bytes, expected "
                              f"{self.length}")
         fixed = []
+        view = memoryview(sample)
         for off, ref in self.fixed:
-            got = np.frombuffer(sample, np.uint8, len(ref), off)
-            for s, e in _runs(got == np.frombuffer(ref, np.uint8), off):
+            for s, e in _runs(ref, view[off:off + len(ref)], off):
                 fixed.append((s, ref[s - off:e - off]))
         return ByteShape(self.kind, self.length, tuple(fixed))
 
