@@ -46,6 +46,7 @@ the last inverse row group. fold=False follows the paper literally: + 1 level fo
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -54,6 +55,7 @@ import numpy as np
 from ciphernav.fhe.backend import Context
 from ciphernav.fhe.packing import (
     Layout,
+    bsgs_split,
     channel_block_layout,
     next_pow2,
     pack,
@@ -61,6 +63,8 @@ from ciphernav.fhe.packing import (
     signed,
     unpack,
 )
+
+_STAGE_IDS = itertools.count()
 
 #: a complex vector as two real ciphertexts (re, im); im None when the vector is real
 CT = tuple[Any, Any]
@@ -142,18 +146,41 @@ def diagonals(m: np.ndarray, tol: float = 1e-13) -> dict[int, np.ndarray]:
 
 @dataclass
 class RowStage:
-    """One level of a transform inside ciphertexts: out = sum_(r, P) P * rot(z, r)."""
+    """One level of a transform inside ciphertexts: out = sum_(r, P) P * rot(z, r).
+
+    With `bsgs` (baby-step giant-step, Halevi-Shoup), r = g + b with b = r mod n1 and
+    out = sum_g rot(sum_b roll(P, g) * rot(z, b), g): |baby| hoisted rotations per input part
+    and |giant| rotations per output part instead of one per term.
+    """
 
     terms: list[tuple[int, np.ndarray]]
     real_only: bool = False
+    n1: int = 0
+    #: giant step g -> [(baby step b, plaintext rolled by g)]
+    giants: dict[int, list[tuple[int, np.ndarray]]] = field(default_factory=dict)
+    #: cache key of this stage's encoded diagonals (unique per stage built in this process)
+    uid: int = field(default_factory=lambda: next(_STAGE_IDS))
 
     def rotations(self) -> set[int]:
         """Rotation amounts (0 excluded)."""
-        return {r for r, _ in self.terms if r}
+        if not self.giants:
+            return {r for r, _ in self.terms if r}
+        rots = {b for lst in self.giants.values() for b, _ in lst} | set(self.giants)
+        return {r for r in rots if r}
+
+
+def _bsgs(stage: RowStage, slots: int) -> RowStage:
+    split = bsgs_split(np.array([r for r, _ in stage.terms]), slots, 2)
+    giants: dict[int, list[tuple[int, np.ndarray]]] = {}
+    for r, p in stage.terms:
+        b = int(np.mod(r, split.n1))
+        g = int(signed(r - b, slots))
+        giants.setdefault(g, []).append((b, np.roll(p, g)))
+    return RowStage(stage.terms, stage.real_only, split.n1, giants)
 
 
 def row_stage(m: np.ndarray, slots: int, blocks_differ: bool, out_mask: np.ndarray | None = None,
-              real_only: bool = False) -> RowStage:
+              real_only: bool = False, bsgs: bool = True) -> RowStage:
     """Plaintext diagonals of n x n matrix `m` applied to every n-slot block of a ciphertext.
 
     Replicated input (every block equal, period n): rotation d per diagonal. Blocks that differ
@@ -174,7 +201,8 @@ def row_stage(m: np.ndarray, slots: int, blocks_differ: bool, out_mask: np.ndarr
         else:
             parts = [(d, np.where(pos < n - d, p, 0)), (d - n, np.where(pos >= n - d, p, 0))]
         terms += [(int(signed(r, slots)), q) for r, q in parts if np.any(q != 0)]
-    return RowStage(terms, real_only)
+    stage = RowStage(terms, real_only)
+    return _bsgs(stage, slots) if bsgs else stage
 
 
 # -- encrypted side ------------------------------------------------------------------------------
@@ -182,8 +210,9 @@ def _nz(v: np.ndarray | complex) -> bool:
     return bool(np.any(np.abs(v) > 1e-15))
 
 
-def _mul_real(ctx: Context, ct: Any, a: np.ndarray | float) -> Any:
-    """ct * a for a real scalar or slot vector; +-1 scalars cost nothing."""
+def _mul_real(ctx: Context, ct: Any, a: np.ndarray | float, key: Any = None) -> Any:
+    """ct * a for a real scalar or slot vector; +-1 scalars cost nothing. A vector with a `key`
+    is encoded once and kept in ctx (the same diagonals serve every row and frame)."""
     if np.ndim(a) == 0:
         a = float(a)
         if a == 1.0:
@@ -191,6 +220,8 @@ def _mul_real(ctx: Context, ct: Any, a: np.ndarray | float) -> Any:
         if a == -1.0:
             return ctx.negate(ct)
         return ctx.mult_scalar(ct, a)
+    if key is not None:
+        return ctx.mult_plain_cached(ct, np.asarray(a, float), key)
     return ctx.mult_plain(ct, np.asarray(a, float))
 
 
@@ -198,21 +229,23 @@ def _acc(ctx: Context, acc: Any, term: Any) -> Any:
     return term if acc is None else ctx.add(acc, term)
 
 
-def cmul(ctx: Context, z: CT, c: np.ndarray | complex, real_only: bool = False) -> CT:
+def cmul(ctx: Context, z: CT, c: np.ndarray | complex, real_only: bool = False,
+         key: Any = None) -> CT:
     """(re + j im) (a + j b) = (a re - b im) + j (a im + b re), skipping zero or absent parts."""
     re, im = z
     a, b = np.real(c), np.imag(c)
+    ka, kb, kn = ((key, "a"), (key, "b"), (key, "-b")) if key is not None else (None,) * 3
     na, nb = _nz(a), _nz(b)
     out_re = out_im = None
     if na and re is not None:
-        out_re = _mul_real(ctx, re, a)
+        out_re = _mul_real(ctx, re, a, ka)
     if nb and im is not None:
-        out_re = _acc(ctx, out_re, _mul_real(ctx, im, -b))
+        out_re = _acc(ctx, out_re, _mul_real(ctx, im, -b, kn))
     if not real_only:
         if na and im is not None:
-            out_im = _mul_real(ctx, im, a)
+            out_im = _mul_real(ctx, im, a, ka)
         if nb and re is not None:
-            out_im = _acc(ctx, out_im, _mul_real(ctx, re, b))
+            out_im = _acc(ctx, out_im, _mul_real(ctx, re, b, kb))
     return out_re, out_im
 
 
@@ -225,20 +258,38 @@ def cadd(ctx: Context, x: CT | None, y: CT) -> CT:
     return re, im
 
 
-def apply_row_stage(ctx: Context, z: CT, stage: RowStage) -> CT:
+def apply_row_stage(ctx: Context, z: CT, stage: RowStage, cache: bool = True) -> CT:
     """One level inside the ciphertexts: sum_(r, P) P * rot(z, r), rotations hoisted.
 
-    Depth 1. Rotations: |{r != 0}| per non-None part of z (hoisted: one digit decomposition per
-    part). Real products: 2 per term on a real z, 4 on a complex one (2 when real_only).
+    Depth 1. Without BSGS: |{r != 0}| hoisted rotations per non-None part of z. With BSGS:
+    |baby| - 1 hoisted per part plus |giant| - 1 per output part (1 part when real_only).
+    Real products: 2 per term on a real z, 4 on a complex one (2 when real_only). With `cache`
+    the diagonals are encoded once per level and kept in ctx (one plaintext each).
     """
-    rs = sorted({r for r, _ in stage.terms})
-    rot = [ctx.hoisted_rotations(part, rs) if part is not None else None for part in z]
-    acc: CT | None = None
-    for r, p in stage.terms:
-        zr = tuple(None if q is None else q[r] for q in rot)
-        acc = cadd(ctx, acc, cmul(ctx, zr, p, stage.real_only))
-    assert acc is not None
-    return acc
+    if not stage.giants:
+        rs = sorted({r for r, _ in stage.terms})
+        rot = [ctx.hoisted_rotations(part, rs) if part is not None else None for part in z]
+        acc: CT | None = None
+        for r, p in stage.terms:
+            zr = tuple(None if q is None else q[r] for q in rot)
+            key = ("conv_hft", stage.uid, r) if cache else None
+            acc = cadd(ctx, acc, cmul(ctx, zr, p, stage.real_only, key))
+        assert acc is not None
+        return acc
+    babies = sorted({b for lst in stage.giants.values() for b, _ in lst})
+    rot = [ctx.hoisted_rotations(part, babies) if part is not None else None for part in z]
+    out: CT | None = None
+    for g in sorted(stage.giants):
+        inner: CT | None = None
+        for b, p in stage.giants[g]:
+            zb = tuple(None if q is None else q[b] for q in rot)
+            key = ("conv_hft", stage.uid, g, b) if cache else None
+            inner = cadd(ctx, inner, cmul(ctx, zb, p, stage.real_only, key))
+        assert inner is not None
+        inner = tuple(None if q is None else ctx.rotate(q, g) for q in inner)
+        out = cadd(ctx, out, inner)
+    assert out is not None
+    return out
 
 
 def row_transform(ctx: Context, z: CT, stages: list[RowStage]) -> CT:
