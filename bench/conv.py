@@ -90,6 +90,26 @@ class Counting:
         return self._ctx.add(a, b)
 
 
+class _Dry:
+    """A stand-in Context for counting a plan's operations without encrypting anything."""
+
+    def __init__(self, slots: int):
+        self.slots = slots
+
+    def __getattr__(self, name: str) -> Any:
+        return lambda *a, **k: object()
+
+    def hoisted_rotations(self, a: Any, ks: Any) -> dict:
+        return {k: object() for k in ks}
+
+
+def dry_counts(plan: Any, slots: int) -> dict:
+    """Operation counts of an HFT plan (not timed, nothing encrypted)."""
+    cc = Counting(_Dry(slots))  # type: ignore[arg-type]
+    H.apply_hft_conv(cc, plan, [object()] * plan.in_shape[0])
+    return {"depth": plan.depth, "rotation_keys": len(plan.rotations()), **dict(cc.counts)}
+
+
 def _context(depth: int, cfg: CKKSConfig, min_ring: int) -> backend.Context:
     params = choose_params(depth, cfg, min_ring)
     if params is None:
@@ -197,6 +217,20 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
     ctx_h = _context(probe.depth, cfg, 2 * n)
     hplan = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
                             row_levels, col_levels)
+    variants = {}
+    for name, kw in {"paper-literal (fold=False)": {"fold": False},
+                     "row_levels=3": {"row_levels": 3},
+                     "no BSGS in the row stages": {}}.items():
+        vp = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
+                             kw.get("row_levels", row_levels), col_levels,
+                             fold=kw.get("fold", True))
+        if name.startswith("no BSGS"):
+            for st in vp.fwd_row + vp.inv_row:
+                st.giants = {}
+        p = choose_params(vp.depth, cfg, 2 * n)
+        variants[name] = {**dry_counts(vp, ctx_h.slots),
+                          "ring_dim": p.ring_dim if p is not None else None}
+    out["hft_variants_counted"] = variants
     r = _row_method("hft", ctx_h, hplan, H.apply_hft_conv, x, ref)
     r["channel_groups"] = len(hplan.groups)
     r.update(hplan.notes)
@@ -206,7 +240,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
     r["context"] = "hft's"
     log(r)
     r = _packed(_context(probe.depth, cfg, min_ring), x, w, b, stride, ref)
-    r["context"] = "hft's depth"
+    r["context"] = "hft's"
     log(r)
     ctx1 = _context(1, cfg, 2 * n)
     sp = H.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx1.slots, n)
@@ -262,8 +296,57 @@ def markdown(layers: list[dict], args: argparse.Namespace) -> str:
                       f"2^{t['params']['ring_dim'].bit_length() - 1} (depth-1 context)."]
         lines += ["", "Paper, Table 1 (multiplications, per output channel, m^2 = H*W, "
                   f"n = {lay['kernel']}): spatial O(m^2 n^2) = {t1['spatial_m2n2']:,}, frequency "
-                  f"O(m^2 + 2 n log n) = {t1['frequency_m2_plus_2nlogn']:,}.", ""]
+                  f"O(m^2 + 2 n log n) = {t1['frequency_m2_plus_2nlogn']:,}, for "
+                  f"{lay['filters']} channels {lay['filters'] * t1['spatial_m2n2']:,} against "
+                  f"{lay['filters'] * t1['frequency_m2_plus_2nlogn']:,} scalar products.", ""]
+        if lay.get("hft_variants_counted"):
+            lines += ["HFT variants, counted (not run): ", "",
+                      "| variant | depth | ring | rotations | plaintext products | "
+                      "scalar products |", "|---|---|---|---|---|---|"]
+            for name, v in lay["hft_variants_counted"].items():
+                ring = v["ring_dim"]
+                lines.append(f"| {name} | {v['depth']} | "
+                             f"{f'2^{ring.bit_length() - 1}' if ring else 'none'} | "
+                             f"{v.get('rotations', 0)} | {v.get('plaintext_products', 0)} | "
+                             f"{v.get('scalar_products', 0)} |")
+            lines.append("")
+        lines += conclusion(lay)
     return "\n".join(lines) + "\n"
+
+
+def conclusion(lay: dict) -> list[str]:
+    """Which method wins, from the measured rows."""
+    rows = lay["methods"]
+    hft = next(r for r in rows if r["method"] == "hft")
+    shared = [r for r in rows if r["params"] == hft["params"]]
+    best = min(shared, key=lambda r: r["seconds"])
+    fastest = min(rows, key=lambda r: r["seconds"])
+    sp = next(r for r in shared if r["method"] == "spatial")
+    prods = hft.get("plaintext_products", 0) + hft.get("scalar_products", 0)
+    return [
+        "### Conclusion", "",
+        f"- Same context (ring 2^{hft['params']['ring_dim'].bit_length() - 1}, depth "
+        f"{hft['params']['depth']}): {best['method']} is fastest ({best['seconds']:.2f} s); HFT "
+        f"takes {hft['seconds']:.2f} s, {hft['seconds'] / sp['seconds']:.1f}x the spatial "
+        f"method, with {hft.get('rotations', 0) / max(1, sp.get('rotations', 1)):.1f}x its "
+        f"rotations and {prods / max(1, sp.get('plaintext_products', 1)):.1f}x its products.",
+        f"- Overall fastest: {fastest['method']} in its {fastest.get('context', 'own')} context "
+        f"({fastest['seconds']:.2f} s at ring 2^{fastest['params']['ring_dim'].bit_length() - 1})."
+        f" HFT also spends {hft['depth_used']} levels where spatial and packed spend 1: in a "
+        "network those levels are paid by every later layer (a longer chain, a larger ring).",
+        "- Why the paper's Table 1 does not carry over: it counts scalar multiplications of a "
+        "plaintext convolution. Under CKKS one plaintext product multiplies a whole ciphertext "
+        "(here a row of every output channel at once), so the direct method costs only "
+        "k_h * k_w products per output row and H * (k_w - 1) rotations shared by all channels, "
+        "while the FFT's log2 N butterfly stages become levels, and every level inside a "
+        "ciphertext needs rotations (key switches, ~10x a product). With a "
+        f"{lay['kernel']} x {lay['kernel']} kernel on {lay['input'][1]} x {lay['input'][2]} "
+        f"frames the {lay['kernel'] ** 2} taps per output row are cheaper than the forward "
+        "transform of every input row plus the inverse of every output row. The frequency "
+        "domain can pay off only when k_h * k_w products per output row outweigh those "
+        "per-row key switches (kernels far larger than the networks' 8 x 8, 4 x 4, 3 x 3), or "
+        "with many input channels sharing each transform; the first layer has one.",
+        ""]
 
 
 def main() -> None:
