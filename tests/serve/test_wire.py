@@ -80,11 +80,21 @@ def test_byte_shapes_pin_structure_and_free_data(monkeypatch):
     shape = ByteShape.learn("thing", sample(), sample())
     for _ in range(2):
         shape = shape.refine(sample())
-    assert [b for _, b in shape.fixed] == [head, mid]
+    assert [b for _, b in shape.fixed] == [head, mid[1:]]
     shape.check(sample())
     crafted = bytearray(sample())
     crafted[15] ^= 0x40
     with pytest.raises(ShapeError, match="structure differs at byte 0"):
         shape.check(bytes(crafted))
+    # a data word whose top byte has 2 random bits, then structure: that byte stays free
+    tops = iter([1, 1, 1, 1, 2])
+
+    def words() -> bytes:
+        return head + rng.bytes(4) + bytes([next(tops)]) + mid
+
+    shape = ByteShape.learn("words", words(), words())
+    for _ in range(2):
+        shape = shape.refine(words())
+    shape.check(words())
     with pytest.raises(ShapeError, match="bytes, got"):
         shape.check(sample() + b"\0")

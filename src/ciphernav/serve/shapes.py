@@ -12,10 +12,12 @@ several serialisations the server makes itself with throwaway keys, and accepts 
 bytes only if they have the same length and match every fixed stretch. Coefficients stay
 free (any value parses; a wrong one only gives a wrong result, which the drone detects).
 
-A stretch counts as fixed when it is at least `MIN_RUN` bytes long and equal in all samples;
-coefficient bytes agree by chance at a stretch's edge with probability 256^-(samples-1), so
-four samples make a false refusal of an honest upload rare (about 1e-4 for thousands of
-stretches).
+A stretch counts as fixed when it is at least `MIN_RUN` bytes long and equal in all samples,
+less its first byte when data precedes it: coefficients are little-endian words below the
+modulus, so the byte before a stretch may be a coefficient's top byte with only a few random
+bits (measured: a 34-bit modulus's top byte, 2 bits, agreed across four samples and then
+refused an honest key). Low bytes carry 8 random bits, so with four samples a chance
+agreement at a stretch's end is about 256^-3.
 """
 
 from __future__ import annotations
@@ -59,7 +61,10 @@ def _runs(a: bytes | memoryview, b: bytes | memoryview, offset: int = 0) -> list
         if ends and ends[-1] == hi and hi < len(a):
             run_start = starts.pop()
             ends.pop()
-        out += [(offset + s, offset + e) for s, e in zip(starts, ends) if e - s >= MIN_RUN]
+        for s, e in zip(starts, ends):
+            s += s > 0  # the byte after data may be a coefficient's low-entropy top byte
+            if e - s >= MIN_RUN:
+                out.append((offset + s, offset + e))
     return out
 
 
