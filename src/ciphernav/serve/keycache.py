@@ -22,6 +22,10 @@ class KeyUploadError(ValueError):
     """Evaluation keys that are malformed, foreign, or miss what the model needs."""
 
 
+class KeyTagInUse(KeyUploadError):
+    """Keys whose tag already belongs to a live session."""
+
+
 @dataclass
 class _Entry:
     cc: Any
@@ -53,8 +57,8 @@ class KeyCache:
                 rotations: list[int]) -> None:
         """Load one session's keys; they must carry `tag` only and cover `rotations`."""
         if tag in self._entries:
-            raise KeyUploadError("these keys' tag already belongs to a live session; make a "
-                                 "fresh key pair per session")
+            raise KeyTagInUse("these keys' tag already belongs to a live session; make a "
+                              "fresh key pair per session")
         cc = ctx.cc
         clear_global_maps(cc)
         try:

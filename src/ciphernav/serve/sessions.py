@@ -31,7 +31,7 @@ from ciphernav.fhe import backend, execute
 from ciphernav.serve import auth
 from ciphernav.serve.envelope import EnvelopeError, Kind, open_, seal
 from ciphernav.serve.errors import ServeError
-from ciphernav.serve.keycache import KeyCache, KeyUploadError
+from ciphernav.serve.keycache import KeyCache, KeyTagInUse, KeyUploadError
 from ciphernav.serve.models import Model
 from ciphernav.serve.shapes import ShapeError
 
@@ -177,7 +177,7 @@ class SessionStore:
             try:
                 self._keys.install(model.context, tag, mult_raw, rot_raw, model.plan.rotations)
             except KeyUploadError as exc:
-                status = 409 if "live session" in str(exc) else 400
+                status = 409 if isinstance(exc, KeyTagInUse) else 400
                 raise ServeError(status, "bad_eval_keys", str(exc)) from exc
         server_private, server_public = auth.keypair()
         sid = secrets.token_hex(16)
