@@ -137,14 +137,15 @@ def _row_method(name: str, ctx: backend.Context, plan: Any, apply: Any, x: np.nd
     keygen = time.perf_counter() - t0
     rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
     cc = Counting(ctx)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = apply(cc, plan, rows)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     got = H.decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
     return {"method": name, "params": _params(ctx), **dict(cc.counts),
             "rotation_keys": len(plan.rotations()), "depth_planned": plan.depth,
             "depth_used": max(_depth(c) for g in out for c in g),
             "output_ciphertexts": sum(len(g) for g in out), "seconds": seconds,
+            "cpu_seconds": cpu, "load_average": os.getloadavg(),
             "keygen_seconds": keygen, "max_abs_error": float(np.abs(got - ref).max())}
 
 
@@ -160,14 +161,15 @@ def _packed(ctx: backend.Context, x: np.ndarray, w: np.ndarray, b: np.ndarray, s
     keygen = time.perf_counter() - t0
     cts = [ctx.encrypt(keys.public, v) for v in pack(lay, x)]
     cc = Counting(ctx)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = linear.apply(cc, plan, cts, cache=False)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     got = unpack(plan.map.out, [ctx.decrypt(keys.secret, c) for c in out])
     return {"method": "packed", "params": _params(ctx), **dict(cc.counts),
             "plan_cost": plan.cost(), "rotation_keys": len(plan.rotations()),
             "depth_planned": 1, "depth_used": max(_depth(c) for c in out),
             "input_ciphertexts": len(cts), "output_ciphertexts": len(out), "seconds": seconds,
+            "cpu_seconds": cpu, "load_average": os.getloadavg(),
             "planning_seconds": planning, "keygen_seconds": keygen,
             "max_abs_error": float(np.abs(got - ref).max())}
 
@@ -180,13 +182,14 @@ def _transpose(ctx: backend.Context, rows: int, n: int) -> dict:
     x = np.random.default_rng(9).random((rows, n))
     cts = [ctx.encrypt(keys.public, np.tile(r, ctx.slots // n)) for r in x]
     cc = Counting(ctx)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = H.transpose(cc, cts, n, n)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     got = np.array([ctx.decrypt(keys.secret, c)[:rows] for c in out])
     return {"method": "transpose (paper step ii, one real grid)", "shape": [rows, n],
             "params": _params(ctx), **dict(cc.counts), "seconds": seconds,
-            "keygen_seconds": keygen, "max_abs_error": float(np.abs(got - x.T).max())}
+            "cpu_seconds": cpu, "keygen_seconds": keygen,
+            "max_abs_error": float(np.abs(got - x.T).max())}
 
 
 def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int, stride: int,
@@ -273,19 +276,21 @@ def markdown(layers: list[dict], args: argparse.Namespace) -> str:
     lines = ["# Encrypted convolution of the first layer: spatial vs packed vs HFT", "",
              f"`{' '.join(sys.argv)}`, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
              f"security {args.security}. Wall time of the convolution alone (keys apart), "
-             "one random frame in [0, 1], error = max |encrypted - numpy conv|.", ""]
+             "one random frame in [0, 1], error = max |encrypted - numpy conv|. CPU s: process "
+             "CPU time (the machine is shared; load averages are in conv.json).", ""]
     for lay in layers:
         t1 = table1(lay)
         lines += [f"## {lay['layer']}: 1 -> {lay['filters']}, k{lay['kernel']} s{lay['stride']} "
                   f"on {lay['input'][1]}x{lay['input'][2]} (rows padded to {lay['row_pad']})",
                   "", "| method | context | ring | depth used | rotations | plaintext products |"
-                  " scalar products | seconds | keygen s | max abs error |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  " scalar products | seconds | CPU s | keygen s | max abs error |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in lay["methods"]:
             lines.append(f"| {r['method']} | {r.get('context', 'own')} | "
                          f"2^{r['params']['ring_dim'].bit_length() - 1} | {r['depth_used']} | "
                          f"{r.get('rotations', 0)} | {r.get('plaintext_products', 0)} | "
                          f"{r.get('scalar_products', 0)} | {r['seconds']:.2f} | "
+                         f"{r['cpu_seconds']:.2f} | "
                          f"{r['keygen_seconds']:.1f} | {r['max_abs_error']:.1e} |")
         if "transpose" in lay:
             t = lay["transpose"]

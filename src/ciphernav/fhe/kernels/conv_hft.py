@@ -249,6 +249,12 @@ def cmul(ctx: Context, z: CT, c: np.ndarray | complex, real_only: bool = False,
     return out_re, out_im
 
 
+def _rescaled(ctx: Context, z: CT) -> CT:
+    """Both parts with their pending (lazy FLEXIBLEAUTO) rescale done once, not in every
+    product of a rotated copy (`Context.rescale`)."""
+    return tuple(None if p is None else ctx.rescale(p) for p in z)  # type: ignore[return-value]
+
+
 def cadd(ctx: Context, x: CT | None, y: CT) -> CT:
     """x + y on complex pairs (x None: y)."""
     if x is None:
@@ -266,6 +272,7 @@ def apply_row_stage(ctx: Context, z: CT, stage: RowStage, cache: bool = True) ->
     Real products: 2 per term on a real z, 4 on a complex one (2 when real_only). With `cache`
     the diagonals are encoded once per level and kept in ctx (one plaintext each).
     """
+    z = _rescaled(ctx, z)
     if not stage.giants:
         rs = sorted({r for r, _ in stage.terms})
         rot = [ctx.hoisted_rotations(part, rs) if part is not None else None for part in z]
@@ -320,6 +327,7 @@ def apply_column(ctx: Context, rows: list[CT | None], coeff: dict[tuple[int, int
     padding) and outputs outside `need` cost nothing.
     """
     out: list[CT | None] = [None] * n_out
+    rows = [None if z is None else _rescaled(ctx, z) for z in rows]
     by_u: dict[int, list[tuple[int, Any]]] = {}
     for (u, v), c in coeff.items():
         by_u.setdefault(u, []).append((v, c))
@@ -393,6 +401,7 @@ def extract_strided(ctx: Context, z: Any, n: int, shift: int, stride: int, width
     blk = np.arange(slots) // n
     keep = ((pos % stride == 0) & (pos // stride < width) & (blk < blocks)).astype(float)
     shift %= n
+    z = ctx.rescale(z)
     if shift == 0:
         return ctx.mult_plain(z, keep)
     lo = ctx.mult_plain(ctx.rotate(z, shift), np.where(pos < n - shift, keep, 0.0))
