@@ -213,6 +213,8 @@ def combine_rounds(paths: Sequence[str | Path], out: str | Path) -> dict[str, An
             if fig.get("encrypted_seconds"):
                 e["encrypted_seconds"] = fig["encrypted_seconds"]["median"]
             e["plain_seconds"] = (fig.get("plain_seconds") or {}).get("median")
+            if fig.get("encrypted_over_plain") is not None:
+                e["encrypted_over_plain"] = fig["encrypted_over_plain"]
             for peer, body in (r.get("peers") or {}).items():
                 o = (body.get("models") or {}).get(net)
                 if o:

@@ -38,6 +38,15 @@ def md_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+def _median_cell(fig: dict[str, Any], key: str, one: dict[str, Any]) -> str:
+    """Median over rounds when bench.json combines several, else the one round's median."""
+    rounds = fig.get(f"{key}_rounds")
+    if rounds:
+        return (f"{fmt(fig[f'{key}_median_of_rounds'], '.3f')} (median of {len(rounds)} "
+                f"rounds of n={one.get('n', '?')})")
+    return f"{fmt(one['median'], '.3f')} (n={one.get('n', '?')})"
+
+
 class Report:
     """Collects markdown sections and figures for one run folder."""
 
@@ -280,11 +289,13 @@ class Report:
         for m, r in b.get("models", {}).items():
             enc = r.get("encrypted_seconds")
             rows.append([TITLES.get(m, m),
-                         fmt(1e3 * r["plain_seconds"]["median"], ".3f") if r.get(
-                             "plain_seconds") else "–",
-                         fmt(enc["median"], ".3f") + f" (n={enc['n']})" if enc else
+                         fmt(1e3 * r.get("plain_seconds_median_of_rounds",
+                                         r["plain_seconds"]["median"]), ".3f")
+                         if r.get("plain_seconds") else "–",
+                         _median_cell(r, "encrypted_seconds", enc) if enc else
                          "not run encrypted",
-                         fmt(r.get("encrypted_over_plain"), ",.0f"),
+                         fmt(r.get("encrypted_over_plain_median_of_rounds",
+                                   r.get("encrypted_over_plain")), ",.0f"),
                          fmt(r.get("keygen_seconds"), ".2f"),
                          fmt(r.get("key_upload_bytes"), ",d"),
                          f"{fmt(r.get('bytes_up'), ',d')} / {fmt(r.get('bytes_down'), ',d')}",
@@ -292,8 +303,8 @@ class Report:
             for peer, body in (b.get("peers") or {}).items():
                 o = (body.get("models") or {}).get(m)
                 if o:
-                    peer_rows.append([TITLES.get(m, m), peer, fmt(o["seconds"]["median"], ".3f")
-                                      + f" (n={o['seconds']['n']})",
+                    peer_rows.append([TITLES.get(m, m), peer,
+                                      _median_cell(r, f"{peer}_seconds", o["seconds"]),
                                       fmt(o.get("peak_rss_mb"), ",.0f"),
                                       fmt(o.get("mae_vs_torch"), ".2e"),
                                       str(o.get("bootstraps", "–")),
@@ -302,7 +313,12 @@ class Report:
                                       ", ".join(fmt(v, ".3f") for v in
                                                 r.get(f"ours_over_{peer}_rounds", []))
                                       or "–"])
-        text = ("## Benchmarks (bench.json)\n\n" + provenance_line("bench.json", b) + "\n\n"
+        n = (b.get("settings") or {}).get("rounds")
+        note = (f"\n\n{n} rounds, each measuring ours and the peers side by side; latency "
+                "columns and ratios are medians over rounds, keys, bytes and memory are the "
+                "first round's." if n else "")
+        text = ("## Benchmarks (bench.json)\n\n" + provenance_line("bench.json", b) + note
+                + "\n\n"
                 + md_table(["Network", "torch ms", "encrypted s (median)", "enc / torch",
                             "keygen s", "key bytes", "bytes up / down", "peak RSS MB",
                             "MAE vs torch"], rows))
