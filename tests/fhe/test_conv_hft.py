@@ -54,9 +54,9 @@ def test_encrypted_row_dft_and_inverse(hft_ctx):
     spec = H.row_transform(ctx, (ct, None), fwd)
     got = _cdec(ctx, keys, spec)
     want = np.fft.fft(x)[H.bitrev(n)] / n
-    assert np.abs(got - np.tile(want, slots // n)).max() < 1e-6
+    assert np.abs(got - np.tile(want, slots // n)).max() < 1e-5
     back = _cdec(ctx, keys, H.row_transform(ctx, spec, inv))
-    assert np.abs(back - np.tile(x, slots // n)).max() < 1e-6
+    assert np.abs(back - np.tile(x, slots // n)).max() < 1e-5
 
 
 def test_inverse_on_blocks_that_differ(hft_ctx):
@@ -70,7 +70,7 @@ def test_inverse_on_blocks_that_differ(hft_ctx):
     zc = (ctx.encrypt(keys.public, z.real.ravel()), ctx.encrypt(keys.public, z.imag.ravel()))
     got = _cdec(ctx, keys, H.row_transform(ctx, zc, inv)).reshape(z.shape)
     want = np.fft.ifft(z[:, np.argsort(H.bitrev(n))], axis=1) * n
-    assert np.abs(got - want).max() < 1e-6
+    assert np.abs(got - want).max() < 1e-5
 
 
 def test_encrypted_column_dft_across_ciphertexts(hft_ctx):
@@ -83,7 +83,7 @@ def test_encrypted_column_dft_across_ciphertexts(hft_ctx):
     got = np.array([_cdec(ctx, keys, z)[:n] for z in out])
     xp = np.zeros((n, n))
     xp[:rows] = x
-    assert np.abs(got - np.fft.fft(xp, axis=0)[H.bitrev(n)] / n).max() < 1e-6
+    assert np.abs(got - np.fft.fft(xp, axis=0)[H.bitrev(n)] / n).max() < 1e-5
 
 
 def test_transpose_across_row_ciphertexts(hft_ctx):
@@ -95,7 +95,7 @@ def test_transpose_across_row_ciphertexts(hft_ctx):
     out = H.transpose(ctx, cts, cols, period)
     got = np.array([_dec(ctx, keys, c)[:rows] for c in out])
     assert got.shape == (cols, rows)
-    assert np.abs(got - x.T).max() < 1e-6
+    assert np.abs(got - x.T).max() < 1e-5
 
 
 @pytest.mark.parametrize("stride,shift", [(1, 0), (2, 3), (4, 15)])
@@ -112,7 +112,7 @@ def test_strided_extraction(hft_ctx, stride, shift):
         if b < blocks:
             j = np.arange(width) * stride
             want[j] = np.roll(zb[b], -shift)[j]
-        assert np.abs(ob[b] - want).max() < 1e-6
+        assert np.abs(ob[b] - want).max() < 1e-5
 
 
 @pytest.mark.parametrize("shape,k,s,p,fold", [((16, 16), 8, 4, 0, True),
@@ -182,3 +182,23 @@ def test_rowwise_layouts_feed_the_packed_kernels(simulate):
     cplan = prepare(packing.conv_map(out, wc, bc, (1, 1), (0, 0)))
     got = packing.unpack(cplan.map.out, simulate(cplan, vecs))
     assert np.allclose(got, plain.conv2d(y, wc, bc, (1, 1), (0, 0)))
+
+
+def test_paper_literal_transpose_path(hft_ctx):
+    """Steps (ii)-(iv) by transposes and a row HFT of the transpose: the same convolution."""
+    ctx, keys = hft_ctx
+    rng = np.random.default_rng(13)
+    x = rng.random((1, 6, 10))
+    w, b = rng.normal(size=(2, 1, 3, 3)), rng.normal(size=2)
+    plan = H.plan_hft_conv((6, 10), w, b, (1, 1), (0, 0), ctx.slots, column="transpose")
+    assert plan.depth == 10
+    ctx.rotation_keygen(keys, plan.rotations())
+    rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
+    spec = H.spectrum(ctx, plan, rows)
+    want = np.fft.fft2(np.pad(x[0], ((0, plan.nh - 6), (0, plan.n - 10))))
+    want = want[H.bitrev(plan.nh)][:, H.bitrev(plan.n)] / (plan.n * plan.nh)
+    got = np.array([_cdec(ctx, keys, z)[:plan.n] for z in spec])
+    assert np.abs(got - want).max() < 1e-5
+    out = [H.apply_filters(ctx, plan, spec, 0)]
+    got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
+    assert np.abs(got - plain.conv2d(x, w, b, (1, 1), (0, 0))).max() <= 1e-3

@@ -249,9 +249,12 @@ def cmul(ctx: Context, z: CT, c: np.ndarray | complex, real_only: bool = False,
     return out_re, out_im
 
 
-def _rescaled(ctx: Context, z: CT) -> CT:
+def _rescaled(ctx: Context, z: CT, on: bool = True) -> CT:
     """Both parts with their pending (lazy FLEXIBLEAUTO) rescale done once, not in every
-    product of a rotated copy (`Context.rescale`)."""
+    product of a rotated copy (`Context.rescale`). Faster, but the rotations' key-switching
+    noise then lands at scale Delta instead of Delta^2 (about 2x the error measured here)."""
+    if not on:
+        return z
     return tuple(None if p is None else ctx.rescale(p) for p in z)  # type: ignore[return-value]
 
 
@@ -264,7 +267,8 @@ def cadd(ctx: Context, x: CT | None, y: CT) -> CT:
     return re, im
 
 
-def apply_row_stage(ctx: Context, z: CT, stage: RowStage, cache: bool = True) -> CT:
+def apply_row_stage(ctx: Context, z: CT, stage: RowStage, cache: bool = True,
+                    rescale: bool = True) -> CT:
     """One level inside the ciphertexts: sum_(r, P) P * rot(z, r), rotations hoisted.
 
     Depth 1. Without BSGS: |{r != 0}| hoisted rotations per non-None part of z. With BSGS:
@@ -272,7 +276,7 @@ def apply_row_stage(ctx: Context, z: CT, stage: RowStage, cache: bool = True) ->
     Real products: 2 per term on a real z, 4 on a complex one (2 when real_only). With `cache`
     the diagonals are encoded once per level and kept in ctx (one plaintext each).
     """
-    z = _rescaled(ctx, z)
+    z = _rescaled(ctx, z, rescale)
     if not stage.giants:
         rs = sorted({r for r, _ in stage.terms})
         rot = [ctx.hoisted_rotations(part, rs) if part is not None else None for part in z]
@@ -299,10 +303,10 @@ def apply_row_stage(ctx: Context, z: CT, stage: RowStage, cache: bool = True) ->
     return out
 
 
-def row_transform(ctx: Context, z: CT, stages: list[RowStage]) -> CT:
+def row_transform(ctx: Context, z: CT, stages: list[RowStage], rescale: bool = True) -> CT:
     """Apply the row stages in order (depth len(stages))."""
     for st in stages:
-        z = apply_row_stage(ctx, z, st)
+        z = apply_row_stage(ctx, z, st, rescale=rescale)
     return z
 
 
@@ -318,8 +322,8 @@ def needed_inputs(mats: list[np.ndarray], need: set[int] | None) -> list[set[int
 
 
 def apply_column(ctx: Context, rows: list[CT | None], coeff: dict[tuple[int, int], Any],
-                 n_out: int, need: set[int] | None = None,
-                 real_only: bool = False) -> list[CT | None]:
+                 n_out: int, need: set[int] | None = None, real_only: bool = False,
+                 rescale: bool = True) -> list[CT | None]:
     """Across ciphertexts: Y_u = sum_v coeff[(u, v)] X_v (complex scalars or slot vectors).
 
     No rotation. Depth 1 (0 if every coefficient is +-1 or +-j... counted as 1). Real
@@ -327,7 +331,7 @@ def apply_column(ctx: Context, rows: list[CT | None], coeff: dict[tuple[int, int
     padding) and outputs outside `need` cost nothing.
     """
     out: list[CT | None] = [None] * n_out
-    rows = [None if z is None else _rescaled(ctx, z) for z in rows]
+    rows = [None if z is None else _rescaled(ctx, z, rescale) for z in rows]
     by_u: dict[int, list[tuple[int, Any]]] = {}
     for (u, v), c in coeff.items():
         by_u.setdefault(u, []).append((v, c))
@@ -349,38 +353,64 @@ def _matrix_coeffs(m: np.ndarray) -> dict[tuple[int, int], complex]:
 
 
 def column_transform(ctx: Context, rows: list[CT | None], mats: list[np.ndarray],
-                     need: set[int] | None = None) -> list[CT | None]:
+                     need: set[int] | None = None, rescale: bool = True) -> list[CT | None]:
     """The Cooley-Tukey factors `mats` applied across the row ciphertexts, pruned to `need`.
 
     Equals steps (ii)-(iv) of the paper (transpose, row HFT, transpose back). Depth len(mats).
     """
     needs = needed_inputs(mats, need)
     for m, nd in zip(mats, needs):
-        rows = apply_column(ctx, rows, _matrix_coeffs(m), m.shape[0], nd)
+        rows = apply_column(ctx, rows, _matrix_coeffs(m), m.shape[0], nd, rescale=rescale)
     return rows
 
 
-def transpose(ctx: Context, cts: list[Any], cols: int, period: int) -> list[Any]:
+def transpose(ctx: Context, cts: list[Any], cols: int, period: int,
+              rescale: bool = True) -> list[Any]:
     """The paper's step (ii): rows x cols matrix (row i in ciphertext i, slots 0..cols-1,
     period `period`) -> cols ciphertexts, column j in slots 0..rows-1 (same period).
 
     z_i = rot(ct_i, -i); w_j = sum_i e_{(i + j) mod P} * z_i (e_t: 1 at slots = t mod P);
     out_j = rot(w_j, j): then out_j[i] = z_i[i + j] = ct_i[j]. Needs rows, cols <= period.
-    Depth 1. Rotations: (rows - 1) + (cols - 1). Products: rows * cols (0/1 masks).
+    None rows are zero rows (skipped). Depth 1. Rotations: (rows - 1) + (cols - 1). Products:
+    rows * cols (0/1 masks).
     """
     rows = len(cts)
     if rows > period or cols > period:
         raise ValueError(f"a {rows} x {cols} transpose does not fit period {period}")
     slots = ctx.slots
-    z = [ctx.rotate(ct, -i) for i, ct in enumerate(cts)]
+    z = [None if ct is None else ctx.rotate(ctx.rescale(ct) if rescale else ct, -i)
+         for i, ct in enumerate(cts)]
     pos = np.arange(slots) % period
     out = []
     for j in range(cols):
         w = None
         for i in range(rows):
-            w = _acc(ctx, w, ctx.mult_plain(z[i], (pos == (i + j) % period).astype(float)))
-        out.append(ctx.rotate(w, j))
+            if z[i] is not None:
+                mask = (pos == (i + j) % period).astype(float)
+                w = _acc(ctx, w, ctx.mult_plain_cached(z[i], mask, ("conv_hft.e", period,
+                                                                     (i + j) % period)))
+        out.append(None if w is None else ctx.rotate(w, j))
     return out
+
+
+def column_by_transpose(ctx: Context, rows: list[CT | None], n: int,
+                        stages: list[RowStage], rescale: bool = True) -> list[CT | None]:
+    """The paper's steps (ii)-(iv) literally: transpose the N_h x N grid of complex rows
+    (re and im each), N_h-point row HFT of the N transposed rows (block-cyclic in N_h-slot
+    blocks), transpose back. Same result as `column_transform`.
+
+    Depth 2 + len(stages). Rotations: 2 * 2 * (N_h + N - 2) for the transposes plus the
+    stages' per transposed row. Products: 2 * 2 * N_h * N masks plus the stages'.
+    """
+    nh = len(rows)
+    parts = []
+    for k in (0, 1):
+        cts = [None if z is None else z[k] for z in rows]
+        parts.append(transpose(ctx, cts, n, n, rescale) if any(c is not None for c in cts)
+                     else [None] * n)
+    cols = [row_transform(ctx, (re, im), stages, rescale) for re, im in zip(*parts)]
+    back = [transpose(ctx, [z[k] for z in cols], nh, n, rescale) for k in (0, 1)]
+    return list(zip(*back))
 
 
 def transpose_rotations(rows: int, cols: int, slots: int) -> set[int]:
@@ -390,7 +420,7 @@ def transpose_rotations(rows: int, cols: int, slots: int) -> set[int]:
 
 
 def extract_strided(ctx: Context, z: Any, n: int, shift: int, stride: int, width: int,
-                    blocks: int) -> Any:
+                    blocks: int, rescale: bool = True) -> Any:
     """Paper's strided extraction on one real row ciphertext of channel blocks of n slots:
     rotate left by `shift` (block-cyclic) and keep slots j*stride, j < width, of `blocks` blocks.
 
@@ -401,7 +431,7 @@ def extract_strided(ctx: Context, z: Any, n: int, shift: int, stride: int, width
     blk = np.arange(slots) // n
     keep = ((pos % stride == 0) & (pos // stride < width) & (blk < blocks)).astype(float)
     shift %= n
-    z = ctx.rescale(z)
+    z = ctx.rescale(z) if rescale else z
     if shift == 0:
         return ctx.mult_plain(z, keep)
     lo = ctx.mult_plain(ctx.rotate(z, shift), np.where(pos < n - shift, keep, 0.0))
@@ -434,12 +464,18 @@ class HFTPlan:
     per_group: int
     depth: int
     notes: dict[str, Any] = field(default_factory=dict)
+    #: column="transpose": the N_h-point row stages run on the transposed grid (paper (iii))
+    col_stages: list[RowStage] = field(default_factory=list)
+    #: rescale before rotating (faster; key-switching noise at scale Delta, see `_rescaled`)
+    eager_rescale: bool = True
 
     def rotations(self) -> set[int]:
         """Rotation indices to generate keys for."""
         rots = set()
-        for st in self.fwd_row + self.inv_row:
+        for st in self.fwd_row + self.inv_row + self.col_stages:
             rots |= st.rotations()
+        if self.col_stages:
+            rots |= transpose_rotations(self.n, self.n, self.slots)
         if not self.fold:
             shift = (self.n - self.padding[1]) % self.n
             if shift:
@@ -455,7 +491,8 @@ class HFTPlan:
 def plan_hft_conv(in_shape: tuple[int, int], weight: np.ndarray, bias: np.ndarray,
                   stride: tuple[int, int], padding: tuple[int, int], slots: int,
                   n: int | None = None, row_levels: int = 2, col_levels: int = 2,
-                  fold: bool = True) -> HFTPlan:
+                  fold: bool = True, column: str = "butterfly",
+                  eager_rescale: bool = True) -> HFTPlan:
     """Plan y = conv2d(x, weight, bias, stride, padding) (cross-correlation, as torch) on a
     one-channel H x W input in the row-wise layout, by the paper's eq. `convolution`.
 
@@ -510,23 +547,36 @@ def plan_hft_conv(in_shape: tuple[int, int], weight: np.ndarray, bias: np.ndarra
     else:
         out_rows = [(i * sh - ph) % nh for i in range(ho)]
         depth = 2 * (len(fwd_row) + len(fwd_col)) + 2
+    if column not in ("butterfly", "transpose"):
+        raise ValueError(f"column must be butterfly or transpose, got {column!r}")
+    col_stages = []
+    if column == "transpose":
+        if nh > n:
+            raise ValueError(f"a transposed column of {nh} does not fit {n} slots")
+        col_stages = [row_stage(m, slots, True) for m in forward_factors(nh, col_levels)]
+        depth += 2
     return HFTPlan((h, w), n, nh, cout, (kh, kw), (sh, sw), (ph, pw), (ho, wo), slots, fold,
                    fwd_row, fwd_col, inv_col, groups, inv_row, out_rows, per_group, depth,
-                   {"row_levels": len(fwd_row), "col_levels": len(fwd_col)})
+                   {"row_levels": len(fwd_row), "col_levels": len(fwd_col), "column": column,
+                    "eager_rescale": eager_rescale}, col_stages, eager_rescale)
 
 
 def spectrum(ctx: Context, plan: HFTPlan, rows: list[Any]) -> list[CT | None]:
     """Steps (i)-(iv): the 2-D transform of the H row ciphertexts (bit-reversed both ways),
     scaled by 1/(N N_h). Shared by every output channel.
 
-    Depth row_levels + col_levels. Rotations: per input row, the forward row stages' distinct
-    offsets once for the real first group and twice (re, im) for each later group.
+    Depth row_levels + col_levels (+ 2 with column="transpose", the paper's literal (ii)-(iv)).
+    Rotations: per input row, the forward row stages' (BSGS) rotations, once for the real first
+    group and twice (re, im) for each later group; none across ciphertexts (butterflies).
     """
     if len(rows) != plan.in_shape[0]:
         raise ValueError(f"expected {plan.in_shape[0]} row ciphertexts, got {len(rows)}")
-    spec = [row_transform(ctx, (r, None), plan.fwd_row) for r in rows]
+    er = plan.eager_rescale
+    spec = [row_transform(ctx, (r, None), plan.fwd_row, er) for r in rows]
     padded: list[CT | None] = list(spec) + [None] * (plan.nh - len(spec))
-    return column_transform(ctx, padded, plan.fwd_col)
+    if plan.col_stages:
+        return column_by_transpose(ctx, padded, plan.n, plan.col_stages, er)
+    return column_transform(ctx, padded, plan.fwd_col, rescale=er)
 
 
 def apply_hft_conv(ctx: Context, plan: HFTPlan, rows: list[Any]) -> list[list[Any]]:
@@ -545,6 +595,7 @@ def apply_hft_conv(ctx: Context, plan: HFTPlan, rows: list[Any]) -> list[list[An
 def apply_filters(ctx: Context, plan: HFTPlan, spec: list[CT | None], g: int) -> list[Any]:
     """Step (v) for channel group g: product with the filters' spectra (one DFT per channel,
     in the channel's slot block), inverse column and row transforms, strided extraction."""
+    er = plan.eager_rescale
     filt, bias = plan.groups[g]
     need = set(plan.out_rows)
     inv = plan.inv_col
@@ -552,23 +603,23 @@ def apply_filters(ctx: Context, plan: HFTPlan, spec: list[CT | None], g: int) ->
     if plan.fold:  # the filter product rides on the first inverse column group
         m = inv[0]
         coeff = {(u, v): m[u, v] * filt[v] for (u, v) in _matrix_coeffs(m)}
-        cur = apply_column(ctx, spec, coeff, m.shape[0], needs[0])
+        cur = apply_column(ctx, spec, coeff, m.shape[0], needs[0], rescale=er)
         rest = list(zip(inv[1:], needs[1:]))
     else:  # the paper: element-wise product, then the inverse transform
         cur = [None if z is None else cmul(ctx, z, filt[u]) for u, z in enumerate(spec)]
         rest = list(zip(inv, needs))
     for m, nd in rest:
-        cur = apply_column(ctx, cur, _matrix_coeffs(m), m.shape[0], nd)
+        cur = apply_column(ctx, cur, _matrix_coeffs(m), m.shape[0], nd, rescale=er)
     nblocks = min(plan.per_group, plan.cout - g * plan.per_group)
     outs = []
     for r in plan.out_rows:
         z = cur[r]
         if z is None:
             raise ValueError(f"output row {r} has no contribution")
-        y = row_transform(ctx, z, plan.inv_row)[0]
+        y = row_transform(ctx, z, plan.inv_row, er)[0]
         if not plan.fold:
             y = extract_strided(ctx, y, plan.n, (plan.n - plan.padding[1]) % plan.n,
-                                plan.stride[1], plan.out_hw[1], nblocks)
+                                plan.stride[1], plan.out_hw[1], nblocks, er)
         outs.append(ctx.add_plain(y, bias) if np.any(bias) else y)
     return outs
 
