@@ -194,7 +194,7 @@ def _transpose(ctx: backend.Context, rows: int, n: int) -> dict:
 
 def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int, stride: int,
                   cfg: CKKSConfig, seed: int, with_transpose: bool,
-                  row_levels: int, col_levels: int) -> dict:
+                  row_levels: int, col_levels: int, eager_rescale: bool = True) -> dict:
     """All methods on one layer shape; the figures as a dict."""
     rng = np.random.default_rng(seed)
     x = rng.random((1, *shape))
@@ -219,14 +219,16 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
                             row_levels, col_levels)
     ctx_h = _context(probe.depth, cfg, 2 * n)
     hplan = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
-                            row_levels, col_levels)
+                            row_levels, col_levels, eager_rescale=eager_rescale)
     variants = {}
-    for name, kw in {"paper-literal (fold=False)": {"fold": False},
+    for name, kw in {"unfolded product and extraction (fold=False)": {"fold": False},
+                     "paper-literal (ii)-(iv) by transposes, fold=False":
+                         {"fold": False, "column": "transpose"},
                      "row_levels=3": {"row_levels": 3},
                      "no BSGS in the row stages": {}}.items():
         vp = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
                              kw.get("row_levels", row_levels), col_levels,
-                             fold=kw.get("fold", True))
+                             fold=kw.get("fold", True), column=kw.get("column", "butterfly"))
         if name.startswith("no BSGS"):
             for st in vp.fwd_row + vp.inv_row:
                 st.giants = {}
@@ -369,16 +371,19 @@ def main() -> None:
     ap.add_argument("--ring", type=int, default=0, help="0: the smallest secure ring")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-transpose", action="store_true")
+    ap.add_argument("--no-eager-rescale", action="store_true",
+                    help="HFT: rescale lazily (slower, less key-switching noise)")
     args = ap.parse_args()
     cfg = CKKSConfig(security_level=args.security, ring_dim=args.ring)
     shape = tuple(args.shape)
     layers = [measure_layer("teacher conv1", args.filters, shape, args.kernel, args.stride, cfg,
-                            args.seed, not args.no_transpose, args.row_levels, args.col_levels)]
+                            args.seed, not args.no_transpose, args.row_levels, args.col_levels,
+                            not args.no_eager_rescale)]
     same = args.student2_filters == args.filters
     if not same:
         layers.append(measure_layer("Student2 conv1", args.student2_filters, shape, args.kernel,
                                     args.stride, cfg, args.seed, False, args.row_levels,
-                                    args.col_levels))
+                                    args.col_levels, not args.no_eager_rescale))
     figures = {"layers": layers, "table1": [table1(lay) for lay in layers],
                "student2_same_as_teacher": same,
                "student2_filters": args.student2_filters,
