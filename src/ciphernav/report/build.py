@@ -84,8 +84,8 @@ class Report:
         for b in paper.BLOCKS:
             row = [paper.BLOCK_TITLES[b]]
             for m in paper.MODELS:
-                row += [self._cell(blocks[m], m, b, "mae"), fmt(paper.TABLE2_MAE[b][m])]
-            row.append(self._cell(blocks["fhe_student"], "fhe_student", b, "mae"))
+                row += [self._cell(blocks[m], m, b, "mae", ".3g"), fmt(paper.TABLE2_MAE[b][m])]
+            row.append(self._cell(blocks["fhe_student"], "fhe_student", b, "mae", ".3g"))
             rows.append(row)
         ops = []
         for m in NETWORKS:
@@ -154,8 +154,8 @@ class Report:
                              fmt(pap)])
                 continue
             p = ev.get("params", {})
-            rows.append([TITLES[m], fmt(ev.get("r2_vs_plain"), ".5f"),
-                         fmt(ev.get("r2_vs_torch"), ".5f"), fmt(ev.get("mae_vs_torch"), ".5f"),
+            rows.append([TITLES[m], fmt(ev.get("r2_vs_plain"), ".6f"),
+                         fmt(ev.get("r2_vs_torch"), ".6f"), fmt(ev.get("mae_vs_torch"), ".3g"),
                          f"{ev.get('samples', '?')} (ring {p.get('ring_dim', '?')}, "
                          f"{p.get('security', '?')})", fmt(pap)])
         self.add("## R2 of encrypted against plaintext outputs\n\n"
