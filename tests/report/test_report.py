@@ -51,6 +51,7 @@ def test_report_has_the_files_numbers_and_labels_what_is_missing(run_dir: Path,
     # Table 3: our total and the paper's, the paper's speed-up and ours over the paper
     assert "6.250" in md and "56,167.93" in md and "18.24x" in md
     assert f"{56_167.93 / 6.25:,.0f}x faster" in md
+    assert "HFT method (row-wise ciphertexts, ring 32768): median 4.375 s" in md
     # R2 from the file, the paper's beside it
     assert "0.98765" in md and "0.97531" in md and "0.9499" in md and "0.9631" in md
     # closed loop: plaintext from distill.json, encrypted from fly_student2.json

@@ -138,6 +138,16 @@ class Report:
             else:
                 lines.append(f"- {TITLES[m]}: speed-up over the paper "
                              + not_measured(fhe_eval_file(m)) + ".")
+        for m in NETWORKS:
+            h = (self.run.fhe_eval(m) or {}).get("conv_hft")
+            if h:
+                lines.append(
+                    f"- {TITLES[m]}, first convolution `{h.get('layer', '?')}` by the paper's "
+                    f"HFT method (row-wise ciphertexts, ring {h.get('ring_dim', '?')}): median "
+                    f"{fmt((h.get('seconds') or {}).get('median'), '.3f')} s, MAE vs plain "
+                    f"{fmt(h.get('mae_vs_plain'), '.3g')}; the same layer packed: "
+                    f"{fmt(h.get('packed_seconds'), '.3f')} s, MAE "
+                    f"{fmt(h.get('packed_mae_vs_plain'), '.3g')} ({fhe_eval_file(m)} --conv hft).")
         self.add("## Time per block (paper Table 3)\n\n" + md_table(header, rows)
                  + "\n\nOurs: sum of each block's per-op median seconds over the encrypted "
                  "samples; total: median seconds per decision (encrypted input to encrypted "
