@@ -83,6 +83,8 @@ def main() -> None:
         if a.models_dir is None or a.name not in ASSET_FILES:
             ap.error("give --model, or --models-dir with --name one of " + ", ".join(ASSET_FILES))
         a.model = a.models_dir / ASSET_FILES[a.name]
+    if not a.model.is_file():
+        ap.error(f"no model file {a.model} (set BENCH_MODELS=folder with the model files)")
     print(export(a.model, a.name, a.frames, a.seed, a.out))
 
 
