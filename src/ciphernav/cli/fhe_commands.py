@@ -120,8 +120,10 @@ def fhe_eval_cmd(
                       f"median {h['seconds']['median']:.2f} s (packed: {h['packed_seconds']})")
 
 
-def hft_first_conv(program: Any, frames: np.ndarray, figures: dict[str, Any]) -> dict[str, Any]:
-    """The Program's first conv2d by the paper's HFT kernel, in its own 128-bit context."""
+def hft_first_conv(program: Any, frames: np.ndarray, figures: dict[str, Any],
+                   config: Any = None) -> dict[str, Any]:
+    """The Program's first conv2d by the paper's HFT kernel, in its own context (128-bit
+    unless `config`, a CKKSConfig, says otherwise)."""
     from ciphernav.config import CKKSConfig
     from ciphernav.fhe.compile import choose_params
     from ciphernav.fhe.kernels import conv_hft
@@ -135,7 +137,7 @@ def hft_first_conv(program: Any, frames: np.ndarray, figures: dict[str, Any]) ->
     stride, padding = tuple(op.attrs["stride"]), tuple(op.attrs["padding"])
     n = next_pow2(frames.shape[3] + padding[1])
     depth = conv_hft.plan_hft_conv(frames.shape[2:], w, b, stride, padding, 2 * n).depth
-    params = choose_params(depth, CKKSConfig(), 2 * n)
+    params = choose_params(depth, config or CKKSConfig(), 2 * n)
     if params is None:
         raise typer.BadParameter(f"no 128-bit ring holds the HFT convolution's depth {depth}")
     console.print(f"{op.name} by HFT on row-wise ciphertexts (ring {params.ring_dim})")
