@@ -134,7 +134,7 @@ class DistillConfig:
     filters: int = 32
     kernel: int = 8
     stride: int = 4
-    batch_size: int = 128
+    batch_size: int = 256
     learning_rate: float = 1e-3
     weight_decay: float = 0.0
     student1_epochs: int = 6

@@ -28,3 +28,40 @@ def test_encrypted_dense_widening_layer(tiny_context):
     lay = packing.dense_output_layout(6, ctx.slots)
     got = _encrypted(ctx, keys, plan_dense(lay, w, b), lay, x)
     assert np.abs(got - (w @ x + b)).max() < 1e-5
+
+
+def test_block_then_strided_dense_layers_match_numpy_in_plain_and_encrypted(tiny_context,
+                                                                            simulate):
+    ctx, keys = tiny_context
+    rng = np.random.default_rng(2)
+    w1, b1 = rng.normal(size=(16, 12)) / 4, rng.normal(size=16)
+    w2, b2 = rng.normal(size=(3, 16)) / 4, rng.normal(size=3)
+    x = rng.random(12)
+    lay = packing.dense_output_layout(12, ctx.slots)  # period 16, as a dense layer leaves it
+    m1 = packing.dense_block_map(lay, w1, b1)
+    assert m1 is not None and m1.num_diagonals == 1 and len(m1.fold) == 4
+    p1 = linear.prepare(m1)
+    assert packing.strided_stride(p1.map.out) == 16
+    m2 = packing.dense_strided_map(p1.map.out, w2, b2)
+    assert m2 is not None and m2.num_diagonals == 3
+    p2 = linear.prepare(m2)
+    y1 = w1 @ x + b1
+    v1 = simulate(p1, packing.pack(lay, x))
+    np.testing.assert_allclose(packing.unpack(p1.map.out, v1), y1, atol=1e-12)
+    v2 = simulate(p2, v1)  # the partial sums left in p1's other slots are zeroed by p2
+    np.testing.assert_allclose(packing.unpack(p2.map.out, v2), w2 @ y1 + b2, atol=1e-12)
+    ctx.rotation_keygen(keys, p1.rotations() | p2.rotations())
+    cts = linear.apply(ctx, p2, linear.apply(ctx, p1, [ctx.encrypt(keys.public, v)
+                                                       for v in packing.pack(lay, x)]))
+    got = packing.unpack(p2.map.out, [ctx.decrypt(keys.secret, c) for c in cts])
+    assert np.abs(got - (w2 @ y1 + b2)).max() < 1e-5
+
+
+def test_plan_dense_takes_the_block_form_for_a_square_layer_on_a_replicated_input():
+    slots = 8192
+    rng = np.random.default_rng(3)
+    lay = packing.dense_output_layout(64, slots)
+    plan = plan_dense(lay, rng.normal(size=(64, 64)), np.zeros(64))
+    assert plan.map.num_diagonals == 1 and len(plan.rotations()) == 6
+    assert packing.dense_block_map(packing.input_layout((64,), 64), np.ones((2, 64)),
+                                   np.zeros(2)) is None  # period == slots: no room for blocks

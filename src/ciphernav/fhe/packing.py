@@ -288,6 +288,63 @@ def dense_map(inp: Layout, weight: np.ndarray, bias: np.ndarray) -> LinearMap:
     return LinearMap(slots, inp.num_cts, out, diags, [np.tile(bvec, slots // m)], fold)
 
 
+def dense_block_map(inp: Layout, weight: np.ndarray, bias: np.ndarray) -> LinearMap | None:
+    """y = W x + b in one plaintext product when x repeats with period p and n_out * p fits.
+
+    Block i (slots p*i .. p*i + p - 1) multiplies its copy of x by row i of W, then log2(p)
+    rotate-and-sum steps (1, 2, .., p/2) leave y_i in slot p*i: a strided output, not
+    replicated (the other slots hold partial sums, which the next layer's plaintexts zero).
+    None when the input is not one replicated ciphertext or the blocks do not fit.
+    """
+    n_out, n_in = weight.shape
+    slots, p = inp.slots, inp.period
+    if inp.num_cts != 1 or p >= slots or n_out * p > slots or np.any(inp.slot >= p):
+        return None
+    vals = np.zeros(slots)
+    rows = np.arange(n_out)[:, None]
+    vals[(p * rows + inp.slot[None, :]).ravel()] = weight.ravel()
+    f = np.arange(n_out)
+    out = Layout((n_out,), slots, 1, np.zeros(n_out, np.int64), p * f, slots)
+    bvec = np.zeros(slots)
+    bvec[p * f] = bias
+    fold = [1 << t for t in range(int(np.log2(p)))]
+    return LinearMap(slots, 1, out, {(0, 0): (np.zeros(1, np.int64), vals[None, :])}, [bvec],
+                     fold)
+
+
+def strided_stride(inp: Layout) -> int:
+    """q when the input holds value i in slot q*i of one ciphertext (q >= 2), else 0."""
+    if inp.num_cts != 1 or inp.size < 2 or inp.slot[0] != 0:
+        return 0
+    q = int(inp.slot[1])
+    return q if q >= 2 and np.array_equal(inp.slot, q * np.arange(inp.size)) else 0
+
+
+def dense_strided_map(inp: Layout, weight: np.ndarray, bias: np.ndarray) -> LinearMap | None:
+    """y = W x + b from a strided input (x_i in slot q*i) to the compact output (y_j in slot j).
+
+    y' = sum_j D_j * rot(x, -j) with D_j[q*i + j] = W[j, i], then log2(next_pow2(n_in))
+    rotate-and-sum steps q, 2q, ...: n_out - 1 hoisted rotations, n_out products. None when
+    the input is not strided, q < next_pow2(n_out) or the sums do not fit one ciphertext.
+    """
+    n_out, n_in = weight.shape
+    q, slots = strided_stride(inp), inp.slots
+    m, k = next_pow2(n_out), next_pow2(n_in)
+    if not q or q < m or q * k > slots:
+        return None
+    i = np.arange(n_in)
+    vals = np.zeros((n_out, slots))
+    for j in range(n_out):
+        vals[j, q * i + j] = weight[j]
+    f = np.arange(n_out)
+    out = Layout((n_out,), slots, 1, np.zeros(n_out, np.int64), f, slots)
+    bvec = np.zeros(slots)
+    bvec[:n_out] = bias
+    fold = [q << t for t in range(int(np.log2(k)))]
+    offsets = np.asarray(signed(-f, slots), np.int64)
+    return LinearMap(slots, 1, out, {(0, 0): (offsets, vals)}, [bvec], fold)
+
+
 @dataclass(frozen=True)
 class BSGS:
     """Baby-step giant-step split of diagonal offsets: d = g + b, b in [0, n1), g = d - b."""

@@ -7,6 +7,13 @@ products), then log2(n / m) rotate-and-sum steps y <- y + rot(y, m 2^j). The out
 in slots 0..n_out-1, repeated with period m - exactly the input layout the next dense layer
 wants, so flatten and every layout change are folded into the weights.
 Depth 1. Rotations: ~2 sqrt(m) + log2(n / m).
+
+Two cheaper forms are chosen when the layouts allow and the cost model (key switches, a
+plaintext product counting 1/10) says so: the block form (`packing.dense_block_map`: x
+repeating with period p, n_out * p slots: one product and log2(p) rotations, output strided)
+and the strided form (`packing.dense_strided_map`: x_i in slot q*i: n_out products, n_out - 1
+hoisted rotations and log2(n_in) rotate-and-sum steps, output compact). A 64 -> 64 layer on a
+period-64 input costs 6 rotations instead of 14 and 1 product instead of 64.
 """
 
 from __future__ import annotations
@@ -14,9 +21,20 @@ from __future__ import annotations
 import numpy as np
 
 from ciphernav.fhe.kernels.linear import LinearPlan, prepare
-from ciphernav.fhe.packing import Layout, dense_map
+from ciphernav.fhe.packing import Layout, dense_block_map, dense_map, dense_strided_map
+
+
+def _cost(plan: LinearPlan) -> float:
+    c = plan.cost()
+    return (c["baby_rotations"] + c["giant_rotations"] + c["fold_rotations"]
+            + 0.1 * c["diagonals"])
 
 
 def plan_dense(inp: Layout, weight: np.ndarray, bias: np.ndarray) -> LinearPlan:
-    """Diagonals, output layout and BSGS split of a dense layer on layout `inp`."""
-    return prepare(dense_map(inp, weight, bias))
+    """Diagonals, output layout and BSGS split of a dense layer on layout `inp` (cheapest form)."""
+    plans = [prepare(dense_map(inp, weight, bias))]
+    for build in (dense_block_map, dense_strided_map):
+        lmap = build(inp, weight, bias)
+        if lmap is not None:
+            plans.append(prepare(lmap))
+    return min(plans, key=_cost)
