@@ -111,9 +111,14 @@ def token_digest(token: str) -> bytes:
     return hashlib.sha256(token.encode()).digest()
 
 
+def mac_hasher(key: bytes, label: bytes) -> hmac.HMAC:
+    """An HMAC-SHA256 under `key`, domain-separated by `label`, to feed incrementally."""
+    return hmac.new(key, label + b"\x00", hashlib.sha256)
+
+
 def mac(key: bytes, label: bytes, data: bytes | memoryview) -> bytes:
     """HMAC-SHA256 of `data` under `key`, domain-separated by `label`."""
-    h = hmac.new(key, label + b"\x00", hashlib.sha256)
+    h = mac_hasher(key, label)
     h.update(data)
     return h.digest()
 

@@ -31,7 +31,7 @@ from ciphernav.fhe import backend, execute
 from ciphernav.fhe.compile import Plan, compile
 from ciphernav.fhe.program import Program
 from ciphernav.serve import auth
-from ciphernav.serve.envelope import EnvelopeError, Kind, open_, seal
+from ciphernav.serve.envelope import EnvelopeError, Kind, open_, seal, seal_stream
 from ciphernav.serve.errors import ServeError
 from ciphernav.serve.models import program_from_bundle
 
@@ -154,13 +154,19 @@ class KeyUpload:
     parts: dict[str, int] = field(default_factory=dict)
 
 
-def _chunks(body: bytes, progress: Progress | None) -> Iterator[bytes]:
-    total = len(body)
-    for start in range(0, total, UPLOAD_CHUNK):
-        chunk = body[start:start + UPLOAD_CHUNK]
-        yield chunk
-        if progress is not None:
-            progress(start + len(chunk), total)
+def _chunks(pieces: Iterator[bytes], total: int, transcript: Any,
+            progress: Progress | None) -> Iterator[bytes]:
+    """The envelope's pieces in upload-sized chunks, hashed into `transcript` on the way."""
+    sent = 0
+    for piece in pieces:
+        view = memoryview(piece)
+        for start in range(0, len(view), UPLOAD_CHUNK):
+            chunk = bytes(view[start:start + UPLOAD_CHUNK])
+            transcript.update(chunk)
+            yield chunk
+            sent += len(chunk)
+            if progress is not None:
+                progress(sent, total)
 
 
 class DroneSession:
@@ -215,18 +221,20 @@ class DroneSession:
         header = json.dumps({"model": description["name"], "digest": description["digest"],
                              "x25519": public.hex()}).encode()
         sizes = {k: len(v) for k, v in parts.items()}
-        body = seal(Kind.KEYS, [header, *parts.values()])
-        del parts  # gigabytes at 128-bit rings: keep one copy, the body
-        say(f"uploading {len(body) / 2**20:.1f} MiB of public evaluation keys "
+        total, pieces = seal_stream(Kind.KEYS, [header, *parts.values()])
+        say(f"uploading {total / 2**20:.1f} MiB of public evaluation keys "
             "(the secret key stays on the drone)")
+        hasher = hashlib.sha256()
         t0 = time.perf_counter()
-        resp = client.request("POST", "/v1/sessions", content=_chunks(body, progress),
-                              headers={"Content-Length": str(len(body)),
+        resp = client.request("POST", "/v1/sessions",
+                              content=_chunks(pieces, total, hasher, progress),
+                              headers={"Content-Length": str(total),
                                        "Content-Type": "application/octet-stream"}).json()
         seconds = time.perf_counter() - t0
+        del parts
         sid, token = resp["session_id"], resp["token"]
         server_public = bytes.fromhex(resp["server_x25519"])
-        transcript = hashlib.sha256(body).digest()
+        transcript = hasher.digest()
         mac_key = auth.session_mac_key(auth.shared_secret(private, server_public), transcript,
                                        sid)
         if not auth.verify(mac_key, b"ciphernav/v1 session created",
@@ -234,7 +242,7 @@ class DroneSession:
                            bytes.fromhex(resp["confirm"])):
             raise IntegrityError("session confirmation failed: the server did not receive "
                                  "our exact keys, or the exchange was tampered with")
-        upload = KeyUpload(keygen, len(body), seconds, sizes)
+        upload = KeyUpload(keygen, total, seconds, sizes)
         return cls(client, description, program, plan, ctx, keys, sid, token, mac_key, upload)
 
     @property

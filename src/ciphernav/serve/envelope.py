@@ -27,6 +27,7 @@ from __future__ import annotations
 import enum
 import hashlib
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 from ciphernav.serve import auth
@@ -67,9 +68,13 @@ def _label(kind: Kind, session_id: str) -> bytes:
     return b"ciphernav/v1 " + kind.name.encode() + b" " + session_id.encode()
 
 
-def seal(kind: Kind, parts: list[bytes], *, seq: int = 0, key: bytes | None = None,
-         session_id: str = "") -> bytes:
-    """Serialise `parts` into an envelope; observations and actions need the session key."""
+def seal_stream(kind: Kind, parts: list[bytes], *, seq: int = 0, key: bytes | None = None,
+                session_id: str = "") -> tuple[int, Iterator[bytes]]:
+    """An envelope as (total length, its pieces in order), never joined into one buffer.
+
+    Key uploads are gigabytes: streaming them saves the drone a full copy. The tag is computed
+    while the pieces go out and comes last. Observations and actions need the session key.
+    """
     if len(parts) > MAX_PARTS:
         raise EnvelopeError(f"{len(parts)} parts exceed the limit of {MAX_PARTS}")
     if (kind in _AUTHENTICATED) != (key is not None):
@@ -78,11 +83,23 @@ def seal(kind: Kind, parts: list[bytes], *, seq: int = 0, key: bytes | None = No
     lengths = [len(p) for p in parts]
     if any(n >= 2**32 for n in lengths):
         raise EnvelopeError("a part exceeds 4 GiB")
-    body = b"".join([_HEAD.pack(MAGIC, VERSION, kind, len(parts), seq),
-                     struct.pack(f"<{len(parts)}I", *lengths), *parts])
-    if key is None:
-        return body + hashlib.sha256(body).digest()
-    return body + auth.mac(key, _label(kind, session_id), body)
+    head = (_HEAD.pack(MAGIC, VERSION, kind, len(parts), seq)
+            + struct.pack(f"<{len(parts)}I", *lengths))
+
+    def pieces() -> Iterator[bytes]:
+        h = hashlib.sha256() if key is None else auth.mac_hasher(key, _label(kind, session_id))
+        for piece in (head, *parts):
+            h.update(piece)
+            yield piece
+        yield h.digest()
+
+    return len(head) + sum(lengths) + TAG_BYTES, pieces()
+
+
+def seal(kind: Kind, parts: list[bytes], *, seq: int = 0, key: bytes | None = None,
+         session_id: str = "") -> bytes:
+    """Serialise `parts` into one envelope; observations and actions need the session key."""
+    return b"".join(seal_stream(kind, parts, seq=seq, key=key, session_id=session_id)[1])
 
 
 def peek(data: bytes) -> tuple[Kind, int]:
