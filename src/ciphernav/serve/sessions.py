@@ -98,11 +98,6 @@ class SessionStore:
         with self._table:
             return len(self._sessions)
 
-    def key_bytes(self) -> int:
-        """Evaluation-key bytes held for all live sessions."""
-        with self._table:
-            return sum(s.key_bytes for s in self._sessions.values())
-
     def reap(self) -> list[str]:
         """Expire sessions idle for longer than the configured time; return their ids."""
         now = self.clock()
