@@ -63,7 +63,7 @@ class SimConfig:
 class PPOConfig:
     """PPO for the teacher (Stable-Baselines3). Defaults reach the issue's success target."""
 
-    timesteps: int = 600_000
+    timesteps: int = 400_000
     n_envs: int = 8
     n_steps: int = 256
     batch_size: int = 256
@@ -79,7 +79,10 @@ class PPOConfig:
     seed: int = 0
     difficulty: str = "medium"
     eval_episodes: int = 100
-    torch_threads: int = 2
+    # One thread: OpenMP's barrier spinning collapses throughput when another job shares the
+    # two cores, and rollouts already run in parallel worker processes.
+    torch_threads: int = 1
+    checkpoint_every: int = 50_000
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
@@ -158,7 +161,10 @@ class DistillConfig:
     # evaluation
     eval_episodes: int = 100
     seed: int = 0
-    torch_threads: int = 2
+    # One thread: OpenMP's barrier spinning collapses throughput when another job shares the
+    # two cores, and rollouts already run in parallel worker processes.
+    torch_threads: int = 1
+    checkpoint_every: int = 50_000
     difficulty: str = "medium"
 
 

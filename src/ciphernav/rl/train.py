@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -37,7 +37,7 @@ class RichProgress(BaseCallback):
     Without a bar (`enabled=False`, e.g. in logs) it prints one line every `log_every` steps.
     """
 
-    def __init__(self, total: int, enabled: bool = True, log_every: int = 50_000) -> None:
+    def __init__(self, total: int, enabled: bool = True, log_every: int = 25_000) -> None:
         super().__init__()
         self.total, self.enabled, self.log_every = total, enabled, log_every
         self.successes: list[bool] = []
@@ -107,7 +107,10 @@ def train(
     sim = SimConfig(difficulty=cfg.difficulty)
     model = make_model(cfg, sim, world)
     start = time.perf_counter()
-    model.learn(total_timesteps=cfg.timesteps, callback=RichProgress(cfg.timesteps, progress))
+    checkpoints = CheckpointCallback(max(cfg.checkpoint_every // cfg.n_envs, 1),
+                                     str(out / "checkpoints"), name_prefix="teacher")
+    model.learn(total_timesteps=cfg.timesteps,
+                callback=CallbackList([RichProgress(cfg.timesteps, progress), checkpoints]))
     wall = time.perf_counter() - start
     model.env.close()
     model.save(out / "teacher.zip")

@@ -21,7 +21,7 @@ import numpy as np
 from ciphernav.config import SimConfig
 
 # Obstacles per 10 m of corridor at each difficulty.
-DENSITY = {"easy": 2.0, "medium": 3.0, "hard": 4.5}
+DENSITY = {"easy": 1.2, "medium": 2.0, "hard": 3.0}
 COLUMN, BOX = 0, 1
 
 
