@@ -160,11 +160,10 @@ class DistillConfig:
     fhe_range_weight: float = 0.1
     # evaluation
     eval_episodes: int = 100
+    eval_library_action: bool = True  # also fly each student with the library's action
     seed: int = 0
-    # One thread: OpenMP's barrier spinning collapses throughput when another job shares the
-    # two cores, and rollouts already run in parallel worker processes.
+    # One thread: OpenMP's barrier spinning collapses throughput on the two shared cores.
     torch_threads: int = 1
-    checkpoint_every: int = 50_000
     difficulty: str = "medium"
 
 

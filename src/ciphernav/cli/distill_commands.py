@@ -48,6 +48,8 @@ def distill_cmd(
     fhe_epochs: int = typer.Option(None, help="FHE-aware student epochs"),
     candidates: str = typer.Option(None, help="Student2 shapes 'H:T,H:T' (features:trunk)"),
     episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
+    library_action: bool = typer.Option(True, help="also fly each model with the library's "
+                                        "action (not only with its action head)"),
 ) -> None:
     """Distil Student1 and Student2 (and the action heads); figures in OUT/distill.json."""
     from ciphernav.distill.pipeline import run_distill, summary_rows
@@ -56,7 +58,8 @@ def distill_cmd(
     if candidates:
         cands = tuple(tuple(int(v) for v in c.split(":")) for c in candidates.split(","))
     cfg = _cfg(filters=filters, steps=steps, student1_epochs=epochs1, student2_epochs=epochs2,
-               fhe_epochs=fhe_epochs, student2_candidates=cands, eval_episodes=episodes)
+               fhe_epochs=fhe_epochs, student2_candidates=cands, eval_episodes=episodes,
+               eval_library_action=library_action)
     result = run_distill(teacher, out, cfg, data, fhe_aware, progress=sys.stderr.isatty())
     table = Table("model", "MACs", "MAE", "R2", "success")
     for row in summary_rows(result):

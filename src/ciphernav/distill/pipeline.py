@@ -88,7 +88,7 @@ def figures_for(
     if closed_loop and cfg.eval_episodes > 0:
         t = time.perf_counter()
         fig["closed_loop"] = _episodes_policy(path, True, cfg, sim)
-        if head is not None:
+        if head is not None and cfg.eval_library_action:
             fig["closed_loop_library_action"] = _episodes_policy(path, False, cfg, sim)
         fig["closed_loop_seconds"] = round(time.perf_counter() - t, 1)
         console.print(f"{name}: success {fig['closed_loop']['success_rate']:.2f} "
