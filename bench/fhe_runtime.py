@@ -169,7 +169,7 @@ def _load() -> dict:
 
 
 def measure(network: str, frames: int, width: int, seed: int, calib: int,
-            cache: bool) -> dict:
+            cache: bool, cache_gb: float | None = None) -> dict:
     """Compile, key, run and compare one network; the figures as a dict."""
     t0 = time.perf_counter()
     program = build(network, width, seed, calib)
@@ -200,7 +200,9 @@ def measure(network: str, frames: int, width: int, seed: int, calib: int,
                                + len(backend.eval_mult_keys_to_bytes(keys))
                                + backend.rotation_keys_nbytes(keys))
     t0 = time.perf_counter()
-    out["cached_plaintexts"] = execute.prepare(ctx, plan) if cache else 0
+    budget = None if cache_gb is None else int(cache_gb * 2**30)
+    out["plaintext_budget_bytes"] = budget
+    out["cached_plaintexts"] = execute.prepare(ctx, plan, budget) if cache else 0
     out["prepare_seconds"] = time.perf_counter() - t0
     out["plaintext_cache_bytes"] = ctx.plaintext_cache_bytes()
     rng = np.random.default_rng(seed + 1)
@@ -256,10 +258,12 @@ def main() -> None:
     ap.add_argument("--out", default="runs/bench")
     ap.add_argument("--no-cache", action="store_true",
                     help="encode diagonals every frame (less memory, slower)")
+    ap.add_argument("--cache-gb", type=float, default=None,
+                    help="most GB of cached plaintexts (default: no limit)")
     args = ap.parse_args()
     for network in args.network:
         figures = measure(network, args.frames, args.width, args.seed, args.calib,
-                          not args.no_cache)
+                          not args.no_cache, args.cache_gb)
         path = write_json(Path(args.out) / f"fhe_runtime_{network}.json", figures)
         print(f"{network}: wrote {path}", file=sys.stderr)
 

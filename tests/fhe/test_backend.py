@@ -97,7 +97,7 @@ def test_cached_plaintexts_are_counted_and_products_match(tiny_context):
     assert np.abs(ctx.decrypt(keys.secret, b) - x * x * w).max() < 1e-6
     # one plaintext (plus the rescale's zero), each of depth + 1 - level limbs
     limbs = ctx.params.depth + 1 - 1
-    assert ctx.plaintext_cache_bytes() == 2 * limbs * ctx.params.ring_dim * 8
+    assert ctx.plaintext_cache_bytes() == 2 * (limbs * ctx.params.ring_dim * 8 + ctx.slots * 16)
     ctx.clear_plaintexts()
     assert ctx.plaintext_cache_bytes() == 0
 
@@ -113,3 +113,17 @@ def test_thread_count_can_be_read_and_set():
     assert n >= 1
     assert backend.set_threads(1) == 1
     backend.set_threads(n)
+
+
+def test_the_plaintext_cache_stops_at_its_budget(tiny_context):
+    ctx, keys = tiny_context
+    ctx.clear_plaintexts()
+    one = (ctx.params.depth + 1) * ctx.params.ring_dim * 8 + ctx.slots * 16
+    ctx.plaintext_budget = one
+    try:
+        ctx.cached_plaintext("a", np.ones(4), 0)
+        pt = ctx.cached_plaintext("b", np.ones(4), 0)  # encoded, not kept
+        assert pt is not None and ctx.plaintext_cache_bytes() == one
+    finally:
+        ctx.plaintext_budget = None
+        ctx.clear_plaintexts()

@@ -94,3 +94,21 @@ def test_the_fhe_student_fits_ring_2_14_at_128_bit_with_depth_8():
     # rectangular diagonals: 64 per input ciphertext, then log2(8192 / 64) rotate-and-sum steps
     assert fc1.linear.map.num_diagonals == 64 * fc1.linear.map.in_cts
     assert len(fc1.linear.map.fold) == 7
+
+
+def test_dense_forms_are_chosen_for_the_chain_not_layer_by_layer(insecure_ckks):
+    from ciphernav.fhe.kernels.dense import linear_cost, plan_dense
+
+    rng = np.random.default_rng(4)
+    dims = [64, 64, 64, 64, 2]
+    ops = [P.dense(f"d{i}", rng.normal(0, 0.1, (o, n)), np.zeros(o))
+           for i, (n, o) in enumerate(zip(dims[:-1], dims[1:]))]
+    prog = P.Program((64,), ops + [P.output()])
+    plan = C.compile(prog, insecure_ckks)
+    chosen = sum(linear_cost(s.linear) for s in plan.steps if s.linear is not None)
+    layout, greedy = plan.input_layout, 0.0
+    for op in ops:
+        lp = plan_dense(layout, op.arrays["weight"], op.arrays["bias"])
+        greedy += linear_cost(lp)
+        layout = lp.map.out
+    assert chosen <= greedy

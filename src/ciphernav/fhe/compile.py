@@ -25,7 +25,7 @@ from ciphernav.config import CKKSConfig
 from ciphernav.fhe import backend, polys
 from ciphernav.fhe.kernels import activations
 from ciphernav.fhe.kernels.conv import plan_conv
-from ciphernav.fhe.kernels.dense import plan_dense
+from ciphernav.fhe.kernels.dense import dense_forms, linear_cost
 from ciphernav.fhe.kernels.linear import LinearPlan
 from ciphernav.fhe.packing import Layout, input_layout, next_pow2
 from ciphernav.fhe.program import Op, Program, ProgramError
@@ -225,6 +225,46 @@ def _min_ring(program: Program) -> int:
     return 0
 
 
+def _choose_linear_forms(program: Program, steps: list[Step], first: Layout) -> list[LinearPlan]:
+    """Each linear step's form, chosen for the whole chain (shortest path over layouts).
+
+    A dense layer's cheapest form depends on its input layout, and its form decides the next
+    layer's input layout (the block form is cheap but leaves a strided output); the total
+    `linear_cost` is minimised over all combinations, one state per distinct layout.
+    """
+    shapes = program.shapes()
+    # state: layout signature -> (cost, layout, plans so far)
+    states: dict[bytes, tuple[float, Layout, list[LinearPlan]]] = {b"": (0.0, first, [])}
+    for step in steps:
+        if step.kind not in ("linear", "reshape"):
+            continue
+        nxt: dict[bytes, tuple[float, Layout, list[LinearPlan]]] = {}
+        for cost, layout, chosen in states.values():
+            if step.kind == "reshape":
+                lay = layout.reshaped(shapes[step.op])
+                nxt[_signature(lay)] = (cost, lay, chosen)
+                continue
+            op = program.ops[step.op]
+            w, b = step.weights
+            if op.kind == "conv2d":
+                forms = [plan_conv(layout, w, b, tuple(op.attrs["stride"]),
+                                   tuple(op.attrs["padding"]))]
+            else:
+                forms = dense_forms(layout, w, b)
+            for form in forms:
+                total = cost + linear_cost(form)
+                key = _signature(form.map.out)
+                if key not in nxt or total < nxt[key][0]:
+                    nxt[key] = (total, form.map.out, chosen + [form])
+        states = nxt
+    return min(states.values(), key=lambda s: s[0])[2]
+
+
+def _signature(layout: Layout) -> bytes:
+    return (np.asarray([layout.num_cts, layout.period], np.int64).tobytes()
+            + layout.ct.tobytes() + layout.slot.tobytes())
+
+
 def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa: A001
     """Compile `program` into an encrypted plan (deterministic: client and server agree)."""
     cfg = config or CKKSConfig()
@@ -242,20 +282,16 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
         raise ProgramError(f"the Program's CKKS parameters hold depth {params.depth}, "
                            f"it needs {depth}")
     slots = params.slots
-    layout = input_layout(tuple(program.input_shape), slots)
-    first = layout
+    first = input_layout(tuple(program.input_shape), slots)
+    plans = _choose_linear_forms(program, steps, first)
+    layout = first
     rotations: set[int] = set()
     decode: dict[int, tuple[float, float, Layout]] = {}
     shapes = program.shapes()
+    linear_steps = iter(plans)
     for step in steps:
         if step.kind == "linear":
-            op = program.ops[step.op]
-            w, b = step.weights
-            if op.kind == "conv2d":
-                step.linear = plan_conv(layout, w, b, tuple(op.attrs["stride"]),
-                                        tuple(op.attrs["padding"]))
-            else:
-                step.linear = plan_dense(layout, w, b)
+            step.linear = next(linear_steps)
             step.weights = None
             layout = step.linear.map.out
             rotations |= step.linear.rotations()

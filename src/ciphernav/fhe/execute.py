@@ -46,13 +46,17 @@ def make_keys(ctx: backend.Context, plan: Plan) -> backend.Keys:
     return keys
 
 
-def prepare(ctx: backend.Context, plan: Plan) -> int:
+def prepare(ctx: backend.Context, plan: Plan, max_bytes: int | None = None) -> int:
     """Server: encode every layer's diagonals once, at the level where they are consumed.
 
     `run(..., cache_plaintexts=True)` would encode them lazily during the first frame; this
     does it ahead (e.g. when a session opens), so no frame pays for it. Returns the number of
-    plaintexts now cached; their memory is `ctx.plaintext_cache_bytes()`.
+    plaintexts encoded; the memory of those kept is `ctx.plaintext_cache_bytes()`. With
+    `max_bytes` the cache stops growing there (first layers first: they have the most limbs);
+    the rest are encoded at each use.
     """
+    if max_bytes is not None:
+        ctx.plaintext_budget = int(max_bytes)
     level = plan.input_level
     n = 0
     for step in plan.steps:

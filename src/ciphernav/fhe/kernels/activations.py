@@ -49,13 +49,14 @@ class _Powers:
 
     def __init__(self, ctx: Context, t: Any):
         self.ctx = ctx
-        self.t = {1: t}
+        self.t = {1: ctx.rescale(t)}
 
     def get(self, m: int) -> Any:
+        # each power is rescaled once here, not inside every product that uses it
         if m not in self.t:
             half = self.get(m // 2)
             sq = self.ctx.square(half)
-            self.t[m] = self.ctx.add_scalar(self.ctx.add(sq, sq), -1.0)
+            self.t[m] = self.ctx.rescale(self.ctx.add_scalar(self.ctx.add(sq, sq), -1.0))
         return self.t[m]
 
 
@@ -92,6 +93,7 @@ def eval_chebyshev(ctx: Context, t: Any, coeffs: Sequence[float]) -> Any:
 
 def eval_relu(ctx: Context, t: Any, stages_cheb: Sequence[np.ndarray]) -> Any:
     """t * (1 + S(t)) / 2 with `stages_cheb` from `relu_stages_chebyshev`."""
+    t = ctx.rescale(t)
     h = t
     for stage in stages_cheb:
         h = eval_chebyshev(ctx, h, stage)

@@ -24,17 +24,24 @@ from ciphernav.fhe.kernels.linear import LinearPlan, prepare
 from ciphernav.fhe.packing import Layout, dense_block_map, dense_map, dense_strided_map
 
 
-def _cost(plan: LinearPlan) -> float:
+def linear_cost(plan: LinearPlan) -> float:
+    """The cost model: key switches, plus a tenth per plaintext product."""
     c = plan.cost()
     return (c["baby_rotations"] + c["giant_rotations"] + c["fold_rotations"]
             + 0.1 * c["diagonals"])
 
 
-def plan_dense(inp: Layout, weight: np.ndarray, bias: np.ndarray) -> LinearPlan:
-    """Diagonals, output layout and BSGS split of a dense layer on layout `inp` (cheapest form)."""
+def dense_forms(inp: Layout, weight: np.ndarray, bias: np.ndarray) -> list[LinearPlan]:
+    """Every form of the layer that fits layout `inp` (generic first)."""
     plans = [prepare(dense_map(inp, weight, bias))]
     for build in (dense_block_map, dense_strided_map):
         lmap = build(inp, weight, bias)
         if lmap is not None:
             plans.append(prepare(lmap))
-    return min(plans, key=_cost)
+    return plans
+
+
+def plan_dense(inp: Layout, weight: np.ndarray, bias: np.ndarray) -> LinearPlan:
+    """Diagonals, output layout and BSGS split of a dense layer on layout `inp` (cheapest form
+    for this layer alone; `fhe.compile` chooses the forms of a chain of layers together)."""
+    return min(dense_forms(inp, weight, bias), key=linear_cost)
