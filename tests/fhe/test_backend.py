@@ -127,3 +127,21 @@ def test_the_plaintext_cache_stops_at_its_budget(tiny_context):
     finally:
         ctx.plaintext_budget = None
         ctx.clear_plaintexts()
+
+
+def test_sparse_bootstrap_refreshes_a_ciphertext_of_8_slots():
+    # ring 2^12, NO SECURITY (tests only); one bootstrap here takes about 3 s
+    depth = backend.bootstrap_depth([1, 1])
+    p = backend.CKKSParams(4096, depth + 3, 50, 56, "HEStd_NotSet", 0,
+                           backend.BootstrapParams((8,), (1, 1)))
+    ctx = backend.Context.create(p)
+    keys = ctx.keygen()
+    ctx.bootstrap_keygen(keys)
+    x = np.tile(np.random.default_rng(8).random(8) * 2 - 1, ctx.slots // 8)
+    ct = ctx.rescale(ctx.square(ctx.encrypt(keys.public, x, p.depth - 2)))
+    assert ctx.level(ct) == p.depth - 1
+    fresh = ctx.bootstrap(ct, 8)
+    assert ctx.level(fresh) < ctx.level(ct)
+    assert np.abs(ctx.decrypt(keys.secret, ctx.square(fresh)) - x**4).max() < 5e-3
+    with pytest.raises(backend.BackendError, match="no bootstrapping"):
+        ctx.bootstrap(ct, 16)
