@@ -175,6 +175,8 @@ class CKKSConfig:
     `security_level`; the scaling size is then the largest in [min, max] that keeps that ring,
     and the first modulus is scaling + `headroom_bits` (at most 60). `threads`: OpenMP threads
     OpenFHE uses in `fhe.evaluation` (0: OpenMP's default, all cores unless OMP_NUM_THREADS).
+    `max_depth` (tests, with `ring_dim`): the chain length of a bootstrapping context; deeper
+    Programs get bootstraps (0: the longest chain the ring holds at `security_level`).
     """
 
     security_level: str = "HEStd_128_classic"
@@ -184,6 +186,7 @@ class CKKSConfig:
     max_scaling_bits: int = 50
     headroom_bits: int = 12
     threads: int = 0
+    max_depth: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

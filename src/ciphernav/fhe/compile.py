@@ -8,8 +8,13 @@
    the layer before), other poly ceil(log2(deg + 1)), relu_compare sum of stage depths + 1.
 3. Parameters: the smallest ring whose 128-bit modulus budget holds the chain (asked of
    OpenFHE itself), with the fewest key-switching digits that reach it (smaller, faster keys),
-   then the largest scaling size that keeps that ring (precision for free). Programs deeper
-   than `max_ring_dim` holds are refused (bootstrap placement is not implemented yet).
+   then the largest scaling size that keeps that ring (precision for free).
+   Programs deeper than `max_ring_dim` holds get bootstraps where the chain runs out: the
+   longest 128-bit chain at that ring with 50-bit scaling and a 56-bit first modulus, a
+   bootstrap before any step that would not fit the levels left (one level kept spare), each
+   at the period of the live values (sparse-slot: small keys after a dense layer); dense layers
+   then take their generic form (periodic outputs). Not yet measured at 128-bit (see the
+   report: the teacher's keys alone exceed this machine's memory).
 4. Layouts, sparse diagonals, BSGS splits and the exact rotation-key set.
 """
 
@@ -30,7 +35,11 @@ from ciphernav.fhe.kernels.linear import LinearPlan
 from ciphernav.fhe.packing import Layout, input_layout, next_pow2
 from ciphernav.fhe.program import Op, Program, ProgramError
 
-_DIGITS = (0, 2, 3, 4, 5, 6, 8, 10, 12)  # key-switching digit counts tried (0: OpenFHE's)
+_DIGITS = (0, 2, 3, 4, 5, 6, 8, 10, 12)
+#: bootstrapping contexts: 50-bit scaling, first modulus within OpenFHE's correction factor (7)
+BOOT_SCALING_BITS = 50
+BOOT_FIRST_MOD_BITS = 56
+BOOT_LEVEL_BUDGET = (1, 1)  # key-switching digit counts tried (0: OpenFHE's)
 _ACTIVATIONS = ("poly", "relu_compare")
 
 
@@ -225,7 +234,8 @@ def _min_ring(program: Program) -> int:
     return 0
 
 
-def _choose_linear_forms(program: Program, steps: list[Step], first: Layout) -> list[LinearPlan]:
+def _choose_linear_forms(program: Program, steps: list[Step], first: Layout,
+                         generic_only: bool = False) -> list[LinearPlan]:
     """Each linear step's form, chosen for the whole chain (shortest path over layouts).
 
     A dense layer's cheapest form depends on its input layout, and its form decides the next
@@ -250,7 +260,7 @@ def _choose_linear_forms(program: Program, steps: list[Step], first: Layout) -> 
                 forms = [plan_conv(layout, w, b, tuple(op.attrs["stride"]),
                                    tuple(op.attrs["padding"]))]
             else:
-                forms = dense_forms(layout, w, b)
+                forms = dense_forms(layout, w, b)[:1 if generic_only else None]
             for form in forms:
                 total = cost + linear_cost(form)
                 key = _signature(form.map.out)
@@ -275,15 +285,25 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
         params = backend.CKKSParams.from_dict(program.ckks)
     else:
         params = choose_params(depth, cfg, _min_ring(program))
-    if params is None:
-        raise ProgramError(f"depth {depth} exceeds what ring {cfg.max_ring_dim} holds at "
-                           f"{cfg.security_level}; bootstrap placement is not implemented yet")
+    if (params is None or params.bootstrap is not None
+            or (not program.ckks and cfg.max_depth and depth > cfg.max_depth)):
+        return _compile_bootstrapped(program, cfg, steps, affine,
+                                     params if program.ckks else None)
     if params.depth < depth:
         raise ProgramError(f"the Program's CKKS parameters hold depth {params.depth}, "
                            f"it needs {depth}")
     slots = params.slots
     first = input_layout(tuple(program.input_shape), slots)
     plans = _choose_linear_forms(program, steps, first)
+    rotations, decode = _lay_out(program, steps, plans, first, affine)
+    program.ckks = params.to_dict()
+    return Plan(program, params, first, params.depth - depth, steps, sorted(rotations), decode)
+
+
+def _lay_out(program: Program, steps: list[Step], plans: list[LinearPlan], first: Layout,
+             affine: dict[int, tuple[float, float]]
+             ) -> tuple[set[int], dict[int, tuple[float, float, Layout]]]:
+    """Attach the chosen linear plans and every step's layout; the rotations and decoders."""
     layout = first
     rotations: set[int] = set()
     decode: dict[int, tuple[float, float, Layout]] = {}
@@ -297,10 +317,80 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
             rotations |= step.linear.rotations()
         elif step.kind == "reshape":
             layout = layout.reshaped(shapes[step.op])
+        elif step.kind == "bootstrap":
+            one = layout.num_cts == 1 and layout.period < layout.slots
+            step.boot_slots = layout.period if one else layout.slots
         step.layout = layout
         if step.op is not None:
             decode[step.op] = (*affine[step.op], layout)
     out_idx = len(program.ops) - 1
     decode[out_idx] = (*affine[out_idx], layout)
+    return rotations, decode
+
+
+def _boot_chain(cfg: CKKSConfig) -> backend.CKKSParams | None:
+    """The longest chain a bootstrapping context holds at the largest allowed ring."""
+    ring = cfg.ring_dim or cfg.max_ring_dim
+    boot = backend.BootstrapParams((ring // 2,), BOOT_LEVEL_BUDGET)
+
+    def params(depth: int) -> backend.CKKSParams:
+        return backend.CKKSParams(ring, depth, BOOT_SCALING_BITS, BOOT_FIRST_MOD_BITS,
+                                  cfg.security_level, 0, boot)
+
+    if cfg.max_depth:
+        return params(cfg.max_depth)
+    best = None
+    for depth in range(backend.bootstrap_depth(BOOT_LEVEL_BUDGET) + 2, 80):
+        p = params(depth)
+        r = _ring(backend.CKKSParams(0, depth, p.scaling_bits, p.first_mod_bits,
+                                     p.security_level, 0, boot))
+        if r is None or r > ring:
+            break
+        best = p
+    return best
+
+
+def _compile_bootstrapped(program: Program, cfg: CKKSConfig, steps: list[Step],
+                          affine: dict[int, tuple[float, float]],
+                          given: backend.CKKSParams | None) -> Plan:
+    """Bootstraps placed where the chain runs out (sparse at the live values' period)."""
+    chain = given or _boot_chain(cfg)
+    if chain is None:
+        raise ProgramError(f"no bootstrapping context fits ring {cfg.max_ring_dim} at "
+                           f"{cfg.security_level}")
+    top, refresh = chain.depth, backend.bootstrap_depth(BOOT_LEVEL_BUDGET)
+    # a bootstrap's input must still be rescalable (to level top - 1, where OpenFHE's
+    # bootstrap takes it); a refreshed ciphertext comes back at level refresh - 1 (measured at
+    # level budget [1, 1]); one level of each refreshed segment is kept spare
+    seg = top - refresh - 1
+    placed: list[Step] = []
+    left, first_segment = top - 1, None
+    for step in steps:
+        if step.depth > left:
+            if step.depth > seg:
+                raise ProgramError(f"step {step.kind} needs {step.depth} levels, a bootstrapped "
+                                   f"segment holds {seg}")
+            if first_segment is None:
+                first_segment = top - 1 - left
+            placed.append(Step("bootstrap", None, 0))
+            left = seg
+        placed.append(step)
+        left -= step.depth
+    if first_segment is None:
+        first_segment = top - 1 - left
+    slots = chain.slots
+    first = input_layout(tuple(program.input_shape), slots)
+    # generic dense forms only: they leave periodic layouts, which sparse bootstrapping needs
+    plans = _choose_linear_forms(program, placed, first, generic_only=True)
+    rotations, decode = _lay_out(program, placed, plans, first, affine)
+    counts = tuple(sorted({s.boot_slots for s in placed if s.kind == "bootstrap"}))
+    params = backend.CKKSParams(chain.ring_dim, chain.depth, chain.scaling_bits,
+                                chain.first_mod_bits, chain.security_level,
+                                chain.num_large_digits,
+                                backend.BootstrapParams(counts or (slots,), BOOT_LEVEL_BUDGET))
+    if given is not None and given.bootstrap is not None and given.bootstrap.slots != counts:
+        raise ProgramError(f"the Program's bootstrap slot counts {given.bootstrap.slots} do not "
+                           f"match the placement {counts}")
     program.ckks = params.to_dict()
-    return Plan(program, params, first, params.depth - depth, steps, sorted(rotations), decode)
+    return Plan(program, params, first, top - 1 - first_segment, placed, sorted(rotations),
+                decode)

@@ -60,6 +60,8 @@ def prepare(ctx: backend.Context, plan: Plan, max_bytes: int | None = None) -> i
     level = plan.input_level
     n = 0
     for step in plan.steps:
+        if step.kind == "bootstrap":
+            break  # levels after a bootstrap are OpenFHE's; later layers are cached lazily
         if step.kind == "linear":
             n += linear.prepare_plaintexts(ctx, step.linear, level)
         level += step.depth
@@ -123,7 +125,7 @@ def _step(ctx: backend.Context, step: Step, cts: list[Any], cache: bool) -> list
         a, b = step.affine
         return [ctx.add_scalar(ctx.mult_scalar(c, a) if a != 1.0 else c, b) for c in cts]
     if step.kind == "bootstrap":
-        return [ctx.bootstrap(c, step.boot_slots) for c in cts]
+        return [ctx.bootstrap(ctx.rescale(c), step.boot_slots) for c in cts]
     return cts
 
 
