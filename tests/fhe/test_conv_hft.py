@@ -36,7 +36,7 @@ def test_cooley_tukey_factors_are_the_dft():
             f = x
             for m in H.forward_factors(n, levels):
                 f = m @ f
-            assert np.allclose(f, np.fft.fft(x)[H.bitrev(n)] / n)
+            assert np.allclose(f, np.fft.fft(x)[H.bitrev(n)])
             back = f
             for m in H.inverse_factors(n, levels):
                 back = m @ back
@@ -53,7 +53,7 @@ def test_encrypted_row_dft_and_inverse(hft_ctx):
     ct = ctx.encrypt(keys.public, np.tile(x, slots // n))
     spec = H.row_transform(ctx, (ct, None), fwd)
     got = _cdec(ctx, keys, spec)
-    want = np.fft.fft(x)[H.bitrev(n)] / n
+    want = np.fft.fft(x)[H.bitrev(n)]
     assert np.abs(got - np.tile(want, slots // n)).max() < 1e-5
     back = _cdec(ctx, keys, H.row_transform(ctx, spec, inv))
     assert np.abs(back - np.tile(x, slots // n)).max() < 1e-5
@@ -69,7 +69,7 @@ def test_inverse_on_blocks_that_differ(hft_ctx):
     ctx.rotation_keygen(keys, set().union(*(s.rotations() for s in inv)))
     zc = (ctx.encrypt(keys.public, z.real.ravel()), ctx.encrypt(keys.public, z.imag.ravel()))
     got = _cdec(ctx, keys, H.row_transform(ctx, zc, inv)).reshape(z.shape)
-    want = np.fft.ifft(z[:, np.argsort(H.bitrev(n))], axis=1) * n
+    want = np.fft.ifft(z[:, np.argsort(H.bitrev(n))], axis=1)
     assert np.abs(got - want).max() < 1e-5
 
 
@@ -83,7 +83,7 @@ def test_encrypted_column_dft_across_ciphertexts(hft_ctx):
     got = np.array([_cdec(ctx, keys, z)[:n] for z in out])
     xp = np.zeros((n, n))
     xp[:rows] = x
-    assert np.abs(got - np.fft.fft(xp, axis=0)[H.bitrev(n)] / n).max() < 1e-5
+    assert np.abs(got - np.fft.fft(xp, axis=0)[H.bitrev(n)]).max() < 1e-5
 
 
 def test_transpose_across_row_ciphertexts(hft_ctx):
@@ -196,7 +196,7 @@ def test_paper_literal_transpose_path(hft_ctx):
     rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
     spec = H.spectrum(ctx, plan, rows)
     want = np.fft.fft2(np.pad(x[0], ((0, plan.nh - 6), (0, plan.n - 10))))
-    want = want[H.bitrev(plan.nh)][:, H.bitrev(plan.n)] / (plan.n * plan.nh)
+    want = want[H.bitrev(plan.nh)][:, H.bitrev(plan.n)]
     got = np.array([_cdec(ctx, keys, z)[:plan.n] for z in spec])
     assert np.abs(got - want).max() < 1e-5
     out = [H.apply_filters(ctx, plan, spec, 0)]

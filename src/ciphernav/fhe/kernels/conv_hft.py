@@ -123,13 +123,19 @@ def _groups(mats: list[np.ndarray], levels: int) -> list[np.ndarray]:
 
 
 def forward_factors(n: int, levels: int) -> list[np.ndarray]:
-    """F/n in bit-reversed output order as `levels` sparse factors (each stage scaled by 1/2)."""
-    return _groups([m / 2 for m in dif_stages(n)], levels)
+    """F (unnormalised, the paper's eq. `dft`) in bit-reversed output order, `levels` factors.
+
+    The 1/n lives in the inverse: CKKS noise is absolute, so the signal is kept large where
+    the noise enters; with F/n forward and F^H back the forward noise came out sqrt(n) times
+    larger per slot, with F forward and F^H/n back it comes out sqrt(n) times smaller.
+    """
+    return _groups(dif_stages(n), levels)
 
 
 def inverse_factors(n: int, levels: int) -> list[np.ndarray]:
-    """n F^-1 = F^H from bit-reversed input to natural output: S_1^H ... S_L^H (DIT), grouped."""
-    return _groups([m.conj().T for m in reversed(dif_stages(n))], levels)
+    """F^-1 = F^H / n from bit-reversed input to natural output: S_1^H ... S_L^H (DIT) with
+    each stage scaled by 1/2, grouped."""
+    return _groups([m.conj().T / 2 for m in reversed(dif_stages(n))], levels)
 
 
 def diagonals(m: np.ndarray, tol: float = 1e-13) -> dict[int, np.ndarray]:
@@ -562,8 +568,8 @@ def plan_hft_conv(in_shape: tuple[int, int], weight: np.ndarray, bias: np.ndarra
 
 
 def spectrum(ctx: Context, plan: HFTPlan, rows: list[Any]) -> list[CT | None]:
-    """Steps (i)-(iv): the 2-D transform of the H row ciphertexts (bit-reversed both ways),
-    scaled by 1/(N N_h). Shared by every output channel.
+    """Steps (i)-(iv): the 2-D transform of the H row ciphertexts (bit-reversed both ways,
+    unnormalised). Shared by every output channel.
 
     Depth row_levels + col_levels (+ 2 with column="transpose", the paper's literal (ii)-(iv)).
     Rotations: per input row, the forward row stages' (BSGS) rotations, once for the real first
