@@ -179,9 +179,11 @@ def test_a_spent_time_budget_stops_the_flight(live, flight_sim):
     assert result["steps"] == 0 and result["success_rate"] == 0.0
 
 
-def test_demo_without_a_shipped_program_fails_clearly(tmp_path):
+def test_demo_without_a_shipped_program_says_so_and_flies_the_teacher_in_plaintext(tmp_path):
     with pytest.raises(DemoError, match="no shipped Program"):
         best_model(tmp_path)
     result = CliRunner().invoke(app, ["demo", "--models", str(tmp_path), "--out",
                                       str(tmp_path / "demo")])
-    assert result.exit_code == 2 and "no shipped Program" in result.output
+    assert result.exit_code == 0, result.output
+    assert "no shipped Program" in result.output and "plaintext" in result.output
+    assert (tmp_path / "demo" / "demo.gif").stat().st_size > 0

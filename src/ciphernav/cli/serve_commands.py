@@ -112,10 +112,16 @@ def demo_cmd(
 ) -> None:
     """Encrypted flight end to end: loopback server, keys, one episode, GIF and JSON."""
     _openmp(threads)
-    from ciphernav.serve.demo import DemoError, run_demo
+    from ciphernav.serve.demo import DemoError, NoShippedProgram, run_demo
 
     try:
         run_demo(out, seed, console, models, threads, budget_seconds)
+    except NoShippedProgram as exc:
+        from ciphernav.rl.demo import fly_plain_demo
+
+        console.print(f"[yellow]no encrypted flight:[/] {exc}")
+        console.print("[yellow]flying the shipped teacher in plaintext instead[/]")
+        fly_plain_demo(out, seed, console)
     except DemoError as exc:
         console.print(f"[red]demo cannot run:[/] {exc}")
         raise typer.Exit(2) from exc

@@ -34,6 +34,10 @@ class DemoError(RuntimeError):
     """The demo cannot run (no shipped Program, server failed to start)."""
 
 
+class NoShippedProgram(DemoError):
+    """No compiled Program to serve: the encrypted demo has nothing to fly."""
+
+
 def _success_rate(folder: Path) -> float:
     try:
         return float(json.loads((folder / EVALUATION_FILE).read_text())["success_rate"])
@@ -46,9 +50,10 @@ def best_model(models_dir: Path) -> str:
     folders = sorted(p for p in models_dir.iterdir() if (p / "program.json").is_file()) \
         if models_dir.is_dir() else []
     if not folders:
-        raise DemoError(f"no shipped Program under {models_dir}: the demo flies the FHE-aware "
-                        "student exported by the distillation stage, and none has been shipped "
-                        "yet (no model is invented). Export one into that folder first.")
+        raise NoShippedProgram(
+            f"no shipped Program under {models_dir}: the demo flies the FHE-aware student "
+            "exported by the distillation stage, and none has been shipped yet (no model is "
+            "invented). Export one into that folder first.")
     return max(folders, key=_success_rate).name
 
 
