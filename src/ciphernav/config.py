@@ -83,6 +83,9 @@ class PPOConfig:
     # two cores, and rollouts already run in parallel worker processes.
     torch_threads: int = 1
     checkpoint_every: int = 50_000
+    # PPO's last iterate is not its best: keep the checkpoint that flies best on validation
+    # worlds (evaluation seed VALIDATION_SEED), never on the reported ones.
+    validation_episodes: int = 100
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

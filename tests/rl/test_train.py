@@ -11,7 +11,8 @@ from ciphernav.rl.train import train
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     cfg = PPOConfig(timesteps=256, n_envs=2, n_steps=64, batch_size=64, n_epochs=1,
-                    eval_episodes=2, torch_threads=1)
+                    eval_episodes=2, torch_threads=1, checkpoint_every=128,
+                    validation_episodes=2)
     return out, train(cfg, out, progress=False)
 
 
@@ -23,6 +24,16 @@ def test_training_smoke_run_writes_teacher_and_figures(smoke_run):
     assert {"success_rate", "collision_rate", "mean_return", "mean_steps"} <= set(
         saved["evaluation"])
     assert set(saved["provenance"]) >= {"commit", "command", "machine"}
+
+
+def test_teacher_is_the_checkpoint_that_flies_best_on_validation_worlds(smoke_run):
+    out, result = smoke_run
+    rows = result["selection"]["candidates"]
+    assert [r["file"] for r in rows][-1] == "teacher_final.zip" and len(rows) >= 2
+    best = max(r["validation_success"] for r in rows)
+    chosen = next(r for r in rows if r["file"] == result["selection"]["chosen"])
+    assert chosen["validation_success"] == best
+    assert (out / "teacher.zip").read_bytes() == (out / chosen["file"]).read_bytes()
 
 
 def test_trained_teacher_loads_in_eval_mode_with_shared_trunk(smoke_run):

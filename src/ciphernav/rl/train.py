@@ -7,6 +7,7 @@ is the built-in one unless an `EnvFactory` (e.g. AirSim's) is given.
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ciphernav.config import PPOConfig, SimConfig, save, to_dict
 from ciphernav.provenance import write_json
-from ciphernav.rl.policy import TeacherPolicy
+from ciphernav.rl.policy import TeacherPolicy, load_teacher
 from ciphernav.sim.evaluation import (
     BUILTIN,
     EVAL_SEED_BASE,
@@ -97,6 +98,31 @@ def teacher_batch_policy(model: PPO):
     return act
 
 
+VALIDATION_SEED = 9  # evaluation-seed worlds that pick a checkpoint; figures are reported on seed 0
+
+
+def _steps(path: Path) -> int:
+    return int(path.stem.split("_")[1])
+
+
+def select_checkpoint(out: Path, cfg: PPOConfig, sim: SimConfig,
+                      world: EnvFactory = BUILTIN) -> dict[str, Any]:
+    """Copy to `out/teacher.zip` whichever of the run's checkpoints and its final model
+    (`teacher_final.zip`) has the highest success on validation worlds; ties go to the later."""
+    candidates = sorted((out / "checkpoints").glob("teacher_*_steps.zip"), key=_steps)
+    candidates.append(out / "teacher_final.zip")
+    rows = []
+    for path in candidates:
+        act = teacher_batch_policy(load_teacher(path))
+        score = evaluate_policy(act, cfg.validation_episodes, VALIDATION_SEED, sim, world=world)
+        rows.append({"file": str(path.relative_to(out)),
+                     "validation_success": score["success_rate"]})
+    best = max(range(len(rows)), key=lambda i: (rows[i]["validation_success"], i))
+    shutil.copyfile(candidates[best], out / "teacher.zip")
+    return {"validation_seed": VALIDATION_SEED, "episodes": cfg.validation_episodes,
+            "candidates": rows, "chosen": rows[best]["file"]}
+
+
 def train(
     cfg: PPOConfig, out: str | Path, progress: bool = True, world: EnvFactory = BUILTIN
 ) -> dict[str, Any]:
@@ -113,20 +139,21 @@ def train(
                 callback=CallbackList([RichProgress(cfg.timesteps, progress), checkpoints]))
     wall = time.perf_counter() - start
     model.env.close()
-    model.save(out / "teacher.zip")
+    model.save(out / "teacher_final.zip")
     save(cfg, out / "ppo_config.json")
     save(sim, out / "sim_config.json")
-    model.policy.set_training_mode(False)
-    evaluation = evaluate_policy(teacher_batch_policy(model), cfg.eval_episodes, 0, sim,
-                                 world=world)
-    baseline = evaluate_policy(straight_policy, cfg.eval_episodes, 0, sim, world=world)
-    result = {
-        "world": world.name,
-        "timesteps": int(model.num_timesteps),
-        "wall_seconds": round(wall, 1),
-        "config": to_dict(cfg),
-        "evaluation": evaluation,
-        "straight_flight": baseline,
-    }
+    result = {"world": world.name, "timesteps": int(model.num_timesteps),
+              "wall_seconds": round(wall, 1), "config": to_dict(cfg)}
+    return finish_run(out, cfg, sim, result, world)
+
+
+def finish_run(out: Path, cfg: PPOConfig, sim: SimConfig, result: dict[str, Any],
+               world: EnvFactory = BUILTIN) -> dict[str, Any]:
+    """Select the teacher on validation worlds, evaluate it and flying straight on seed 0."""
+    result["selection"] = select_checkpoint(out, cfg, sim, world)
+    teacher = teacher_batch_policy(load_teacher(out / "teacher.zip"))
+    result["evaluation"] = evaluate_policy(teacher, cfg.eval_episodes, 0, sim, world=world)
+    result["straight_flight"] = evaluate_policy(straight_policy, cfg.eval_episodes, 0, sim,
+                                                world=world)
     write_json(out / "train.json", result)
     return result
