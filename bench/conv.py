@@ -103,6 +103,9 @@ class _Dry:
         return {k: object() for k in ks}
 
 
+
+SECURITY = "HEStd_128_classic"  # the only setting a benchmark reports
+
 def dry_counts(plan: Any, slots: int) -> dict:
     """Operation counts of an HFT plan (not timed, nothing encrypted)."""
     cc = Counting(_Dry(slots))  # type: ignore[arg-type]
@@ -277,7 +280,7 @@ def markdown(layers: list[dict], args: argparse.Namespace) -> str:
     """The comparison table and the conclusion."""
     lines = ["# Encrypted convolution of the first layer: spatial vs packed vs HFT", "",
              f"`{' '.join(sys.argv)}`, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
-             f"security {args.security}. Wall time of the convolution alone (keys apart), "
+             f"security {SECURITY}. Wall time of the convolution alone (keys apart), "
              "one random frame in [0, 1], error = max |encrypted - numpy conv|. CPU s: process "
              "CPU time (the machine is shared; load averages are in conv.json).", ""]
     for lay in layers:
@@ -366,15 +369,13 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=4)
     ap.add_argument("--row-levels", type=int, default=2)
     ap.add_argument("--col-levels", type=int, default=2)
-    ap.add_argument("--security", default="HEStd_128_classic",
-                    help="HEStd_NotSet only to develop on small shapes")
     ap.add_argument("--ring", type=int, default=0, help="0: the smallest secure ring")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-transpose", action="store_true")
     ap.add_argument("--no-eager-rescale", action="store_true",
                     help="HFT: rescale lazily (slower, less key-switching noise)")
     args = ap.parse_args()
-    cfg = CKKSConfig(security_level=args.security, ring_dim=args.ring)
+    cfg = CKKSConfig(security_level=SECURITY, ring_dim=args.ring)
     shape = tuple(args.shape)
     layers = [measure_layer("teacher conv1", args.filters, shape, args.kernel, args.stride, cfg,
                             args.seed, not args.no_transpose, args.row_levels, args.col_levels,

@@ -49,8 +49,11 @@ def test_forward_is_the_clipped_action_mean():
 
 def test_tanh_trunk_state_matches_the_teachers_shared_trunk():
     net = ConvPolicyNet()
-    net.trunk.load_state_dict(SharedTrunk().state_dict())
+    teacher_trunk = SharedTrunk()
+    net.trunk.load_state_dict(teacher_trunk.state_dict())
     net.extractor.load_state_dict(ConvFeatureExtractor().state_dict())
+    f = torch.randn(3, 512)
+    assert torch.allclose(net.trunk(f), teacher_trunk(f))
 
 
 def test_student_convs_refuses_nonpositive_sizes():

@@ -85,6 +85,16 @@ class CKKSParams:
         return cls(**data, bootstrap=boot)
 
 
+#: The levels at which OpenFHE enforces a minimum ring for the modulus chain.
+STANDARD_SECURITY = ("HEStd_128_classic", "HEStd_192_classic", "HEStd_256_classic",
+                     "HEStd_128_quantum", "HEStd_192_quantum", "HEStd_256_quantum")
+
+
+def enforces_security(name: str) -> bool:
+    """True for a standard security level; False for the unenforced level small test rings use."""
+    return name in STANDARD_SECURITY
+
+
 def security_level(name: str) -> Any:
     """The openfhe SecurityLevel enum for its name, e.g. 'HEStd_128_classic'."""
     try:

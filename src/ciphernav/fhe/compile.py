@@ -201,7 +201,7 @@ def choose_params(depth: int, cfg: CKKSConfig, min_ring: int = 0) -> backend.CKK
 
     if cfg.ring_dim:
         ring = max(cfg.ring_dim, min_ring)
-        if cfg.security_level == "HEStd_NotSet":  # tests: a plain 40-bit chain, no probing
+        if not backend.enforces_security(cfg.security_level):  # tests: a plain 40-bit chain
             return params(ring, min(40, scalings[-1]), 0)
         for s in reversed(scalings):
             for d in digits:
