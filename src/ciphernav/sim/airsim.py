@@ -80,6 +80,7 @@ import numpy as np
 from ciphernav.config import AirSimConfig, SimConfig, from_dict, to_dict
 from ciphernav.sim.evaluation import BUILTIN, EnvFactory
 from ciphernav.sim.frames import FrameStack, depth_to_uint8
+from ciphernav.sim.rules import step_reward, validated_action
 
 WORLDS = ("builtin", "airsim")
 START_HINT = ("start the simulator (Cosys-AirSim: the Unreal project or a packaged binary with a "
@@ -251,12 +252,7 @@ class AirSimNavEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (2,):
-            raise ValueError(f"action must have shape (2,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        a = validated_action(action)
         cfg, c, v = self.cfg, self.client, self.airsim.vehicle
         lateral, vertical = a * np.array([cfg.max_lateral_speed, cfg.max_vertical_speed])
         move = c.moveByVelocityBodyFrameAsync(
@@ -274,12 +270,8 @@ class AirSimNavEnv(gym.Env):
         collision = bool(contact.has_collided and contact.time_stamp > self._collision_stamp)
         success = bool(distance >= cfg.goal_distance and not collision)
 
-        reward = cfg.progress_reward * (distance - self.distance)
-        reward -= cfg.jerk_penalty * float(np.sum((a - self.last_action) ** 2))
-        if collision:
-            reward -= cfg.collision_penalty
-        if success:
-            reward += cfg.goal_bonus
+        reward = step_reward(cfg, distance - self.distance, a, self.last_action, collision,
+                             success)
         self.distance = distance
         self.last_action = a
         terminated = collision or success

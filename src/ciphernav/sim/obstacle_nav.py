@@ -51,6 +51,7 @@ import numpy as np
 from ciphernav.config import SimConfig, from_dict, to_dict
 from ciphernav.sim.frames import FrameStack, depth_to_uint8
 from ciphernav.sim.render import render_view
+from ciphernav.sim.rules import step_reward, validated_action
 from ciphernav.sim.world import DepthCamera, Obstacles, clearance, generate
 
 
@@ -98,12 +99,7 @@ class ObstacleNavEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.obstacles is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (2,):
-            raise ValueError(f"action must have shape (2,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        a = validated_action(action)
         cfg = self.cfg
         cmd = a * np.array([cfg.max_lateral_speed, cfg.max_vertical_speed])
         self.vel += (cmd - self.vel) * min(1.0, cfg.dt / cfg.velocity_time_constant)
@@ -117,13 +113,9 @@ class ObstacleNavEnv(gym.Env):
         out = abs(self.pos[1]) > cfg.corridor_half_width - r
         success = bool(self.pos[0] >= cfg.goal_distance and not (collision or out))
 
-        reward = cfg.progress_reward * cfg.forward_speed * cfg.dt
-        reward -= cfg.jerk_penalty * float(np.sum((a - self.last_action) ** 2))
+        reward = step_reward(cfg, cfg.forward_speed * cfg.dt, a, self.last_action,
+                             bool(collision or out), success)
         reward -= cfg.clearance_penalty * max(0.0, 1.0 - clear / cfg.clearance_distance)
-        if collision or out:
-            reward -= cfg.collision_penalty
-        if success:
-            reward += cfg.goal_bonus
         self.last_action = a
         terminated = bool(collision or out or success)
         truncated = bool(self.steps >= cfg.max_steps and not terminated)
