@@ -199,7 +199,9 @@ class ServerConfig:
     `models_dir` "" serves the Programs shipped in the package. The caps bound what one client
     can make the server hold: live sessions, bytes of one request body, bytes of evaluation keys
     per session and in total (keys dominate memory: 1.7 GB per session for the FHE-aware
-    student at ring 2^15 with 50 rotations).
+    student at ring 2^15 with 50 rotations). `plaintext_cache_bytes` bounds the layers'
+    encoded weights each model keeps from start-up on (`fhe.execute.prepare`), so that no
+    request pays for encoding them; 0 encodes them at every use.
     `allow_insecure_params` admits Programs compiled below 128-bit security (tests only).
     """
 
@@ -211,6 +213,7 @@ class ServerConfig:
     max_act_body_bytes: int = 64 * 2**20
     max_key_upload_bytes: int = 3 * 2**30
     max_total_key_bytes: int = 8 * 2**30
+    plaintext_cache_bytes: int = 2 * 2**30
     allow_insecure_params: bool = False
 
     def __post_init__(self) -> None:
@@ -218,6 +221,9 @@ class ServerConfig:
                      "max_key_upload_bytes", "max_total_key_bytes"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.plaintext_cache_bytes < 0:
+            raise ValueError(f"plaintext_cache_bytes must be >= 0, got "
+                             f"{self.plaintext_cache_bytes}")
         if not 0 <= self.port < 65536:
             raise ValueError(f"port must be in [0, 65535], got {self.port}")
 

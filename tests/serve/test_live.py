@@ -140,8 +140,8 @@ def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim)
     import ciphernav.serve.flight as flight
 
     real = flight.fly
-    monkeypatch.setattr(flight, "fly", lambda s, n, seed, gif=None: real(
-        s, n, seed, sim=flight_sim, gif=gif))
+    monkeypatch.setattr(flight, "fly", lambda s, n, seed, **kw: real(
+        s, n, seed, sim=flight_sim, **kw))
     out, gif = tmp_path / "fly.json", tmp_path / "fly.gif"
     result = CliRunner().invoke(app, ["fly", "--server", live.url, "--model", "flight8",
                                       "--episodes", "2", "--json", str(out), "--gif", str(gif)])
@@ -152,6 +152,11 @@ def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim)
                 "key_upload_seconds"):
         assert figures[key] is not None, key
     assert figures["episodes"] == 2 and len(figures["per_episode"]) == 2
+    plain_success = [e["plaintext_success"] for e in figures["per_episode"]]
+    assert figures["plaintext_success_rate"] == np.mean(plain_success)
+    assert figures["success_gap_vs_plaintext"] == (figures["plaintext_success_rate"]
+                                                   - figures["success_rate"])
+    assert "episode 2/2" in result.output
     assert figures["max_action_diff"] < 1e-3 and figures["faults"] == 0
     assert figures["provenance"]["commit"] and gif.stat().st_size > 0
 

@@ -268,3 +268,17 @@ def test_secret_key_file_is_private_and_upload_reports_progress(server, tmp_path
     assert all(a <= b for (a, _), (b, _) in zip(seen, seen[1:]))
     assert backend.load_secret_key(path) is not None
     assert_correct(s, 1)
+
+
+def test_models_encode_their_weights_at_start_up_within_the_cache_budget(make_server):
+    tc, _ = make_server()
+    full = {n: m.context.plaintext_cache_bytes() for n, m in tc.app.state.store.models.items()}
+    assert all(b > 0 for b in full.values()), full
+    budget = min(full.values()) // 2
+    tc, nav = make_server(plaintext_cache_bytes=budget)
+    for model in tc.app.state.store.models.values():
+        assert 0 < model.context.plaintext_cache_bytes() <= budget
+    session = DroneSession.open(nav, "tiny")
+    assert_correct(session)
+    for model in tc.app.state.store.models.values():
+        assert model.context.plaintext_cache_bytes() <= budget

@@ -90,15 +90,26 @@ def fly_cmd(
         console.print(f"[red]server refused the session[/] ({exc.status} {exc.code}): "
                       f"{exc.message}")
         raise typer.Exit(1) from exc
+    def episode_line(e: dict) -> None:
+        console.print(f"episode {e['episode'] + 1}/{episodes}: "
+                      f"{'success' if e['success'] else 'failed'} in {e['steps']} steps "
+                      f"(plaintext: {'success' if e['plaintext_success'] else 'failed'}), "
+                      f"median {e['median_step_seconds'] or float('nan'):.2f} s per step, "
+                      f"{e['faults']} faults")
+
     try:
-        result = fly(session, episodes, seed, gif=gif)
+        with console.status("flying encrypted") as status:
+            result = fly(session, episodes, seed, gif=gif, on_episode=episode_line,
+                         on_step=lambda r: status.update(
+                             f"episode {r.episode + 1}/{episodes}, step {r.step + 1}: "
+                             f"{r.step_seconds or float('nan'):.2f} s"))
     finally:
         session.close()
         client.close()
     write_json(json_out, {**result, "server": server})
-    keys = ("success_rate", "median_step_seconds", "p95_step_seconds", "max_action_diff",
-            "bytes_up_per_step", "bytes_down_per_step", "key_upload_bytes",
-            "key_upload_seconds", "faults")
+    keys = ("success_rate", "plaintext_success_rate", "median_step_seconds",
+            "p95_step_seconds", "max_action_diff", "bytes_up_per_step", "bytes_down_per_step",
+            "key_upload_bytes", "key_upload_seconds", "faults")
     console.print_json(data={k: result[k] for k in keys})
 
 

@@ -86,7 +86,8 @@ def create_app(config: ServerConfig | None = None, models: dict[str, Model] | No
     cfg = config or ServerConfig()
     if models is None:
         folder = Path(cfg.models_dir) if cfg.models_dir else shipped_models_dir()
-        models = load_models(folder, ckks, cfg.allow_insecure_params)
+        models = load_models(folder, ckks, cfg.allow_insecure_params,
+                             cfg.plaintext_cache_bytes)
     store = SessionStore(models, cfg)
 
     @asynccontextmanager

@@ -2,9 +2,11 @@
 
 Per step it records the latency split (encrypt, network, server, decrypt), the bytes each way
 and how far the decrypted action is from the same Program's plaintext action (`fhe.plain`,
-computed here on the drone). When a step fails (server gone, a response that fails its MAC,
-a refusal) the drone holds its last safe command, hover (zero lateral and vertical velocity),
-records the fault and tries again on the next step; it never crashes mid-air.
+computed here on the drone). Each world is also flown once with the plaintext Program alone,
+so the flight's success rate is compared with the same model's in plaintext on the same worlds.
+When a step fails (server gone, a response that fails its MAC, a refusal) the drone holds its
+last safe command, hover (zero lateral and vertical velocity), records the fault and tries
+again on the next step; it never crashes mid-air.
 """
 
 from __future__ import annotations
@@ -75,9 +77,26 @@ def _decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> 
                       r.bytes_up, r.bytes_down)
 
 
+def fly_plain(program: Any, world: int, sim: SimConfig | None = None) -> dict[str, Any]:
+    """One episode of world `world` with every action from the plaintext Program (`fhe.plain`)."""
+    env = ObstacleNavEnv(sim)
+    obs, info = env.reset(seed=world)
+    steps, done = 0, False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        while not done:
+            x = encode_observation(obs, program.input_shape)
+            action = np.asarray(plain.run(program, x).output, float).reshape(-1)
+            obs, _, term, trunc, info = env.step(np.clip(action, -1.0, 1.0))
+            steps += 1
+            done = term or trunc
+    return {"success": bool(info["is_success"]), "steps": steps}
+
+
 def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | None = None,
         gif: Path | None = None, on_step: Callable[[StepRecord], None] | None = None,
-        time_budget: float | None = None) -> dict[str, Any]:
+        time_budget: float | None = None,
+        on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Fly `episodes` evaluation worlds encrypted; the figures (JSON-ready).
 
     `gif` records the first episode (camera view beside the top-down map). With
@@ -116,6 +135,7 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
                 frames.append(env.render())
         records += steps
         ok = [s for s in steps if s.fault is None]
+        reference = fly_plain(session.program, world, sim)
         summaries.append({
             "episode": e, "world_seed": world, "steps": len(steps),
             "success": bool(info["is_success"]) and not stopped,
@@ -124,7 +144,10 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
             "return": total, "faults": len(steps) - len(ok),
             "median_step_seconds": _median([s.step_seconds for s in ok]),
             "max_action_diff": max((s.action_diff for s in ok), default=None),
+            "plaintext_success": reference["success"], "plaintext_steps": reference["steps"],
         })
+        if on_episode is not None:
+            on_episode(summaries[-1])
     if gif is not None:
         gif.parent.mkdir(parents=True, exist_ok=True)
         imageio.mimsave(gif, [np.asarray(f) for f in frames], duration=0.1, loop=0)
@@ -139,13 +162,17 @@ def summarise(session: DroneSession, episodes: list[dict[str, Any]],
     lat = [r.step_seconds for r in ok]
     diffs = [r.action_diff for r in ok]
     up = session.upload
+    success = float(np.mean([e["success"] for e in episodes]))
+    plain_success = float(np.mean([e["plaintext_success"] for e in episodes]))
     return {
         "model": session.description["name"],
         "model_digest": session.description["digest"],
         "ckks": session.description["ckks"],
         "seed": seed,
         "episodes": len(episodes),
-        "success_rate": float(np.mean([e["success"] for e in episodes])),
+        "success_rate": success,
+        "plaintext_success_rate": plain_success,
+        "success_gap_vs_plaintext": plain_success - success,
         "steps": len(records),
         "encrypted_steps": len(ok),
         "faults": len(faults),

@@ -87,8 +87,14 @@ def program_bundle(folder: Path) -> bytes:
                                (folder / "weights.npz").read_bytes()])
 
 
-def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool) -> Model:
-    """Load, compile and bundle one Program folder."""
+def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool,
+               plaintext_cache_bytes: int | None = None) -> Model:
+    """Load, compile and bundle one Program folder.
+
+    With `plaintext_cache_bytes` the layers' weights are encoded now, up to that many bytes
+    (`execute.prepare`), so that no request pays for encoding them; None caches them lazily,
+    without bound, as requests first use them.
+    """
     try:
         program = fprogram.load(folder)
         plan = compile(program, ckks)
@@ -101,6 +107,10 @@ def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool) -> Model:
     with tempfile.TemporaryDirectory() as tmp:
         bundle = program_bundle(fprogram.save(plan.program, tmp))
     ctx = backend.Context.create(plan.params)
+    if plaintext_cache_bytes is not None:
+        ctx.plaintext_budget = plaintext_cache_bytes
+        if plaintext_cache_bytes > 0:
+            execute.prepare(ctx, plan, max_bytes=plaintext_cache_bytes)
     return Model(folder.name, plan, bundle, hashlib.sha256(bundle).hexdigest(), ctx,
                  backend.context_to_bytes(ctx), learn_shapes(ctx, plan))
 
@@ -147,8 +157,8 @@ def learn_shapes(ctx: backend.Context, plan: Plan) -> dict[str, ByteShape]:
     return shapes
 
 
-def load_models(folder: Path, ckks: CKKSConfig | None = None,
-                allow_insecure: bool = False) -> dict[str, Model]:
+def load_models(folder: Path, ckks: CKKSConfig | None = None, allow_insecure: bool = False,
+                plaintext_cache_bytes: int | None = None) -> dict[str, Model]:
     """Every Program under `folder`, by name; a clear error when there is none."""
     folder = Path(folder)
     subdirs = sorted(p for p in folder.iterdir() if (p / "program.json").is_file()) \
@@ -157,7 +167,7 @@ def load_models(folder: Path, ckks: CKKSConfig | None = None,
         raise ModelError(f"no Program folders (subfolders with program.json) under {folder}; "
                          "export and ship a model first (no model is invented)")
     cfg = ckks or CKKSConfig()
-    return {p.name: load_model(p, cfg, allow_insecure) for p in subdirs}
+    return {p.name: load_model(p, cfg, allow_insecure, plaintext_cache_bytes) for p in subdirs}
 
 
 def program_from_bundle(bundle: bytes) -> fprogram.Program:
