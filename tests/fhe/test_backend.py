@@ -49,6 +49,20 @@ def test_serialisation_round_trips_to_a_server_context(tiny_context):
     assert np.abs(ctx.decrypt(keys.secret, back) - np.roll(x * x, -2)).max() < 1e-5
 
 
+def test_an_adopted_ciphertext_keeps_its_values_and_the_zero_is_exact(tiny_context):
+    ctx, keys = tiny_context
+    x = np.random.default_rng(2).random(ctx.slots)
+    pk = backend.public_key_from_bytes(backend.public_key_to_bytes(keys))
+    zero = ctx.exact_zero(pk, level=1)
+    # the decrypted zero is not 0.0: OpenFHE's CKKS decoding itself adds ~1e-9 here
+    assert np.abs(ctx.decrypt(keys.secret, zero)).max() < 1e-8
+    ct = backend.ciphertext_from_bytes(backend.ciphertext_to_bytes(
+        ctx.encrypt(keys.public, x, level=1)))
+    adopted = ctx.adopt(ct, zero)
+    assert adopted.GetLevel() == ct.GetLevel() == 1
+    np.testing.assert_allclose(ctx.decrypt(keys.secret, adopted), x, atol=1e-6)
+
+
 @pytest.mark.parametrize("mangle", [
     lambda b: b"garbage",
     lambda b: b[:-7],

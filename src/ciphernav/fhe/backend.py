@@ -220,6 +220,23 @@ class Context:
         """Encrypt slot values at `level` (higher level = fewer limbs = cheaper)."""
         return self.cc.Encrypt(public_key, self.encode(values, level))
 
+    def exact_zero(self, public_key: Any, level: int = 0) -> Any:
+        """A ciphertext of exactly zero (no noise) under `public_key`, on this context's
+        parameters: Enc(0) - Enc(0). See `adopt`."""
+        z = self.encrypt(public_key, np.zeros(1), level)
+        return self.cc.EvalSub(z, z)
+
+    def adopt(self, ct: Any, zero: Any) -> Any:
+        """`ct` (e.g. deserialised) re-homed on this context's parameter objects: zero + ct.
+
+        A deserialised ciphertext carries its own copies of the ring parameters, and every
+        operation on it and on what is computed from it ran about 1.7x slower (measured on the
+        FHE-aware student at ring 2^14); OpenFHE builds a sum on its first operand's
+        parameters, so adding the ciphertext to an exact zero of this context (`exact_zero`,
+        same key and level) gives the same values at full speed and adds no noise.
+        """
+        return self.cc.EvalAdd(zero, ct)
+
     def decrypt(self, secret_key: Any, ct: Any, length: int | None = None) -> np.ndarray:
         """Decrypt to real slot values."""
         pt = self.cc.Decrypt(ct, secret_key)

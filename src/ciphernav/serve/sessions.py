@@ -50,6 +50,7 @@ class Session:
     key_tag: str
     key_bytes: int
     last_used: float
+    zero: Any = None
     last_seq: int = 0
     steps: int = 0
     alive: bool = True
@@ -174,6 +175,11 @@ class SessionStore:
             except KeyUploadError as exc:
                 status = 409 if isinstance(exc, KeyTagInUse) else 400
                 raise ServeError(status, "bad_eval_keys", str(exc)) from exc
+            try:
+                zero = model.context.exact_zero(public, model.plan.input_level)
+            except RuntimeError as exc:
+                self._keys.remove(tag)
+                raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
         server_private, server_public = auth.keypair()
         sid = secrets.token_hex(16)
         token = auth.new_token()
@@ -186,7 +192,7 @@ class SessionStore:
             raise ServeError(400, "bad_header", str(exc)) from exc
         mac_key = auth.session_mac_key(shared, transcript, sid)
         session = Session(sid, model, auth.token_digest(token), mac_key, tag, key_bytes,
-                          self.clock())
+                          self.clock(), zero)
         with self._table:
             full = len(self._sessions) >= self.config.max_sessions
             if not full:
@@ -246,8 +252,11 @@ class SessionStore:
             except (ShapeError, backend.SerializationError, RuntimeError, MemoryError) as exc:
                 raise ServeError(400, "bad_ciphertext", str(exc)) from exc
             t0 = time.perf_counter()
+            ctx = session.model.context
             try:
-                result = execute.run(session.model.context, plan, cts, key_tag=session.key_tag)
+                execute.check_inputs(ctx, plan, cts, session.key_tag)
+                cts = [ctx.adopt(c, session.zero) for c in cts]
+                result = execute.run(ctx, plan, cts, key_tag=session.key_tag)
             except execute.ExecutionError as exc:
                 raise ServeError(422, "bad_ciphertext", str(exc)) from exc
             except RuntimeError as exc:
