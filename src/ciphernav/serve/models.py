@@ -115,9 +115,10 @@ def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool,
                  backend.context_to_bytes(ctx), learn_shapes(ctx, plan))
 
 
-#: Rotation-key shapes are learned only below this estimated size: learning needs several
-#: throwaway key sets in memory at once (the FHE-aware student's are 1.7 GB each).
-MAX_LEARNED_ROTATION_BYTES = 256 * 2**20
+#: Rotation-key shapes are learned only below this estimated size: learning holds two
+#: throwaway key sets in memory at once (the shipped FHE-aware student's are 349 MiB each, at
+#: ring 2^14 with 41 rotations; a ring-2^16 Student2's are several GB and are not learned).
+MAX_LEARNED_ROTATION_BYTES = 1 * 2**30
 
 
 def _sample(ctx: backend.Context, plan: Plan, rotations: bool) -> dict[str, bytes]:
