@@ -144,7 +144,7 @@ class DistillConfig:
     learning_rate: float = 1e-3
     weight_decay: float = 0.0
     student1_epochs: int = 6
-    student2_epochs: int = 6
+    student2_epochs: int = 12
     student2_action_weight: float = 5.0
     # Student2 shapes (linear width, trunk hidden width) tried; the cheapest reaching r2_target
     # on the held-out split is kept.
@@ -158,7 +158,7 @@ class DistillConfig:
     # FHE-aware student
     fhe_filters: int = 20
     fhe_hidden: int = 64
-    fhe_epochs: int = 10
+    fhe_epochs: int = 16
     fhe_action_weight: float = 5.0
     fhe_range_weight: float = 0.1
     # evaluation

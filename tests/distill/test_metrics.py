@@ -2,7 +2,14 @@ import numpy as np
 import pytest
 import torch
 
-from ciphernav.distill.metrics import cosine_loss, count_macs, count_params, mae, r2
+from ciphernav.distill.metrics import (
+    cosine_loss,
+    count_macs,
+    count_params,
+    mae,
+    normalized_mse,
+    r2,
+)
 from ciphernav.models.student import ConvPolicyNet, student1
 
 
@@ -21,6 +28,19 @@ def test_mae_and_r2_against_hand_computed_values():
     # column 0: ss_res 0.5, ss_tot 2 -> 0.75; column 1: ss_res 1, ss_tot 2 -> 0.5
     assert r2(y, p) == pytest.approx((0.75 + 0.5) / 2)
     assert r2(y, y) == 1.0
+
+
+def test_normalized_mse_is_the_mean_of_one_minus_r2_per_column():
+    rng = np.random.default_rng(3)
+    y = rng.normal(0, [0.2, 0.05], (400, 2))
+    p = y + rng.normal(0, [0.02, 0.02], (400, 2))
+    var = torch.as_tensor(y.var(axis=0))
+    got = float(normalized_mse(torch.as_tensor(p), torch.as_tensor(y), var))
+    assert got == pytest.approx(1 - r2(y, p), rel=1e-9)
+    # the same absolute error weighs 16x more on the column with a quarter of the spread
+    cols = [float(normalized_mse(torch.as_tensor(p[:, [i]]), torch.as_tensor(y[:, [i]]),
+                                 var[[i]])) for i in range(2)]
+    assert cols[1] > 10 * cols[0]
 
 
 def test_r2_of_a_constant_column():

@@ -1,6 +1,6 @@
 """Training of the FHE-aware student (`models.fhe_student.FHEStudent`) from the teacher.
 
-Loss: 1 - cos(latent, teacher latent) + w_a * mean((clip(action) - teacher action)^2)
+Loss: 1 - cos(latent, teacher latent) + w_a * mean_j MSE_j(clip(action), teacher action) / var_j
 + w_r * (sum over the polynomial activations of the mean squared distance of their inputs
 outside their intervals) + w_r * mean(relu(|action| - 2)^2). The polynomials' coefficients are
 trained with the weights. After training a calibration pass in eval mode records each
@@ -17,7 +17,7 @@ import torch
 
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import Dataset
-from ciphernav.distill.metrics import cosine_loss
+from ciphernav.distill.metrics import cosine_loss, normalized_mse
 from ciphernav.distill.train import action_figures, actions, fit, images
 from ciphernav.models.fhe_student import FHEStudent
 from ciphernav.models.files import save_model
@@ -32,21 +32,23 @@ def train_fhe_student(
     net = FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden)
     z_t = torch.as_tensor(train.latent)
     a_t = torch.as_tensor(train.action)
+    var = a_t.var(dim=0).clamp_min(1e-6)
     wa, wr = cfg.fhe_action_weight, cfg.fhe_range_weight
 
     def step(idx: np.ndarray) -> torch.Tensor:
         net.train()
         z = net.latent(images(train, idx))
         a = net.head(z)
-        loss = cosine_loss(z, z_t[idx]) + wa * ((torch.clamp(a, -1, 1) - a_t[idx]) ** 2).mean()
+        loss = cosine_loss(z, z_t[idx]) + wa * normalized_mse(torch.clamp(a, -1, 1), a_t[idx], var)
         return loss + wr * (range_penalty(net) + (torch.relu(a.abs() - 2.0) ** 2).mean())
 
     hist = fit(list(net.parameters()), len(train), step, epochs or cfg.fhe_epochs,
                cfg.batch_size, cfg.learning_rate, "fhe student", cfg.seed, progress,
                cfg.weight_decay)
     return net.eval(), {"loss_history": hist,
-                        "loss": f"1 - cos(latent, teacher latent) + {wa} * MSE(clip(action), "
-                                f"teacher action) + {wr} * range penalties"}
+                        "loss": f"1 - cos(latent, teacher latent) + {wa} * mean_j "
+                                f"MSE_j(clip(action), teacher action) / var_j + {wr} * range "
+                                "penalties"}
 
 
 @torch.no_grad()

@@ -17,7 +17,7 @@ from torch import nn
 
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import Dataset
-from ciphernav.distill.metrics import cosine_loss, mae, r2
+from ciphernav.distill.metrics import cosine_loss, mae, normalized_mse, r2
 from ciphernav.models.action_head import ActionHead
 from ciphernav.models.student import ConvPolicyNet, student1, student2
 
@@ -146,7 +146,9 @@ def train_student2(
     """Student2 from Student1: cosine loss between the 64-d latents plus an action loss.
 
     The convolution block starts from Student1's, the action layer from Student1's (the
-    teacher's). Loss: 1 - cos(latent2, latent1) + w * mean((clip(action2) - teacher action)^2).
+    teacher's). Loss: 1 - cos(latent2, latent1) + w * mean_j MSE_j(clip(action2), teacher
+    action) / var_j, the action error of each component relative to its variance
+    (`normalized_mse`).
     """
     torch.manual_seed(cfg.seed)
     (f, k, s), = [tuple(c) for c in s1.arch["convs"]]
@@ -155,21 +157,22 @@ def train_student2(
     net.action_net.load_state_dict(s1.action_net.state_dict())
     z1 = torch.as_tensor(s1_latent if s1_latent is not None else latents(s1, train.obs))
     target_a = torch.as_tensor(train.action)
+    var = target_a.var(dim=0).clamp_min(1e-6)
     w = cfg.student2_action_weight
 
     def step(idx: np.ndarray) -> torch.Tensor:
         net.train()
         z = net.latent(images(train, idx))
         a = torch.clamp(net.action_net(z), -1, 1)
-        return cosine_loss(z, z1[idx]) + w * ((a - target_a[idx]) ** 2).mean()
+        return cosine_loss(z, z1[idx]) + w * normalized_mse(a, target_a[idx], var)
 
     hist = fit([p for p in net.parameters() if p.requires_grad], len(train), step,
                epochs or cfg.student2_epochs, cfg.batch_size, cfg.learning_rate,
                f"student2 F={f} H={features_dim} T={trunk_hidden}", cfg.seed, progress,
                cfg.weight_decay)
     return net.eval(), {"loss_history": hist,
-                        "loss": f"1 - cos(latent2, student1 latent) + {w} * MSE(action2, "
-                                "teacher action)"}
+                        "loss": f"1 - cos(latent2, student1 latent) + {w} * mean_j "
+                                "MSE_j(action2, teacher action) / var_j"}
 
 
 def train_action_head(
