@@ -55,7 +55,7 @@ def test_report_has_the_files_numbers_and_labels_what_is_missing(run_dir: Path,
     # R2 from the file, the paper's beside it
     assert "0.98765" in md and "0.97531" in md and "0.9499" in md and "0.9631" in md
     # closed loop: plaintext from distill.json, encrypted from fly_student2.json
-    assert "0.70" in md and "0.50 (2 ep.)" in md and "2.10e-03" in md
+    assert "0.70" in md and "0.50 (2 ep.) | 1.00 |" in md and "2.10e-03" in md
     assert "Straight-flight baseline (train.json): success 0.15" in md
     # missing inputs are labelled, not invented
     for f in ("fhe_eval_teacher.json", "fhe_eval_student1.json", "fly_teacher.json",

@@ -268,9 +268,11 @@ class Report:
             enc.append(fly.get("success_rate") if fly else None)
             missing_plain = not_measured(f"{evaluate_file(m)} or distill.json")
             if fly is None:
-                fly_cells = [not_measured(fly_file(m))] + ["–"] * 4
+                fly_cells = [not_measured(fly_file(m))] + ["–"] * 5
             else:
+                same = fly.get("plaintext_success_rate")
                 fly_cells = [f"{fmt(fly.get('success_rate'), '.2f')} ({fly.get('episodes')} ep.)",
+                             fmt(same, ".2f") if same is not None else "–",
                              fmt(fly.get("median_step_seconds"), ".3f"),
                              fmt(fly.get("p95_step_seconds"), ".3f"),
                              fmt(fly.get("max_action_diff"), ".2e"),
@@ -280,8 +282,8 @@ class Report:
                          src or "–", *fly_cells])
         text = ("## Closed-loop success, plaintext and encrypted\n\n"
                 + md_table(["Network", "plaintext success", "from", "encrypted success (fly)",
-                            "median step s", "p95 step s", "max action diff vs plaintext",
-                            "bytes up / down per step"], rows))
+                            "plaintext on the same worlds (fly)", "median step s", "p95 step s",
+                            "max action diff vs plaintext", "bytes up / down per step"], rows))
         if train is not None and "straight_flight" in train:
             text += (f"\n\nStraight-flight baseline (train.json): success "
                      f"{fmt(train['straight_flight'].get('success_rate'), '.2f')}.")
