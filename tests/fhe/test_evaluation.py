@@ -27,3 +27,20 @@ def test_encrypted_evaluation_of_a_tiny_network_matches_the_oracle(insecure_ckks
     assert all(layer["mae_vs_plain"] < 1e-3 for layer in fig["layers"])
     assert fig["bytes_up"] > 0 and fig["key_upload_bytes"] > fig["bytes_up"]
     assert "r2_vs_torch" in fig
+
+
+def test_a_plaintext_cache_budget_bounds_the_cache_and_keeps_the_results(insecure_ckks):
+    rng = np.random.default_rng(1)
+    ops = [prog.flatten("flat"),
+           prog.dense("d1", rng.normal(0, 0.3, (8, 12)), rng.normal(0, 0.1, 8)),
+           prog.dense("d2", rng.normal(0, 0.3, (2, 8)), np.zeros(2)),
+           prog.output()]
+    program = prog.Program((1, 3, 4), ops)
+    frames = rng.random((2, 1, 3, 4))
+    full = evaluate_encrypted(program, frames, config=insecure_ckks, per_layer=False)
+    budget = full["plaintext_cache_bytes"] // 3
+    capped = evaluate_encrypted(program, frames, config=insecure_ckks, per_layer=False,
+                                plaintext_cache_bytes=budget)
+    assert 0 < capped["plaintext_cache_bytes"] <= budget < full["plaintext_cache_bytes"]
+    assert capped["plaintext_cache_budget_bytes"] == budget
+    assert capped["r2_vs_plain"] > 0.999 and capped["mae_vs_plain"] < 1e-3

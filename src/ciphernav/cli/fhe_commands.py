@@ -84,6 +84,9 @@ def fhe_eval_cmd(
     data: Path = typer.Option(None, "--data", help="data.npz from `ciphernav collect`"),
     seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
+    cache_gb: float = typer.Option(5.0, "--cache-gb", min=0.0, help="most GiB of encoded "
+                                   "weights kept between frames (the rest are encoded at each "
+                                   "use); bounds peak memory at ring 2^16"),
     conv: str = typer.Option("packed", "--conv", help="packed: the runtime's kernels only; "
                              "hft: also the first conv2d layer by the paper's Fourier-domain "
                              "method on row-wise ciphertexts, compared and timed separately"),
@@ -103,7 +106,7 @@ def fhe_eval_cmd(
     with Progress(console=console) as bar:
         task = bar.add_task("encrypted inference", total=samples)
         figures = evaluate_encrypted(
-            program, frames, reference,
+            program, frames, reference, plaintext_cache_bytes=int(cache_gb * 2**30),
             on_sample=lambda i, s: bar.update(task, advance=1, description=f"last {s:.1f} s"))
     figures = {"model": str(model), "kind": info["kind"], "activations": report.layers,
                "conv": conv, **figures}

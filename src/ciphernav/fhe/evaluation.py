@@ -50,6 +50,7 @@ def evaluate_encrypted(
     per_layer: bool = True,
     on_sample: Callable[[int, float], None] | None = None,
     cache_plaintexts: bool = True,
+    plaintext_cache_bytes: int | None = None,
 ) -> dict[str, Any]:
     """Run `frames` (N, *input_shape, values as the Program expects) encrypted.
 
@@ -57,7 +58,9 @@ def evaluate_encrypted(
     oracle and seconds, output MAE and R2 against the oracle (and `reference` when given),
     seconds per inference, key generation time, peak memory and bytes each way. With
     `cache_plaintexts` every layer's diagonals are encoded once before the first frame
-    (`execute.prepare`; its time and memory are reported) instead of in every frame.
+    (`execute.prepare`; its time and memory are reported) instead of in every frame, up to
+    `plaintext_cache_bytes` (None: all; the rest are encoded at each use). At ring 2^16 the
+    cache decides peak memory: unbounded, the trained Student2 ran out of this machine's 24 GB.
     OpenMP threads: `config.threads` when set, else OpenMP's own setting (all cores unless
     OMP_NUM_THREADS says otherwise).
     """
@@ -77,7 +80,7 @@ def evaluate_encrypted(
                  + len(backend.eval_mult_keys_to_bytes(keys))
                  + backend.rotation_keys_nbytes(keys))
     t0 = time.perf_counter()
-    cached = prepare(ctx, plan) if cache_plaintexts else 0
+    cached = prepare(ctx, plan, plaintext_cache_bytes) if cache_plaintexts else 0
     prepare_seconds = time.perf_counter() - t0
     tag = ctx.key_tag(keys)
     names = [op.name for op in program.ops if op.kind not in ("flatten", "reshape", "output")]
@@ -123,6 +126,7 @@ def evaluate_encrypted(
         "prepare_seconds": prepare_seconds,
         "cached_plaintexts": cached,
         "plaintext_cache_bytes": ctx.plaintext_cache_bytes(),
+        "plaintext_cache_budget_bytes": plaintext_cache_bytes,
         "omp_threads": threads,
         "key_upload_bytes": key_bytes,
         "peak_rss_mb": peak_rss_mb(),
