@@ -115,10 +115,11 @@ def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool,
                  backend.context_to_bytes(ctx), learn_shapes(ctx, plan))
 
 
-#: Rotation-key shapes are learned only below this estimated size: learning holds two
-#: throwaway key sets in memory at once (the shipped FHE-aware student's are 349 MiB each, at
-#: ring 2^14 with 41 rotations; a ring-2^16 Student2's are several GB and are not learned).
-MAX_LEARNED_ROTATION_BYTES = 1 * 2**30
+#: Rotation-key shapes are learned only below this estimated size. Above it they were not
+#: reliable: learned from four throwaway sets of the shipped FHE-aware student (349 MiB each),
+#: the shape pinned a stretch that an honest fifth upload did not share (refused at byte
+#: 20,585,755), and learning holds two such sets in memory.
+MAX_LEARNED_ROTATION_BYTES = 256 * 2**20
 
 
 def _sample(ctx: backend.Context, plan: Plan, rotations: bool) -> dict[str, bytes]:
