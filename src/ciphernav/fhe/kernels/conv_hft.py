@@ -494,6 +494,19 @@ class HFTPlan:
         return self.per_group, self.n, self.stride[1]
 
 
+def _first_layer(in_shape: tuple[int, int], weight: np.ndarray, stride: tuple[int, int],
+                 padding: tuple[int, int], n: int | None
+                 ) -> tuple[int, int, int, int, int, tuple[int, int], tuple[int, int], int]:
+    """(H, W, C_out, k_h, k_w, stride, padding, N) of a first layer in the row-wise layout,
+    N the row period (default: the power of two >= W + p_w, at least 4)."""
+    h, w = in_shape
+    cout, cin, kh, kw = weight.shape
+    if cin != 1:
+        raise ValueError("the row-wise kernels take the first layer's single input channel, "
+                         f"got {cin}")
+    return h, w, cout, kh, kw, stride, padding, n or max(next_pow2(w + padding[1]), 4)
+
+
 def plan_hft_conv(in_shape: tuple[int, int], weight: np.ndarray, bias: np.ndarray,
                   stride: tuple[int, int], padding: tuple[int, int], slots: int,
                   n: int | None = None, row_levels: int = 2, col_levels: int = 2,
@@ -507,12 +520,8 @@ def plan_hft_conv(in_shape: tuple[int, int], weight: np.ndarray, bias: np.ndarra
     e^{-j 2 pi (u p_h / N_h + v p_w / N)} on the filter's spectrum and the stride mask rides on
     the last inverse row stage.
     """
-    h, w = in_shape
-    cout, cin, kh, kw = weight.shape
-    if cin != 1:
-        raise ValueError("the HFT kernel takes the first layer's single input channel")
-    (sh, sw), (ph, pw) = stride, padding
-    n = n or max(next_pow2(w + pw), 4)
+    h, w, cout, kh, kw, (sh, sw), (ph, pw), n = _first_layer(in_shape, weight, stride,
+                                                              padding, n)
     nh = max(next_pow2(h + ph), 4)
     if n < w + pw or nh < h + ph or n > slots:
         raise ValueError(f"rows need {w + pw} <= N={n} <= {slots}, columns {h + ph} <= {nh}")
@@ -685,12 +694,8 @@ def plan_spatial_conv(in_shape: tuple[int, int], weight: np.ndarray, bias: np.nd
     folded in). Depth 1. Rotations: H * (k_w - 1) (those with dj != p). Products: per channel
     group, H_out * k_h * k_w (taps on padding rows skipped).
     """
-    h, w = in_shape
-    cout, cin, kh, kw = weight.shape
-    if cin != 1:
-        raise ValueError("one input channel expected")
-    (sh, sw), (ph, pw) = stride, padding
-    n = n or max(next_pow2(w + pw), 4)
+    h, w, cout, kh, kw, (sh, sw), (ph, pw), n = _first_layer(in_shape, weight, stride,
+                                                              padding, n)
     ho, wo = (h + 2 * ph - kh) // sh + 1, (w + 2 * pw - kw) // sw + 1
     per_group = slots // n
     pos = np.arange(slots) % n
