@@ -62,6 +62,11 @@ def test_server_side_run_from_serialised_public_material(session):
     back = [backend.ciphertext_from_bytes(backend.ciphertext_to_bytes(c)) for c in res.outputs]
     out = E.decrypt_output(ctx, plan, keys.secret, back)
     assert np.abs(out - plain.run(prog, x).output).max() < 1e-4
+    zero = server.exact_zero(backend.public_key_from_bytes(backend.public_key_to_bytes(keys)),
+                             plan.input_level)
+    rehomed = E.run(server, plan, [backend.ciphertext_from_bytes(b) for b in wire], zero=zero)
+    out = E.decrypt_output(ctx, plan, keys.secret, rehomed.outputs)
+    assert np.abs(out - plain.run(prog, x).output).max() < 1e-4
 
 
 def test_wrong_frame_shape_count_and_key_are_refused(session):
@@ -74,7 +79,7 @@ def test_wrong_frame_shape_count_and_key_are_refused(session):
     other = ctx.keygen()
     with pytest.raises(E.ExecutionError, match="another key"):
         E.run(ctx, plan, [ctx.encrypt(other.public, np.zeros(ctx.slots))],
-              key_tag=ctx.key_tag(keys))
+              key_tag=ctx.key_tag(keys), zero=ctx.exact_zero(keys.public, plan.input_level))
     with pytest.raises(E.ExecutionError, match="level"):
         E.run(ctx, plan, [ctx.encrypt(keys.public, np.zeros(ctx.slots), 3)])
 

@@ -230,10 +230,11 @@ class Context:
         """`ct` (e.g. deserialised) re-homed on this context's parameter objects: zero + ct.
 
         A deserialised ciphertext carries its own copies of the ring parameters, and every
-        operation on it and on what is computed from it ran about 1.7x slower (measured on the
-        FHE-aware student at ring 2^14); OpenFHE builds a sum on its first operand's
-        parameters, so adding the ciphertext to an exact zero of this context (`exact_zero`,
-        same key and level) gives the same values at full speed and adds no noise.
+        operation on it and on what is computed from it ran about 1.5x slower (the FHE-aware
+        student at ring 2^14, one process, loaded machine: 2.7 s against 1.8 s per decision).
+        OpenFHE builds a sum on its first operand's parameters, so adding the ciphertext to an
+        exact zero of this context (`exact_zero`, same key and level) gives the same values at
+        full speed and adds no noise.
         """
         return self.cc.EvalAdd(zero, ct)
 

@@ -130,15 +130,19 @@ def _step(ctx: backend.Context, step: Step, cts: list[Any], cache: bool) -> list
 
 
 def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None = None,
-        secret_key: Any = None, cache_plaintexts: bool = True) -> RunResult:
+        secret_key: Any = None, cache_plaintexts: bool = True, zero: Any = None) -> RunResult:
     """Server: evaluate the plan on the input ciphertexts.
 
-    Per-op wall time is always recorded; with `secret_key` (evaluation runs only) every op's
-    output is also decrypted and decoded into `values`, keyed by op name. With
-    `cache_plaintexts` the layers' encoded diagonals stay in `ctx` for the next frame (faster,
-    one plaintext of memory per diagonal).
+    With `zero` (`ctx.exact_zero` under the inputs' public key, at the plan's input level)
+    the checked inputs are first re-homed on `ctx` (`ctx.adopt`): deserialised ciphertexts
+    are otherwise slower in every op. Per-op wall time is always recorded; with `secret_key`
+    (evaluation runs only) every op's output is also decrypted and decoded into `values`, keyed
+    by op name. With `cache_plaintexts` the layers' encoded diagonals stay in `ctx` for the next
+    frame (faster, one plaintext of memory per diagonal).
     """
     check_inputs(ctx, plan, cts, key_tag)
+    if zero is not None:
+        cts = [ctx.adopt(c, zero) for c in cts]
     result = RunResult(outputs=cts)
     names = [op.name for op in plan.program.ops]
     for step in plan.steps:

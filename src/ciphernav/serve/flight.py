@@ -60,11 +60,17 @@ def _median(xs: list[float]) -> float | None:
     return float(np.median(xs)) if xs else None
 
 
-def _decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> StepRecord:
-    x = encode_observation(obs, session.program.input_shape)
+def plain_action(program: Any, obs: np.ndarray) -> np.ndarray:
+    """The plaintext Program's action on one observation (`fhe.plain`, range warnings muted:
+    a flight is not where calibration is judged)."""
+    x = encode_observation(obs, program.input_shape)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        reference = np.asarray(plain.run(session.program, x).output, float).reshape(-1)
+        return np.asarray(plain.run(program, x).output, float).reshape(-1)
+
+
+def _decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> StepRecord:
+    reference = plain_action(session.program, obs)
     try:
         r = session.act(obs)
     except (ServerUnavailable, IntegrityError, ServeError) as exc:
@@ -82,14 +88,10 @@ def fly_plain(program: Any, world: int, sim: SimConfig | None = None) -> dict[st
     env = ObstacleNavEnv(sim)
     obs, info = env.reset(seed=world)
     steps, done = 0, False
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        while not done:
-            x = encode_observation(obs, program.input_shape)
-            action = np.asarray(plain.run(program, x).output, float).reshape(-1)
-            obs, _, term, trunc, info = env.step(np.clip(action, -1.0, 1.0))
-            steps += 1
-            done = term or trunc
+    while not done:
+        obs, _, term, trunc, info = env.step(np.clip(plain_action(program, obs), -1.0, 1.0))
+        steps += 1
+        done = term or trunc
     return {"success": bool(info["is_success"]), "steps": steps}
 
 

@@ -50,7 +50,7 @@ class Session:
     key_tag: str
     key_bytes: int
     last_used: float
-    zero: Any = None
+    zero: Any  # exact zero under the session's public key: `execute.run` re-homes inputs on it
     last_seq: int = 0
     steps: int = 0
     alive: bool = True
@@ -252,11 +252,9 @@ class SessionStore:
             except (ShapeError, backend.SerializationError, RuntimeError, MemoryError) as exc:
                 raise ServeError(400, "bad_ciphertext", str(exc)) from exc
             t0 = time.perf_counter()
-            ctx = session.model.context
             try:
-                execute.check_inputs(ctx, plan, cts, session.key_tag)
-                cts = [ctx.adopt(c, session.zero) for c in cts]
-                result = execute.run(ctx, plan, cts, key_tag=session.key_tag)
+                result = execute.run(session.model.context, plan, cts, key_tag=session.key_tag,
+                                     zero=session.zero)
             except execute.ExecutionError as exc:
                 raise ServeError(422, "bad_ciphertext", str(exc)) from exc
             except RuntimeError as exc:
