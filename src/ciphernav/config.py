@@ -180,6 +180,9 @@ class CKKSConfig:
     OpenFHE uses in `fhe.evaluation` (0: OpenMP's default, all cores unless OMP_NUM_THREADS).
     `max_depth` (tests, with `ring_dim`): the chain length of a bootstrapping context; deeper
     Programs get bootstraps (0: the longest chain the ring holds at `security_level`).
+    `max_key_bytes`: the evaluation keys (relinearisation + rotations) a Program may need; a
+    deep Program whose keys would exceed it trades scaling bits (down to
+    `key_budget_scaling_bits`) for fewer key-switching digits, which shrink every key.
     """
 
     security_level: str = "HEStd_128_classic"
@@ -190,6 +193,8 @@ class CKKSConfig:
     headroom_bits: int = 12
     threads: int = 0
     max_depth: int = 0
+    max_key_bytes: int = 12 * 2**30
+    key_budget_scaling_bits: int = 28
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,7 +3,14 @@ import pytest
 import torch
 
 from ciphernav.config import DistillConfig
-from ciphernav.distill.data import Dataset, collect, load_dataset, save_dataset, teacher_labels
+from ciphernav.distill.data import (
+    Dataset,
+    collect,
+    load_dataset,
+    load_datasets,
+    save_dataset,
+    teacher_labels,
+)
 from ciphernav.distill.fhe import calibrate_ranges, train_fhe_student
 from ciphernav.distill.train import (
     action_figures,
@@ -49,6 +56,23 @@ def test_collection_splits_by_whole_episodes_on_training_worlds(teacher, tmp_pat
     assert np.allclose(ds.latent[:5], z, atol=1e-5) and np.allclose(ds.action[:5], a)
     back = load_dataset(save_dataset(ds, tmp_path / "d.npz"))
     assert np.array_equal(back.obs, ds.obs) and back.meta == ds.meta
+
+
+def test_joined_data_files_keep_episodes_distinct_and_their_held_out_split(tiny, tmp_path):
+    meta = {"data_version": 1, "episodes": 8, "holdout_episodes": 2, "sim": {"a": 1}}
+    a = save_dataset(Dataset(**{**tiny.__dict__, "meta": meta}), tmp_path / "a.npz")
+    half = tiny.subset(np.arange(32))
+    b = save_dataset(Dataset(**{**half.__dict__, "meta": {**meta, "episodes": 4}}),
+                     tmp_path / "b.npz")
+    ds = load_datasets([a, b])
+    assert len(ds) == 96 and np.array_equal(ds.obs[64:], half.obs)
+    assert ds.meta["episodes"] == 12 and len(np.unique(ds.episode)) == 12
+    assert np.array_equal(ds.holdout, np.concatenate([tiny.holdout, half.holdout]))
+    assert [m["file"] for m in ds.meta["parts"]] == [str(a), str(b)]
+    other = save_dataset(Dataset(**{**half.__dict__, "meta": {**meta, "sim": {"a": 2}}}),
+                         tmp_path / "c.npz")
+    with pytest.raises(ValueError, match="other simulator settings"):
+        load_datasets([a, other])
 
 
 def test_student1_distillation_lowers_the_cosine_loss(teacher, tiny):

@@ -57,3 +57,33 @@ def test_sweep_writes_json_with_the_papers_figures_and_a_png(teacher_and_data, t
     assert saved["results"][1]["macs"]["conv"] == 2 * saved["results"][0]["macs"]["conv"]
     assert (tmp_path / "sweep.png").stat().st_size > 10_000
     assert res["figure"].endswith("sweep.png")
+
+
+def test_sweep_saves_each_student2_and_records_the_callers_encrypted_figures(teacher_and_data,
+                                                                            tmp_path):
+    d, data = teacher_and_data
+    seen = []
+
+    def on_model(filters, model, data_file):
+        seen.append((filters, load_model(model, kind="student2")[1]["kind"], data_file))
+        return {"seconds_median": 10.0 * filters}
+
+    run_sweep(d / "teacher_in.pt", [2, 4], tmp_path, CFG, data, features_dim=8, trunk_hidden=8,
+              closed_loop=False, progress=False, on_model=on_model)
+    assert seen == [(2, "student2", data), (4, "student2", data)]
+    rows = json.loads((tmp_path / "sweep.json").read_text())["results"]
+    assert [r["encrypted"]["seconds_median"] for r in rows] == [20.0, 40.0]
+    assert rows[0]["model"] == str(tmp_path / "student2_f2.pt")
+
+
+def test_the_encrypted_seconds_panel_plots_ours_beside_the_papers():
+    import matplotlib.pyplot as plt
+
+    from ciphernav.distill.sweep import plot_encrypted_seconds
+
+    fig, ax = plt.subplots()
+    plot_encrypted_seconds(ax, [16, 32], [30.0, 50.0])
+    assert [list(line.get_ydata()) for line in ax.get_lines()] == [
+        [30.0, 50.0], PAPER_SWEEP["encrypted_seconds"]]
+    assert ax.get_yscale() == "log"
+    plt.close(fig)

@@ -159,3 +159,18 @@ def test_sparse_bootstrap_refreshes_a_ciphertext_of_8_slots():
     assert np.abs(ctx.decrypt(keys.secret, ctx.square(fresh)) - x**4).max() < 5e-3
     with pytest.raises(backend.BackendError, match="no bootstrapping"):
         ctx.bootstrap(ct, 16)
+
+
+@pytest.mark.parametrize("depth,scaling,first,digits", [(6, 30, 40, 2), (9, 33, 45, 0),
+                                                        (11, 28, 40, 4)])
+def test_key_switching_key_bytes_match_a_serialised_rotation_key(depth, scaling, first, digits):
+    p = backend.CKKSParams(1 << 12, depth, scaling, first, "HEStd_NotSet", digits)
+    ctx = backend.Context.create(p)
+    keys = ctx.keygen()
+    ctx.rotation_keygen(keys, [1])
+    one = backend.rotation_keys_nbytes(keys)
+    ctx.rotation_keygen(keys, [2])
+    per_key = backend.rotation_keys_nbytes(keys) - one
+    # the serialised key adds its index and a few bytes per polynomial to the payload
+    estimate = backend.key_switching_key_bytes(p)
+    assert 0 <= per_key - estimate < 0.002 * estimate

@@ -48,6 +48,25 @@ def test_scaling_is_the_largest_that_keeps_the_ring():
     assert backend.smallest_ring(bigger) > p.ring_dim
 
 
+def test_a_key_budget_trades_scaling_for_fewer_digits_on_the_same_secure_ring():
+    p = C.choose_params(12, CKKSConfig())
+    keys = 100
+    full = keys * backend.key_switching_key_bytes(p)
+    assert C.fit_key_budget(p, keys, CKKSConfig(max_key_bytes=full)) == p
+    budget = int(0.7 * full)
+    q = C.fit_key_budget(p, keys, CKKSConfig(max_key_bytes=budget))
+    assert (q.ring_dim, q.depth, q.security_level) == (p.ring_dim, p.depth, p.security_level)
+    assert keys * backend.key_switching_key_bytes(q) <= budget
+    assert CKKSConfig().key_budget_scaling_bits <= q.scaling_bits < p.scaling_bits
+    assert backend.smallest_ring(q) == p.ring_dim
+    # no digit count holds one more scaling bit on this ring within the budget
+    s = q.scaling_bits + 1
+    for d in (2, 3, 4, 5, 6):
+        up = backend.CKKSParams(p.ring_dim, q.depth, s, min(60, s + 12), q.security_level, d)
+        assert (keys * backend.key_switching_key_bytes(up) > budget
+                or backend.smallest_ring(up) != p.ring_dim)
+
+
 def test_rotation_keys_are_exactly_those_of_the_layers(insecure_ckks):
     plan = C.compile(fhe_aware(), insecure_ckks.__class__(ring_dim=1 << 14,
                                                            security_level="HEStd_NotSet"))

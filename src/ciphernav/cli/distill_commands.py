@@ -40,12 +40,14 @@ def distill_cmd(
     teacher: Path = typer.Option(..., "--teacher", help="teacher.zip written by `train`"),
     out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
     filters: int = typer.Option(DistillConfig.filters, help="filters of the students' conv"),
-    data: Path = typer.Option(None, "--data", help="data from `collect` (else collected)"),
+    data: list[Path] = typer.Option(None, "--data", help="data from `collect` (else "
+                                    "collected); repeat to join several files"),
     steps: int = typer.Option(None, help="steps to collect when --data is not given"),
     epochs1: int = typer.Option(None, help="Student1 epochs"),
     epochs2: int = typer.Option(None, help="Student2 epochs (each candidate)"),
     fhe_aware: bool = typer.Option(False, "--fhe-aware", help="also train student_fhe.pt"),
     fhe_epochs: int = typer.Option(None, help="FHE-aware student epochs"),
+    fhe_hidden: int = typer.Option(None, help="FHE-aware student: width of its fc1 layer"),
     candidates: str = typer.Option(None, help="Student2 shapes 'H:T,H:T' (features:trunk)"),
     episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
     library_action: bool = typer.Option(True, help="also fly each model with the library's "
@@ -58,7 +60,8 @@ def distill_cmd(
     if candidates:
         cands = tuple(tuple(int(v) for v in c.split(":")) for c in candidates.split(","))
     cfg = _cfg(filters=filters, steps=steps, student1_epochs=epochs1, student2_epochs=epochs2,
-               fhe_epochs=fhe_epochs, student2_candidates=cands, eval_episodes=episodes,
+               fhe_epochs=fhe_epochs, fhe_hidden=fhe_hidden, student2_candidates=cands,
+               eval_episodes=episodes,
                eval_library_action=library_action)
     result = run_distill(teacher, out, cfg, data, fhe_aware, progress=sys.stderr.isatty())
     table = Table("model", "MACs", "MAE", "R2", "success")
@@ -72,7 +75,8 @@ def sweep_cmd(
     teacher: Path = typer.Option(..., "--teacher", help="teacher.zip written by `train`"),
     filters: str = typer.Option("16,32,64,128", help="comma-separated filter counts"),
     out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
-    data: Path = typer.Option(None, "--data", help="data from `collect` (else collected)"),
+    data: list[Path] = typer.Option(None, "--data", help="data from `collect` (else "
+                                    "collected); repeat to join several files"),
     steps: int = typer.Option(None, help="steps to collect when --data is not given"),
     features: int = typer.Option(128, help="Student2 linear block width"),
     trunk: int = typer.Option(64, help="Student2 trunk hidden width"),
@@ -80,18 +84,51 @@ def sweep_cmd(
     epochs2: int = typer.Option(None, help="Student2 epochs"),
     episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes, 0: none"),
     max_train: int = typer.Option(None, help="use only the first N training steps"),
+    encrypted_frames: int = typer.Option(0, "--encrypted-frames", min=0, help="run each "
+                                         "Student2 encrypted on N held-out frames (its third "
+                                         "panel: median encrypted seconds); 0: MACs only"),
+    cache_gb: float = typer.Option(2.0, "--cache-gb", min=0.0, help="GiB of encoded weights "
+                                   "kept between encrypted frames"),
 ) -> None:
-    """Student2 for each filter count: sweep.json and sweep.png (MAE, R2, MACs vs filters)."""
+    """Student2 for each filter count: sweep.json and sweep.png (MAE, R2, cost vs filters)."""
     from ciphernav.distill.sweep import run_sweep
 
     fs = [int(f) for f in filters.split(",") if f.strip()]
+    on_model = None
+    if encrypted_frames:
+        def on_model(f: int, model: Path, data_file: Path) -> dict:
+            return encrypted_figures(model, encrypted_frames, data_file, cache_gb)
+
     result = run_sweep(teacher, fs, out, _cfg(steps=steps, eval_episodes=episodes), data,
                        features, trunk, epochs1, epochs2, episodes > 0,
-                       progress=sys.stderr.isatty(), max_train=max_train)
+                       progress=sys.stderr.isatty(), max_train=max_train, on_model=on_model)
     for r in result["results"]:
+        enc = r.get("encrypted")
+        cost = (f"encrypted {enc['seconds_median']:.1f} s" if enc
+                else f"MACs {r['macs']['total']:,}")
         console.print(f"F={r['filters']}: MAE {r['holdout_vs_teacher']['mae']:.4f} "
-                      f"R2 {r['holdout_vs_teacher']['r2']:.4f} MACs {r['macs']['total']:,}")
+                      f"R2 {r['holdout_vs_teacher']['r2']:.4f} {cost}")
     console.print(f"-> {out / 'sweep.json'}, {result['figure']}")
+
+
+def encrypted_figures(model: Path, frames: int, data: Path, cache_gb: float) -> dict:
+    """A sweep model run encrypted on `frames` held-out frames of `data` (fhe-eval's figures,
+    condensed); its peak memory is that of the whole process so far."""
+    from ciphernav.cli.fhe_commands import export_model, held_out_frames
+    from ciphernav.export.to_program import calibrate
+    from ciphernav.fhe.evaluation import evaluate_encrypted
+
+    program, _, layers, _ = export_model(model, head=False)
+    x = held_out_frames(model, frames, 0, data)
+    fig = evaluate_encrypted(program, x, calibrate(layers, x)[-1],
+                             plaintext_cache_bytes=int(cache_gb * 2**30))
+    console.print(f"{model.name}: encrypted median {fig['seconds_per_inference']['median']:.1f}"
+                  f" s, R2 vs plain {fig['r2_vs_plain']:.5f}")
+    return {"frames": frames, "seconds_median": fig["seconds_per_inference"]["median"],
+            "seconds": fig["seconds_per_inference"], "r2_vs_plain": fig["r2_vs_plain"],
+            "r2_vs_torch": fig.get("r2_vs_torch"), "params": fig["params"],
+            "keygen_seconds": fig["keygen_seconds"], "key_upload_bytes": fig["key_upload_bytes"],
+            "process_peak_rss_mb": fig["peak_rss_mb"]}
 
 
 def register(app: typer.Typer) -> None:

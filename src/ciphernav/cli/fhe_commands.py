@@ -84,7 +84,7 @@ def fhe_eval_cmd(
     data: Path = typer.Option(None, "--data", help="data.npz from `ciphernav collect`"),
     seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
-    cache_gb: float = typer.Option(5.0, "--cache-gb", min=0.0, help="most GiB of encoded "
+    cache_gb: float = typer.Option(3.0, "--cache-gb", min=0.0, help="most GiB of encoded "
                                    "weights kept between frames (the rest are encoded at each "
                                    "use); bounds peak memory at ring 2^16"),
     conv: str = typer.Option("packed", "--conv", help="packed: the runtime's kernels only; "

@@ -16,6 +16,8 @@ float32 (N, 64), action float32 (N, 2), episode int32 (N,), perturbed bool (N,),
 from __future__ import annotations
 
 import json
+import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -171,3 +173,55 @@ def load_dataset(path: str | Path) -> Dataset:
                              f"expected {DATA_VERSION}: collect it again")
         return Dataset(z["obs"], z["features"], z["latent"], z["action"], z["episode"],
                        z["perturbed"], z["holdout"], meta)
+
+
+
+def _rows(path: str | Path) -> int:
+    """Rows of a data file, read from the header of its `episode` array only."""
+    with zipfile.ZipFile(path) as zf, zf.open("episode.npy") as f:
+        fmt = np.lib.format
+        header = (fmt.read_array_header_1_0 if fmt.read_magic(f) == (1, 0)
+                  else fmt.read_array_header_2_0)
+        shape, _, _ = header(f)
+    return int(shape[0])
+
+
+def load_datasets(paths: Sequence[str | Path]) -> Dataset:
+    """Several collected files as one: episode ids offset so they stay distinct, each file's
+    held-out episodes kept held out. Filled one file at a time (memory: the joined data plus
+    one file). The files must come from the same simulator settings and teacher shapes."""
+    if not paths:
+        raise ValueError("no distillation data given")
+    if len(paths) == 1:
+        return load_dataset(paths[0])
+    n = sum(_rows(p) for p in paths)
+    names = ("obs", "features", "latent", "action", "episode", "perturbed", "holdout")
+    out: dict[str, np.ndarray] = {}
+    metas: list[dict[str, Any]] = []
+    sim, at, offset = None, 0, 0
+    for p in paths:
+        ds = load_dataset(p)
+        if not out:
+            out = {k: np.zeros((n, *getattr(ds, k).shape[1:]), getattr(ds, k).dtype)
+                   for k in names}
+            sim = ds.meta.get("sim")
+        if ds.meta.get("sim") != sim:
+            raise ValueError(f"{p} was collected with other simulator settings than {paths[0]}")
+        for k in names:
+            if getattr(ds, k).shape[1:] != out[k].shape[1:]:
+                raise ValueError(f"{p}: {k} has shape {getattr(ds, k).shape[1:]} per step, "
+                                 f"{paths[0]} has {out[k].shape[1:]}")
+            out[k][at:at + len(ds)] = getattr(ds, k)
+        out["episode"][at:at + len(ds)] += offset
+        offset += int(ds.episode.max()) + 1
+        at += len(ds)
+        metas.append({"file": str(p), **{k: v for k, v in ds.meta.items() if k != "sim"}})
+        del ds
+    meta = {
+        "data_version": DATA_VERSION, "steps": n,
+        "episodes": sum(m["episodes"] for m in metas),
+        "holdout_episodes": sum(m["holdout_episodes"] for m in metas),
+        "holdout_steps": int(out["holdout"].sum()),
+        "perturbed_share": float(out["perturbed"].mean()), "sim": sim, "parts": metas,
+    }
+    return Dataset(**out, meta=meta)

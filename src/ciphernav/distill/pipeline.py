@@ -9,6 +9,7 @@ saved and loaded again (`load_model`), so what is reported is what ships.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ import torch
 from rich.console import Console
 
 from ciphernav.config import DistillConfig, SimConfig, save, to_dict
-from ciphernav.distill.data import Dataset, collect, load_dataset, save_dataset
+from ciphernav.distill.data import Dataset, collect, load_datasets, save_dataset
 from ciphernav.distill.metrics import count_macs, count_params
 from ciphernav.distill.teacher import load_teacher_net
 from ciphernav.distill.train import (
@@ -35,6 +36,11 @@ from ciphernav.rl.policies import head_path_for, load_model_policy
 from ciphernav.sim.evaluation import evaluate_policy
 
 console = Console(stderr=True)
+
+
+def data_paths(data: str | Path | Sequence[str | Path]) -> list[Path]:
+    """One data file or several, as a list."""
+    return [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
 
 
 def run_collect(policy: str | Path, steps: int, out: str | Path,
@@ -123,8 +129,8 @@ def choose_student2(candidates: list[dict[str, Any]], r2_target: float) -> dict[
 
 def run_distill(
     teacher_path: str | Path, out: str | Path, cfg: DistillConfig | None = None,
-    data: str | Path | None = None, fhe_aware: bool = False, progress: bool = True,
-    closed_loop: bool = True,
+    data: str | Path | Sequence[str | Path] | None = None, fhe_aware: bool = False,
+    progress: bool = True, closed_loop: bool = True,
 ) -> dict[str, Any]:
     cfg = cfg or DistillConfig()
     out = Path(out)
@@ -138,11 +144,11 @@ def run_distill(
     teacher = load_teacher_net(teacher_path)
     t_info = save_model(out / "teacher.pt", teacher, "teacher-export",
                         {"from": str(teacher_path)})
-    if data is None:
+    if not data:
         data = out / "data.npz"
         ds = run_collect(teacher_path, cfg.steps, data, cfg, progress)
     else:
-        ds = load_dataset(data)
+        ds = load_datasets(data_paths(data))
     timings["data"] = time.perf_counter() - t0
     train, hold = ds.split(False), ds.split(True)
     console.print(f"data: {len(train)} training and {len(hold)} held-out steps "
@@ -190,7 +196,8 @@ def run_distill(
 
     result: dict[str, Any] = {
         "teacher_source": str(teacher_path),
-        "data": {"file": str(data), **{k: v for k, v in ds.meta.items() if k != "sim"},
+        "data": {"file": ", ".join(map(str, data_paths(data))),
+                 **{k: v for k, v in ds.meta.items() if k != "sim"},
                  "training_steps": len(train), "holdout_steps_used": len(hold)},
         "config": to_dict(cfg),
         "student2_selection": {"rule": rule, "candidates": cands,

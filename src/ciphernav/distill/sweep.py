@@ -1,11 +1,12 @@
 """`ciphernav sweep`: Student2 for each filter count of the convolution block (the paper's
-filter-sweep figure): MAE, R2 of its actions vs the teacher's on held-out observations, and the
-plaintext multiply-accumulates per decision (until encrypted time exists)."""
+filter-sweep figure): MAE, R2 of its actions vs the teacher's on held-out observations, and
+the cost of a decision: encrypted seconds where the caller measured them (`on_model`; this
+package runs no CKKS), else plaintext multiply-accumulates."""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,9 +18,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from ciphernav.config import DistillConfig, SimConfig, to_dict  # noqa: E402
-from ciphernav.distill.data import load_dataset  # noqa: E402
+from ciphernav.distill.data import load_datasets  # noqa: E402
 from ciphernav.distill.metrics import count_macs, count_params  # noqa: E402
-from ciphernav.distill.pipeline import console, run_collect  # noqa: E402
+from ciphernav.distill.pipeline import console, data_paths, run_collect  # noqa: E402
 from ciphernav.distill.teacher import load_teacher_net  # noqa: E402
 from ciphernav.distill.train import (  # noqa: E402
     action_figures,
@@ -28,6 +29,7 @@ from ciphernav.distill.train import (  # noqa: E402
     train_student1,
     train_student2,
 )
+from ciphernav.models.files import save_model  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
 from ciphernav.rl.policies import model_batch_policy  # noqa: E402
 from ciphernav.sim.evaluation import evaluate_policy  # noqa: E402
@@ -76,6 +78,21 @@ def plot_cost(ax, filters: Sequence[int], macs: Sequence[int]) -> None:
     ax.legend(lines, labels, fontsize=8, loc="upper left")
 
 
+def plot_encrypted_seconds(ax, filters: Sequence[int], seconds: Sequence[float]) -> None:
+    """Median encrypted seconds per decision against filters, ours and the paper's (log)."""
+    ax.plot(filters, seconds, "o-", color="tab:blue", label="ours (encrypted, median)")
+    ax.plot(PAPER_SWEEP["filters"], PAPER_SWEEP["encrypted_seconds"], "s--", color="tab:gray",
+            label="paper (encrypted)")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xticks(list(filters))
+    ax.set_xticklabels([str(f) for f in filters])
+    ax.set_xlabel("filters in the convolution block")
+    ax.set_ylabel("encrypted seconds per decision")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+
+
 def sweep_figure(result: dict[str, Any], path: Path) -> Path:
     rows = result["results"]
     f = [r["filters"] for r in rows]
@@ -84,7 +101,10 @@ def sweep_figure(result: dict[str, Any], path: Path) -> Path:
                 "MAE of actions vs teacher", PAPER_SWEEP["mae"])
     plot_metric(axes[1], f, [r["holdout_vs_teacher"]["r2"] for r in rows], "ours (Student2)",
                 "R2 of actions vs teacher", PAPER_SWEEP["r2"])
-    plot_cost(axes[2], f, [r["macs"]["total"] for r in rows])
+    if all("encrypted" in r for r in rows):
+        plot_encrypted_seconds(axes[2], f, [r["encrypted"]["seconds_median"] for r in rows])
+    else:
+        plot_cost(axes[2], f, [r["macs"]["total"] for r in rows])
     fig.suptitle(f"Student2 (features {result['student2_shape'][0]}, trunk "
                  f"{result['student2_shape'][1]}) by filter count; held-out "
                  f"{result['holdout_steps']} steps")
@@ -97,20 +117,24 @@ def sweep_figure(result: dict[str, Any], path: Path) -> Path:
 
 def run_sweep(
     teacher_path: str | Path, filters: Sequence[int], out: str | Path,
-    cfg: DistillConfig | None = None, data: str | Path | None = None,
+    cfg: DistillConfig | None = None, data: str | Path | Sequence[str | Path] | None = None,
     features_dim: int = 128, trunk_hidden: int = 64, epochs1: int | None = None,
     epochs2: int | None = None, closed_loop: bool = True, progress: bool = True,
     max_train: int | None = None,
+    on_model: Callable[[int, Path, Path], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
+    """Train Student1 and Student2 for each filter count on the same data; each Student2 is
+    saved as OUT/student2_f{F}.pt. `on_model(filters, model_file, data_file)`, when given,
+    returns the encrypted figures of that model (they go under "encrypted" in its row)."""
     cfg = cfg or DistillConfig()
     out = Path(out)
     torch.set_num_threads(cfg.torch_threads)
     teacher = load_teacher_net(teacher_path)
-    if data is None:
+    if not data:
         data = out / "data.npz"
         ds = run_collect(teacher_path, cfg.steps, data, cfg, progress)
     else:
-        ds = load_dataset(data)
+        ds = load_datasets(data_paths(data))
     train, hold = ds.split(False), ds.split(True)
     if max_train is not None and max_train < len(train):
         # the first max_train training steps, in collection order
@@ -130,12 +154,18 @@ def run_sweep(
         if closed_loop and cfg.eval_episodes > 0:
             row["closed_loop"] = evaluate_policy(model_batch_policy(s2), cfg.eval_episodes,
                                                  cfg.seed, SimConfig(difficulty=cfg.difficulty))
+        model = out / f"student2_f{f}.pt"
+        save_model(model, s2, "student2", {"from": f"sweep Student1 with {f} filters"})
+        row["model"] = str(model)
         row["seconds"] = round(time.perf_counter() - t, 1)
+        if on_model is not None:
+            row["encrypted"] = on_model(int(f), model, data_paths(data)[0])
         rows.append(row)
         console.print(f"F={f}: R2 {row['holdout_vs_teacher']['r2']:.4f}, MAE "
                       f"{row['holdout_vs_teacher']['mae']:.4f}, {row['macs']['total']:,} MACs")
     result = {
-        "teacher_source": str(teacher_path), "data": str(data),
+        "teacher_source": str(teacher_path),
+        "data": ", ".join(map(str, data_paths(data))),
         "holdout_steps": len(hold), "training_steps": len(train), "max_train": max_train,
         "student2_shape": [features_dim, trunk_hidden],
         "epochs": {"student1": epochs1 or cfg.student1_epochs,

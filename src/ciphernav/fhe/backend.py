@@ -16,6 +16,7 @@ import struct
 import sys
 from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from math import ceil
 from pathlib import Path
 from typing import Any
 
@@ -127,6 +128,31 @@ def smallest_ring(p: CKKSParams) -> int | None:
         return int(ofhe.GenCryptoContext(_ccparams(p, 0)).GetRingDimension())
     except RuntimeError:
         return None
+
+
+#: bits of each auxiliary prime P of HYBRID key switching (OpenFHE's AUXMODSIZE)
+AUX_MOD_BITS = 60
+
+
+def key_switching_key_bytes(p: CKKSParams) -> int:
+    """Bytes of one key-switching key (relinearisation, or one rotation) at `p`, as OpenFHE
+    serialises its payload: digits x 2 polynomials x (towers of Q + towers of P) x N x 8.
+
+    HYBRID key switching splits Q's depth + 1 towers (FLEXIBLEAUTO adds none) into `digits`
+    parts of ceil(towers / dnum); P is the fewest 60-bit primes above the largest part's bits
+    (OpenFHE's CryptoParametersRNS::EstimateLogP; dnum 0 means OpenFHE's default, 3 above
+    depth 3, else 2). Checked against serialised keys in tests/fhe/test_backend.py.
+    """
+    if p.ring_dim <= 0:
+        raise ValueError("key size needs a ring dimension")
+    towers = p.depth + 1
+    dnum = p.num_large_digits or (3 if p.depth > 3 else 2 if p.depth > 0 else 1)
+    per = ceil(towers / dnum)
+    digits = ceil(towers / per)
+    bits = [p.first_mod_bits] + [p.scaling_bits] * (towers - 1)
+    largest = max(sum(bits[j * per:(j + 1) * per]) for j in range(digits))
+    aux = ceil(largest / AUX_MOD_BITS)
+    return digits * 2 * (towers + aux) * p.ring_dim * 8
 
 
 def bootstrap_depth(level_budget: Sequence[int]) -> int:
@@ -377,6 +403,13 @@ class Context:
     def level(self, a: Any) -> int:
         """Levels consumed so far (0 = fresh at the top of the chain)."""
         return int(a.GetLevel())
+
+
+def clear_eval_keys(cc: Any) -> None:
+    """Empty OpenFHE's relinearisation and rotation key maps, every key tag (`cc`: any
+    crypto context; the maps are process-wide, the binding clears them only whole)."""
+    ofhe.ClearEvalMultKeys()
+    cc.ClearEvalAutomorphismKeys()
 
 
 def set_threads(n: int) -> int:

@@ -8,7 +8,11 @@
    the layer before), other poly ceil(log2(deg + 1)), relu_compare sum of stage depths + 1.
 3. Parameters: the smallest ring whose 128-bit modulus budget holds the chain (asked of
    OpenFHE itself), with the fewest key-switching digits that reach it (smaller, faster keys),
-   then the largest scaling size that keeps that ring (precision for free).
+   then the largest scaling size that keeps that ring (precision for free). Where the key set
+   (relinearisation + the Program's rotations) would exceed `max_key_bytes`, the scaling is
+   lowered as far as `key_budget_scaling_bits` if that admits fewer digits: each digit is a
+   whole copy of every key (a Student2-sized chain of depth 44 at ring 2^16: 411 MB per key at
+   33 bits and 8 digits, 214 MB at 29 bits and 4).
    Programs deeper than `max_ring_dim` holds get bootstraps where the chain runs out: the
    longest 128-bit chain at that ring with 50-bit scaling and a 56-bit first modulus, a
    bootstrap before any step that would not fit the levels left (one level kept spare), each
@@ -91,7 +95,10 @@ class Plan:
             ops.append(row)
         return {"params": self.params.to_dict(), "slots": self.params.slots,
                 "input_level": self.input_level, "input_ciphertexts": self.input_layout.num_cts,
-                "rotation_keys": len(self.rotations), "steps": ops}
+                "rotation_keys": len(self.rotations),
+                "key_bytes": (len(self.rotations) + 1)
+                * backend.key_switching_key_bytes(self.params),
+                "steps": ops}
 
 
 def _quadratic(op: Op) -> tuple[float, float, float] | None:
@@ -227,6 +234,35 @@ def choose_params(depth: int, cfg: CKKSConfig, min_ring: int = 0) -> backend.CKK
     return params(ring, scalings[lo], dnum)
 
 
+def fit_key_budget(params: backend.CKKSParams, keys: int,
+                   cfg: CKKSConfig) -> backend.CKKSParams:
+    """`params`, or where `keys` key-switching keys at `params` exceed cfg.max_key_bytes, the
+    same ring and depth with the largest scaling (>= cfg.key_budget_scaling_bits) whose keys
+    fit, fewest bytes among equals; none fitting: the smallest key set."""
+    def size(p: backend.CKKSParams) -> int:
+        return keys * backend.key_switching_key_bytes(p)
+
+    if size(params) <= cfg.max_key_bytes or not backend.enforces_security(params.security_level):
+        return params
+    ring, depth = params.ring_dim, params.depth
+    digits = [d for d in _DIGITS if 2 * d <= depth + 1]
+
+    def secure(s: int) -> list[backend.CKKSParams]:
+        opts = [backend.CKKSParams(ring, depth, s, min(60, s + cfg.headroom_bits),
+                                   params.security_level, d) for d in digits]
+        return sorted(opts, key=size)
+
+    scalings = range(params.scaling_bits, cfg.key_budget_scaling_bits - 1, -1)
+    for s in scalings:  # largest scaling first; at each, the smallest keys OpenFHE accepts
+        for p in secure(s):
+            if size(p) > cfg.max_key_bytes:
+                break
+            if _ring(p) == ring:
+                return p
+    smallest = [next((p for p in secure(s) if _ring(p) == ring), params) for s in scalings]
+    return min(smallest, key=lambda p: (size(p), -p.scaling_bits))
+
+
 def _min_ring(program: Program) -> int:
     shape = tuple(program.input_shape)
     if len(shape) == 3:
@@ -296,6 +332,8 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
     first = input_layout(tuple(program.input_shape), slots)
     plans = _choose_linear_forms(program, steps, first)
     rotations, decode = _lay_out(program, steps, plans, first, affine)
+    if not program.ckks:
+        params = fit_key_budget(params, len(rotations) + 1, cfg)
     program.ckks = params.to_dict()
     return Plan(program, params, first, params.depth - depth, steps, sorted(rotations), decode)
 

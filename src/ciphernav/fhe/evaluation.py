@@ -88,23 +88,30 @@ def evaluate_encrypted(
     layer_err: dict[str, list[float]] = {n: [] for n in names}
     layer_time: dict[str, list[float]] = {n: [] for n in names}
     enc_out, plain_out, seconds, up, down = [], [], [], [], []
-    for i, x in enumerate(frames):
-        cts = encrypt_input(ctx, plan, keys.public, x)
-        up.append(sum(len(backend.ciphertext_to_bytes(c)) for c in cts))
-        result = run(ctx, plan, cts, key_tag=tag, secret_key=keys.secret if per_layer else None,
-                     cache_plaintexts=cache_plaintexts)
-        seconds.append(sum(result.times.values()))
-        down.append(sum(len(backend.ciphertext_to_bytes(c)) for c in result.outputs))
-        enc_out.append(decrypt_output(ctx, plan, keys.secret, result.outputs))
-        oracle = plain.run(program, x, keep_layers=per_layer, warn=False)
-        plain_out.append(oracle.output)
-        for name in names:
-            layer_time[name].append(result.times.get(name, 0.0))
-            if per_layer and name in result.values:
-                layer_err[name].append(float(np.mean(np.abs(result.values[name]
-                                                             - oracle.layers[name]))))
-        if on_sample is not None:
-            on_sample(i, seconds[-1])
+    try:
+        for i, x in enumerate(frames):
+            cts = encrypt_input(ctx, plan, keys.public, x)
+            up.append(sum(len(backend.ciphertext_to_bytes(c)) for c in cts))
+            result = run(ctx, plan, cts, key_tag=tag,
+                         secret_key=keys.secret if per_layer else None,
+                         cache_plaintexts=cache_plaintexts)
+            seconds.append(sum(result.times.values()))
+            down.append(sum(len(backend.ciphertext_to_bytes(c)) for c in result.outputs))
+            enc_out.append(decrypt_output(ctx, plan, keys.secret, result.outputs))
+            oracle = plain.run(program, x, keep_layers=per_layer, warn=False)
+            plain_out.append(oracle.output)
+            for name in names:
+                layer_time[name].append(result.times.get(name, 0.0))
+                if per_layer and name in result.values:
+                    layer_err[name].append(float(np.mean(np.abs(result.values[name]
+                                                                 - oracle.layers[name]))))
+            if on_sample is not None:
+                on_sample(i, seconds[-1])
+        cache_bytes = ctx.plaintext_cache_bytes()
+    finally:
+        # the key maps are process-wide: a later evaluation in this process starts empty
+        ctx.clear_plaintexts()
+        backend.clear_eval_keys(ctx.cc)
     enc, ref_plain = np.array(enc_out), np.array(plain_out)
     out: dict[str, Any] = {
         "params": {"ring_dim": plan.params.ring_dim, "depth": plan.params.depth,
@@ -125,7 +132,7 @@ def evaluate_encrypted(
         "keygen_seconds": keygen,
         "prepare_seconds": prepare_seconds,
         "cached_plaintexts": cached,
-        "plaintext_cache_bytes": ctx.plaintext_cache_bytes(),
+        "plaintext_cache_bytes": cache_bytes,
         "plaintext_cache_budget_bytes": plaintext_cache_bytes,
         "omp_threads": threads,
         "key_upload_bytes": key_bytes,

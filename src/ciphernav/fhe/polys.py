@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from itertools import combinations_with_replacement
 from math import ceil, comb, log2
 
 import numpy as np
@@ -95,13 +96,28 @@ class ComparatorChoice:
     max_error: float
 
 
-def _candidates() -> list[tuple[str, list[np.ndarray]]]:
-    out = []
-    for dg in range(0, 6):
-        for df in range(1, 4):
-            for gn, fn in ((3, 3), (3, 4), (2, 2), (4, 4)):
-                stages = [cheon_g(gn)] * dg + [cheon_f(fn)] * df
-                out.append((f"g{gn}^{dg} f{fn}^{df}", stages))
+def _stage_pool() -> dict[str, np.ndarray]:
+    pool = {f"g{n}": cheon_g(n) for n in range(1, 5)}
+    pool.update({f"f{n}": cheon_f(n) for n in range(1, 5)})
+    return pool
+
+
+def _candidates(max_depth: int) -> dict[int, list[tuple[str, list[np.ndarray]]]]:
+    """Compositions g_a o ... o g_b o f_c o ... (g stages first, each kind in increasing n)
+    by depth: up to 4 g stages (they widen the region away from 0) and 1-3 f stages."""
+    pool = _stage_pool()
+    gs = [k for k in pool if k[0] == "g"]
+    fs = [k for k in pool if k[0] == "f"]
+    out: dict[int, list[tuple[str, list[np.ndarray]]]] = {}
+    for ng in range(5):
+        for nf in range(1, 4):
+            for g_seq in combinations_with_replacement(gs, ng):
+                for f_seq in combinations_with_replacement(fs, nf):
+                    names = list(g_seq) + list(f_seq)
+                    stages = [pool[k] for k in names]
+                    depth = stages_depth(stages)
+                    if depth <= max_depth:
+                        out.setdefault(depth, []).append((" ".join(names), stages))
     return out
 
 
@@ -110,28 +126,25 @@ def choose_comparator(samples: np.ndarray, scale: float, target_mae: float = 0.0
     """The shallowest Cheon composition whose ReLU error on `samples` has MAE <= target_mae.
 
     `samples` are pre-activation values seen on calibration data, `scale` the s of
-    ReLU(x) = x * (1 + sign(x / s)) / 2 (the largest |x| seen times a margin). Among
-    compositions of equal depth the one with the smallest MAE wins. Raises ValueError when
-    none within `max_depth` reaches the target.
+    ReLU(x) = x * (1 + sign(x / s)) / 2 (the largest |x| seen times a margin). Stages of
+    different n may be mixed (g_3 o g_3 o g_1 o f_3, ...): such a mix often reaches the target
+    one level below the uniform compositions of Cheon et al. Among compositions of equal depth
+    the one with the smallest MAE wins. Raises ValueError when none within `max_depth` reaches
+    the target.
     """
     x = np.asarray(samples, dtype=float).ravel()
     exact = np.maximum(x, 0.0)
-    best: ComparatorChoice | None = None
-    for name, stages in _candidates():
-        depth = stages_depth(stages)
-        if depth > max_depth:
-            continue
-        err = np.abs(relu_by_comparator(x, scale, stages) - exact)
-        mae = float(err.mean())
-        if mae > target_mae:
-            continue
-        cand = ComparatorChoice([list(map(float, s)) for s in stages], name, depth, mae,
-                                float(err.max()))
-        if best is None or (cand.depth, cand.mae) < (best.depth, best.mae):
-            best = cand
-    if best is None:
-        raise ValueError(f"no comparator of depth <= {max_depth} reaches ReLU MAE {target_mae}")
-    return best
+    for depth, cands in sorted(_candidates(max_depth).items()):
+        best: ComparatorChoice | None = None
+        for name, stages in cands:
+            err = np.abs(relu_by_comparator(x, scale, stages) - exact)
+            mae = float(err.mean())
+            if mae <= target_mae and (best is None or mae < best.mae):
+                best = ComparatorChoice([list(map(float, s)) for s in stages], name, depth, mae,
+                                        float(err.max()))
+        if best is not None:
+            return best
+    raise ValueError(f"no comparator of depth <= {max_depth} reaches ReLU MAE {target_mae}")
 
 
 def fit_chebyshev(fn: Callable[[np.ndarray], np.ndarray], a: float, b: float,

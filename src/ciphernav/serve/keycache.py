@@ -35,10 +35,7 @@ class _Entry:
 
 def clear_global_maps(cc: Any) -> None:
     """Empty OpenFHE's relinearisation and rotation key maps (every tag)."""
-    # The binding exposes only whole-map clears. fhe.backend has no wrapper for them yet,
-    # so this reaches for its openfhe module rather than importing openfhe here.
-    backend.ofhe.ClearEvalMultKeys()
-    cc.ClearEvalAutomorphismKeys()
+    backend.clear_eval_keys(cc)
 
 
 class KeyCache:
