@@ -7,7 +7,7 @@ import torch
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import Dataset, save_dataset, teacher_labels
 from ciphernav.distill.pipeline import run_distill
-from ciphernav.distill.sweep import PAPER_SWEEP, run_sweep
+from ciphernav.distill.sweep import PAPER_SWEEP, attach_encrypted, run_sweep
 from ciphernav.models.files import load_model, save_model
 from ciphernav.models.student import ConvPolicyNet
 
@@ -59,21 +59,22 @@ def test_sweep_writes_json_with_the_papers_figures_and_a_png(teacher_and_data, t
     assert res["figure"].endswith("sweep.png")
 
 
-def test_sweep_saves_each_student2_and_records_the_callers_encrypted_figures(teacher_and_data,
-                                                                            tmp_path):
+def test_encrypted_figures_attach_to_each_saved_student2_of_a_sweep(teacher_and_data, tmp_path):
     d, data = teacher_and_data
+    run_sweep(d / "teacher_in.pt", [2, 4], tmp_path, CFG, data, features_dim=8, trunk_hidden=8,
+              closed_loop=False, progress=False)
     seen = []
 
-    def on_model(filters, model, data_file):
+    def measure(filters, model, data_file):
         seen.append((filters, load_model(model, kind="student2")[1]["kind"], data_file))
         return {"seconds_median": 10.0 * filters}
 
-    run_sweep(d / "teacher_in.pt", [2, 4], tmp_path, CFG, data, features_dim=8, trunk_hidden=8,
-              closed_loop=False, progress=False, on_model=on_model)
+    attach_encrypted(tmp_path, measure)
     assert seen == [(2, "student2", data), (4, "student2", data)]
-    rows = json.loads((tmp_path / "sweep.json").read_text())["results"]
-    assert [r["encrypted"]["seconds_median"] for r in rows] == [20.0, 40.0]
-    assert rows[0]["model"] == str(tmp_path / "student2_f2.pt")
+    saved = json.loads((tmp_path / "sweep.json").read_text())
+    assert [r["encrypted"]["seconds_median"] for r in saved["results"]] == [20.0, 40.0]
+    assert saved["results"][0]["model"] == str(tmp_path / "student2_f2.pt")
+    assert "command" in saved["sweep_provenance"] and "command" in saved["provenance"]
 
 
 def test_the_encrypted_seconds_panel_plots_ours_beside_the_papers():

@@ -94,14 +94,32 @@ def sweep_cmd(
     from ciphernav.distill.sweep import run_sweep
 
     fs = [int(f) for f in filters.split(",") if f.strip()]
-    on_model = None
-    if encrypted_frames:
-        def on_model(f: int, model: Path, data_file: Path) -> dict:
-            return encrypted_figures(model, encrypted_frames, data_file, cache_gb)
-
     result = run_sweep(teacher, fs, out, _cfg(steps=steps, eval_episodes=episodes), data,
                        features, trunk, epochs1, epochs2, episodes > 0,
-                       progress=sys.stderr.isatty(), max_train=max_train, on_model=on_model)
+                       progress=sys.stderr.isatty(), max_train=max_train)
+    if encrypted_frames:
+        result = _time_sweep(out, encrypted_frames, cache_gb)
+    _print_sweep(result, out)
+
+
+def sweep_time_cmd(
+    out: Path = typer.Option(..., "--out", help="a folder `ciphernav sweep` wrote"),
+    frames: int = typer.Option(2, min=1, help="held-out frames per Student2"),
+    cache_gb: float = typer.Option(2.0, "--cache-gb", min=0.0, help="GiB of encoded weights "
+                                   "kept between encrypted frames"),
+) -> None:
+    """Time each Student2 of a finished sweep encrypted; sweep.json and sweep.png updated."""
+    _print_sweep(_time_sweep(out, frames, cache_gb), out)
+
+
+def _time_sweep(out: Path, frames: int, cache_gb: float) -> dict:
+    from ciphernav.distill.sweep import attach_encrypted
+
+    return attach_encrypted(out, lambda f, model, data: encrypted_figures(model, frames, data,
+                                                                           cache_gb))
+
+
+def _print_sweep(result: dict, out: Path) -> None:
     for r in result["results"]:
         enc = r.get("encrypted")
         cost = (f"encrypted {enc['seconds_median']:.1f} s" if enc
@@ -135,3 +153,4 @@ def register(app: typer.Typer) -> None:
     app.command("collect")(collect_cmd)
     app.command("distill")(distill_cmd)
     app.command("sweep")(sweep_cmd)
+    app.command("sweep-time")(sweep_time_cmd)

@@ -5,6 +5,7 @@ package runs no CKKS), else plaintext multiply-accumulates."""
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -121,11 +122,9 @@ def run_sweep(
     features_dim: int = 128, trunk_hidden: int = 64, epochs1: int | None = None,
     epochs2: int | None = None, closed_loop: bool = True, progress: bool = True,
     max_train: int | None = None,
-    on_model: Callable[[int, Path, Path], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Train Student1 and Student2 for each filter count on the same data; each Student2 is
-    saved as OUT/student2_f{F}.pt. `on_model(filters, model_file, data_file)`, when given,
-    returns the encrypted figures of that model (they go under "encrypted" in its row)."""
+    saved as OUT/student2_f{F}.pt (for `attach_encrypted`)."""
     cfg = cfg or DistillConfig()
     out = Path(out)
     torch.set_num_threads(cfg.torch_threads)
@@ -158,8 +157,6 @@ def run_sweep(
         save_model(model, s2, "student2", {"from": f"sweep Student1 with {f} filters"})
         row["model"] = str(model)
         row["seconds"] = round(time.perf_counter() - t, 1)
-        if on_model is not None:
-            row["encrypted"] = on_model(int(f), model, data_paths(data)[0])
         rows.append(row)
         console.print(f"F={f}: R2 {row['holdout_vs_teacher']['r2']:.4f}, MAE "
                       f"{row['holdout_vs_teacher']['mae']:.4f}, {row['macs']['total']:,} MACs")
@@ -173,6 +170,23 @@ def run_sweep(
         "action": "the library's clip(action_net(latent), -1, 1) of each Student2",
         "config": to_dict(cfg), "results": rows, "paper": PAPER_SWEEP,
     }
+    result["figure"] = str(sweep_figure(result, out / "sweep.png"))
+    write_json(out / "sweep.json", result)
+    return result
+
+
+def attach_encrypted(out: str | Path,
+                     measure: Callable[[int, Path, Path], dict[str, Any]]) -> dict[str, Any]:
+    """Add `measure(filters, model_file, data_file)` (the encrypted figures of one saved
+    Student2; this package runs no CKKS) to each row of OUT/sweep.json under "encrypted",
+    and redraw the figure, whose third panel becomes encrypted seconds. The sweep's own
+    provenance is kept as "sweep_provenance"."""
+    out = Path(out)
+    result = json.loads((out / "sweep.json").read_text())
+    data = Path(result["data"].split(", ")[0])
+    for row in result["results"]:
+        row["encrypted"] = measure(int(row["filters"]), Path(row["model"]), data)
+    result["sweep_provenance"] = result.pop("provenance", result.get("sweep_provenance"))
     result["figure"] = str(sweep_figure(result, out / "sweep.png"))
     write_json(out / "sweep.json", result)
     return result
