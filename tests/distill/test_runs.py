@@ -69,12 +69,19 @@ def test_encrypted_figures_attach_to_each_saved_student2_of_a_sweep(teacher_and_
         seen.append((filters, load_model(model, kind="student2")[1]["kind"], data_file))
         return {"seconds_median": 10.0 * filters}
 
+    trained = json.loads((tmp_path / "sweep.json").read_text())["provenance"]
+    attach_encrypted(tmp_path, measure, filters=[4])
+    assert seen == [(4, "student2", data)]
+    first = json.loads((tmp_path / "sweep.json").read_text())["results"]
+    assert "encrypted" not in first[0] and first[1]["encrypted"] == {"seconds_median": 40.0}
     attach_encrypted(tmp_path, measure)
-    assert seen == [(2, "student2", data), (4, "student2", data)]
+    assert seen[1:] == [(2, "student2", data), (4, "student2", data)]
+    with pytest.raises(ValueError, match="has filters"):
+        attach_encrypted(tmp_path, measure, filters=[3])
     saved = json.loads((tmp_path / "sweep.json").read_text())
     assert [r["encrypted"]["seconds_median"] for r in saved["results"]] == [20.0, 40.0]
     assert saved["results"][0]["model"] == str(tmp_path / "student2_f2.pt")
-    assert "command" in saved["sweep_provenance"] and "command" in saved["provenance"]
+    assert saved["sweep_provenance"] == trained and "command" in saved["provenance"]
 
 
 def test_the_encrypted_seconds_panel_plots_ours_beside_the_papers():

@@ -107,16 +107,23 @@ def sweep_time_cmd(
     frames: int = typer.Option(2, min=1, help="held-out frames per Student2"),
     cache_gb: float = typer.Option(2.0, "--cache-gb", min=0.0, help="GiB of encoded weights "
                                    "kept between encrypted frames"),
+    filters: str = typer.Option(None, help="only these filter counts, e.g. '16,32' "
+                                "(default: all); sweep.json is saved after each"),
 ) -> None:
     """Time each Student2 of a finished sweep encrypted; sweep.json and sweep.png updated."""
-    _print_sweep(_time_sweep(out, frames, cache_gb), out)
+    only = [int(f) for f in filters.split(",")] if filters else None
+    _print_sweep(_time_sweep(out, frames, cache_gb, only), out)
 
 
-def _time_sweep(out: Path, frames: int, cache_gb: float) -> dict:
+def _time_sweep(out: Path, frames: int, cache_gb: float,
+                filters: list[int] | None = None) -> dict:
     from ciphernav.distill.sweep import attach_encrypted
 
-    return attach_encrypted(out, lambda f, model, data: encrypted_figures(model, frames, data,
-                                                                           cache_gb))
+    try:
+        return attach_encrypted(out, lambda f, model, data: encrypted_figures(
+            model, frames, data, cache_gb), filters)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
 
 
 def _print_sweep(result: dict, out: Path) -> None:

@@ -175,18 +175,24 @@ def run_sweep(
     return result
 
 
-def attach_encrypted(out: str | Path,
-                     measure: Callable[[int, Path, Path], dict[str, Any]]) -> dict[str, Any]:
+def attach_encrypted(out: str | Path, measure: Callable[[int, Path, Path], dict[str, Any]],
+                     filters: Sequence[int] | None = None) -> dict[str, Any]:
     """Add `measure(filters, model_file, data_file)` (the encrypted figures of one saved
-    Student2; this package runs no CKKS) to each row of OUT/sweep.json under "encrypted",
-    and redraw the figure, whose third panel becomes encrypted seconds. The sweep's own
-    provenance is kept as "sweep_provenance"."""
+    Student2; this package runs no CKKS) to the rows of OUT/sweep.json under "encrypted" (all
+    rows, or those of `filters`), saving after each, and redraw the figure, whose third panel
+    becomes encrypted seconds once every row has them. The sweep's own provenance is kept as
+    "sweep_provenance"."""
     out = Path(out)
     result = json.loads((out / "sweep.json").read_text())
     data = Path(result["data"].split(", ")[0])
-    for row in result["results"]:
+    rows = [r for r in result["results"] if filters is None or int(r["filters"]) in filters]
+    if filters is not None and len(rows) != len(set(filters)):
+        have = [r["filters"] for r in result["results"]]
+        raise ValueError(f"the sweep in {out} has filters {have}, asked {list(filters)}")
+    provenance = result.pop("provenance", None)
+    result.setdefault("sweep_provenance", provenance)
+    for row in rows:
         row["encrypted"] = measure(int(row["filters"]), Path(row["model"]), data)
-    result["sweep_provenance"] = result.pop("provenance", result.get("sweep_provenance"))
-    result["figure"] = str(sweep_figure(result, out / "sweep.png"))
-    write_json(out / "sweep.json", result)
+        result["figure"] = str(sweep_figure(result, out / "sweep.png"))
+        write_json(out / "sweep.json", result)
     return result
