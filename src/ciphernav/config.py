@@ -182,7 +182,10 @@ class CKKSConfig:
     Programs get bootstraps (0: the longest chain the ring holds at `security_level`).
     `max_key_bytes`: the evaluation keys (relinearisation + rotations) a Program may need; a
     deep Program whose keys would exceed it trades scaling bits (down to
-    `key_budget_scaling_bits`) for fewer key-switching digits, which shrink every key.
+    `key_budget_scaling_bits`) for fewer key-switching digits, which shrink every key. 29 bits
+    is the floor measured to work: the trained Student2 (depth 44, ring 2^16) runs at 29 bits
+    (layer MAE <= 0.0047); at 28 bits and depth 46 OpenFHE refused to decode its first layer
+    ("approximation error is too high").
     """
 
     security_level: str = "HEStd_128_classic"
@@ -194,7 +197,7 @@ class CKKSConfig:
     threads: int = 0
     max_depth: int = 0
     max_key_bytes: int = 12 * 2**30
-    key_budget_scaling_bits: int = 28
+    key_budget_scaling_bits: int = 29
 
 
 @dataclasses.dataclass(frozen=True)

@@ -42,7 +42,13 @@ def held_out_frames(model: Path, samples: int, seed: int, data: Path | None) -> 
     return obs[pick] / 255.0
 
 
-def export_model(model: Path, head: bool = True) -> tuple[Any, Any, list, dict[str, Any]]:
+RELU_MAE = typer.Option(0.005, "--relu-mae", min=1e-6, help="largest mean ReLU error of a "
+                        "comparator on calibration data: larger is shallower (fewer levels, "
+                        "smaller keys) and less exact")
+
+
+def export_model(model: Path, head: bool = True, relu_mae: float = 0.005
+                 ) -> tuple[Any, Any, list, dict[str, Any]]:
     """(Program, export report, server layers, model info) for a model file."""
     from ciphernav.export.networks import server_layers
     from ciphernav.export.to_program import export_layers
@@ -51,7 +57,8 @@ def export_model(model: Path, head: bool = True) -> tuple[Any, Any, list, dict[s
 
     net, head_net, info = load_network(model, head)
     layers = server_layers(net, head_net)
-    program, report = export_layers(layers, INPUT_SHAPE, calibration_frames(model))
+    program, report = export_layers(layers, INPUT_SHAPE, calibration_frames(model),
+                                    relu_target_mae=relu_mae)
     return program, report, layers, info
 
 
@@ -59,6 +66,7 @@ def compile_cmd(
     model: Path = typer.Option(..., "--model", help="teacher.zip or a ciphernav model file"),
     out: Path = typer.Option(..., "--out", help="Program folder to write"),
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
+    relu_mae: float = RELU_MAE,
 ) -> None:
     """Export a model to a Program (BN folded, activations as polynomials) and compile it."""
     from ciphernav.fhe import program as prog
@@ -66,10 +74,11 @@ def compile_cmd(
     from ciphernav.provenance import write_json
 
     console.print(f"exporting {model} (calibrating on training-side worlds)")
-    program, report, _, info = export_model(model, head)
+    program, report, _, info = export_model(model, head, relu_mae)
     plan = compile_program(program)
     prog.save(program, out)
     write_json(out / "export.json", {"model": str(model), "kind": info["kind"],
+                                     "relu_target_mae": relu_mae,
                                      "activations": report.layers, "plan": plan.summary()})
     p = plan.params
     console.print(f"Program -> {out}: ring 2^{p.ring_dim.bit_length() - 1}, depth {p.depth}, "
@@ -84,6 +93,7 @@ def fhe_eval_cmd(
     data: Path = typer.Option(None, "--data", help="data.npz from `ciphernav collect`"),
     seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
+    relu_mae: float = RELU_MAE,
     cache_gb: float = typer.Option(3.0, "--cache-gb", min=0.0, help="most GiB of encoded "
                                    "weights kept between frames (the rest are encoded at each "
                                    "use); bounds peak memory at ring 2^16"),
@@ -99,7 +109,7 @@ def fhe_eval_cmd(
     if conv not in ("packed", "hft"):
         raise typer.BadParameter(f"--conv must be packed or hft, got {conv!r}")
     console.print(f"exporting {model}")
-    program, report, layers, info = export_model(model, head)
+    program, report, layers, info = export_model(model, head, relu_mae)
     frames = held_out_frames(model, samples, seed, data)
     reference = calibrate(layers, frames)[-1]
     console.print(f"running {samples} frames encrypted (keys are made first)")
@@ -108,7 +118,8 @@ def fhe_eval_cmd(
         figures = evaluate_encrypted(
             program, frames, reference, plaintext_cache_bytes=int(cache_gb * 2**30),
             on_sample=lambda i, s: bar.update(task, advance=1, description=f"last {s:.1f} s"))
-    figures = {"model": str(model), "kind": info["kind"], "activations": report.layers,
+    figures = {"model": str(model), "kind": info["kind"], "relu_target_mae": relu_mae,
+               "activations": report.layers,
                "conv": conv, **figures}
     if conv == "hft":
         figures["conv_hft"] = hft_first_conv(program, frames, figures)
