@@ -135,3 +135,15 @@ def test_bench_section_quotes_bench_json(run_dir: Path, tmp_path: Path) -> None:
     assert "3.125 (n=3)" in md and "1.250" in md and "2,500" in md and "777" in md
     assert "7.143 (n=3)" in md and "0.438" in md and "not run encrypted" in md
     assert not_measured("bench.json") not in md
+
+
+def test_sweep_table_quotes_encrypted_seconds_when_the_sweep_has_them(run_dir: Path,
+                                                                     tmp_path: Path) -> None:
+    sw = json.loads((run_dir / "sweep.json").read_text())
+    md = build_report(run_dir, tmp_path / "before").read_text()
+    assert "not measured (no encrypted figures in sweep.json)" in md
+    for i, row in enumerate(sw["results"]):
+        row["encrypted"] = {"seconds_median": 12.5 + i}
+    (run_dir / "sweep.json").write_text(json.dumps(sw))
+    md = build_report(run_dir, tmp_path / "after").read_text()
+    assert "| 12.5000 | " in md and "9,510.22" in md

@@ -32,6 +32,13 @@ def fmt(v: Any, spec: str = ".4f") -> str:
     return format(v, spec)
 
 
+def paper_sweep_seconds(filters: int) -> str:
+    """The paper's encrypted seconds at a filter count of its sweep (labelled), or a dash."""
+    if filters not in paper.SWEEP["filters"]:
+        return "–"
+    return f"{paper.SWEEP['encrypted_seconds'][paper.SWEEP['filters'].index(filters)]:,.2f}"
+
+
 def md_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -185,8 +192,9 @@ class Report:
             f = [r["filters"] for r in rows]
             mae = [r["holdout_vs_teacher"]["mae"] for r in rows]
             r2 = [r["holdout_vs_teacher"]["r2"] for r in rows]
-            if rows and all(r.get("encrypted_seconds") is not None for r in rows):
-                cost, label = [r["encrypted_seconds"] for r in rows], "ours: encrypted s"
+            if rows and all("encrypted" in r for r in rows):
+                cost = [r["encrypted"]["seconds_median"] for r in rows]
+                label = "ours: encrypted s (median)"
             else:
                 cost = [r["macs"]["total"] / 1e6 for r in rows]
                 label = "ours: plaintext MACs (millions)"
@@ -203,10 +211,14 @@ class Report:
                    "panel is encrypted seconds."))
         if sw is not None:
             text += "\n\n" + md_table(
-                ["filters", "MAE", "R2", "MACs", "parameters"],
+                ["filters", "MAE", "R2", "MACs", "parameters", "encrypted s (median)",
+                 "paper encrypted s"],
                 [[str(r["filters"]), fmt(r["holdout_vs_teacher"]["mae"]),
                   fmt(r["holdout_vs_teacher"]["r2"]), f"{r['macs']['total']:,}",
-                  f"{r.get('parameters', 0):,}"] for r in sw.get("results", [])])
+                  f"{r.get('parameters', 0):,}",
+                  fmt(r["encrypted"]["seconds_median"]) if "encrypted" in r
+                  else "not measured (no encrypted figures in sweep.json)",
+                  paper_sweep_seconds(r["filters"])] for r in sw.get("results", [])])
         self.add(text)
         self.figure(fig, "sweep.png", "Filter sweep: ours (blue) beside the paper's (grey)")
 
