@@ -247,20 +247,20 @@ def fit_key_budget(params: backend.CKKSParams, keys: int,
     ring, depth = params.ring_dim, params.depth
     digits = [d for d in _DIGITS if 2 * d <= depth + 1]
 
-    def secure(s: int) -> list[backend.CKKSParams]:
+    def by_size(s: int) -> list[backend.CKKSParams]:
         opts = [backend.CKKSParams(ring, depth, s, min(60, s + cfg.headroom_bits),
                                    params.security_level, d) for d in digits]
         return sorted(opts, key=size)
 
     scalings = range(params.scaling_bits, cfg.key_budget_scaling_bits - 1, -1)
     for s in scalings:  # largest scaling first; at each, the smallest keys OpenFHE accepts
-        for p in secure(s):
+        for p in by_size(s):
             if size(p) > cfg.max_key_bytes:
                 break
             if _ring(p) == ring:
                 return p
-    smallest = [next((p for p in secure(s) if _ring(p) == ring), params) for s in scalings]
-    return min(smallest, key=lambda p: (size(p), -p.scaling_bits))
+    smallest = [next((p for p in by_size(s) if _ring(p) == ring), params) for s in scalings]
+    return min(smallest + [params], key=lambda p: (size(p), -p.scaling_bits))
 
 
 def _min_ring(program: Program) -> int:
