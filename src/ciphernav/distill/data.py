@@ -175,7 +175,6 @@ def load_dataset(path: str | Path) -> Dataset:
                        z["perturbed"], z["holdout"], meta)
 
 
-
 def _rows(path: str | Path) -> int:
     """Rows of a data file, read from the header of its `episode` array only."""
     with zipfile.ZipFile(path) as zf, zf.open("episode.npy") as f:

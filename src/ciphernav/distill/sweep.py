@@ -1,7 +1,7 @@
 """`ciphernav sweep`: Student2 for each filter count of the convolution block (the paper's
 filter-sweep figure): MAE, R2 of its actions vs the teacher's on held-out observations, and
-the cost of a decision: encrypted seconds where the caller measured them (`on_model`; this
-package runs no CKKS), else plaintext multiply-accumulates."""
+the cost of a decision: encrypted seconds once `attach_encrypted` added the caller's
+measurements (this package runs no CKKS), else plaintext multiply-accumulates."""
 
 from __future__ import annotations
 
@@ -45,6 +45,13 @@ PAPER_SWEEP: dict[str, Any] = {
 }
 
 
+def _filters_axis(ax, filters: Sequence[int]) -> None:
+    ax.set_xscale("log", base=2)
+    ax.set_xticks(list(filters))
+    ax.set_xticklabels([str(f) for f in filters])
+    ax.set_xlabel("filters in the convolution block")
+
+
 def plot_metric(ax, filters: Sequence[int], values: Sequence[float], label: str,
                 ylabel: str, paper: Sequence[float] | None = None,
                 paper_label: str = "paper") -> None:
@@ -52,10 +59,7 @@ def plot_metric(ax, filters: Sequence[int], values: Sequence[float], label: str,
     ax.plot(filters, values, "o-", color="tab:blue", label=label)
     if paper is not None:
         ax.plot(PAPER_SWEEP["filters"], paper, "s--", color="tab:gray", label=paper_label)
-    ax.set_xscale("log", base=2)
-    ax.set_xticks(list(filters))
-    ax.set_xticklabels([str(f) for f in filters])
-    ax.set_xlabel("filters in the convolution block")
+    _filters_axis(ax, filters)
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
@@ -64,10 +68,7 @@ def plot_metric(ax, filters: Sequence[int], values: Sequence[float], label: str,
 def plot_cost(ax, filters: Sequence[int], macs: Sequence[int]) -> None:
     """Plaintext multiply-accumulates per decision against filters (the paper plots seconds)."""
     ax.plot(filters, [m / 1e6 for m in macs], "o-", color="tab:green", label="ours (MACs)")
-    ax.set_xscale("log", base=2)
-    ax.set_xticks(list(filters))
-    ax.set_xticklabels([str(f) for f in filters])
-    ax.set_xlabel("filters in the convolution block")
+    _filters_axis(ax, filters)
     ax.set_ylabel("plaintext MACs per decision (millions)")
     ax.grid(True, alpha=0.3)
     twin = ax.twinx()
@@ -84,11 +85,8 @@ def plot_encrypted_seconds(ax, filters: Sequence[int], seconds: Sequence[float])
     ax.plot(filters, seconds, "o-", color="tab:blue", label="ours (encrypted, median)")
     ax.plot(PAPER_SWEEP["filters"], PAPER_SWEEP["encrypted_seconds"], "s--", color="tab:gray",
             label="paper (encrypted)")
-    ax.set_xscale("log", base=2)
+    _filters_axis(ax, filters)
     ax.set_yscale("log")
-    ax.set_xticks(list(filters))
-    ax.set_xticklabels([str(f) for f in filters])
-    ax.set_xlabel("filters in the convolution block")
     ax.set_ylabel("encrypted seconds per decision")
     ax.grid(True, alpha=0.3, which="both")
     ax.legend(fontsize=8)
