@@ -27,3 +27,14 @@ def test_evaluate_command_flies_a_student_file(tmp_path):
                               "--json", str(tmp_path / "e.json")])
     assert res.exit_code == 0, res.output
     assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 2
+
+
+def test_sweep_time_refuses_filter_counts_the_sweep_does_not_have(tmp_path):
+    sweep = {"data": str(tmp_path / "d.npz"),
+             "results": [{"filters": 16, "model": str(tmp_path / "student2_f16.pt")}]}
+    (tmp_path / "sweep.json").write_text(json.dumps(sweep))
+    res = runner.invoke(app, ["sweep-time", "--out", str(tmp_path), "--filters", "32"])
+    assert res.exit_code == 2
+    message = " ".join(res.output.replace("│", " ").split())
+    assert "has filters [16], asked [32]" in message
+    assert json.loads((tmp_path / "sweep.json").read_text()) == sweep
