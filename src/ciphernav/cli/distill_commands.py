@@ -139,14 +139,9 @@ def _print_sweep(result: dict, out: Path) -> None:
 def encrypted_figures(model: Path, frames: int, data: Path, cache_gb: float) -> dict:
     """A sweep model run encrypted on `frames` held-out frames of `data` (fhe-eval's figures,
     condensed); its peak memory is that of the whole process so far."""
-    from ciphernav.cli.fhe_commands import export_model, held_out_frames
-    from ciphernav.export.to_program import calibrate
-    from ciphernav.fhe.evaluation import evaluate_encrypted
+    from ciphernav.cli.fhe_commands import RELU_TARGET_MAE, evaluate_model
 
-    program, _, layers, _ = export_model(model, head=False)
-    x = held_out_frames(model, frames, 0, data)
-    fig = evaluate_encrypted(program, x, calibrate(layers, x)[-1],
-                             plaintext_cache_bytes=int(cache_gb * 2**30))
+    _, _, fig = evaluate_model(model, frames, 0, data, False, RELU_TARGET_MAE, cache_gb)
     console.print(f"{model.name}: encrypted median {fig['seconds_per_inference']['median']:.1f}"
                   f" s, R2 vs plain {fig['r2_vs_plain']:.5f}")
     return {"frames": frames, "seconds_median": fig["seconds_per_inference"]["median"],

@@ -42,12 +42,14 @@ def held_out_frames(model: Path, samples: int, seed: int, data: Path | None) -> 
     return obs[pick] / 255.0
 
 
-RELU_MAE = typer.Option(0.005, "--relu-mae", min=1e-6, help="largest mean ReLU error of a "
-                        "comparator on calibration data: larger is shallower (fewer levels, "
-                        "smaller keys) and less exact")
+#: the comparators' default error target (`export_layers(relu_target_mae=...)`)
+RELU_TARGET_MAE = 0.005
+RELU_MAE = typer.Option(RELU_TARGET_MAE, "--relu-mae", min=1e-6,
+                        help="largest mean ReLU error of a comparator on calibration data: "
+                        "larger is shallower (fewer levels, smaller keys) and less exact")
 
 
-def export_model(model: Path, head: bool = True, relu_mae: float = 0.005
+def export_model(model: Path, head: bool = True, relu_mae: float = RELU_TARGET_MAE
                  ) -> tuple[Any, Any, list, dict[str, Any]]:
     """(Program, export report, server layers, model info) for a model file."""
     from ciphernav.export.networks import server_layers
@@ -86,6 +88,29 @@ def compile_cmd(
                   f"{sum(s.kind == 'bootstrap' for s in plan.steps)} bootstraps")
 
 
+def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head: bool,
+                   relu_mae: float, cache_gb: float) -> tuple[Any, np.ndarray, dict[str, Any]]:
+    """Export `model`, take `samples` held-out frames (`held_out_frames`) and run them
+    encrypted with a progress bar: (Program, frames, `evaluate_encrypted`'s figures with the
+    model, its kind, the comparator target and the export's activation choices)."""
+    from ciphernav.export.to_program import calibrate
+    from ciphernav.fhe.evaluation import evaluate_encrypted
+
+    console.print(f"exporting {model}")
+    program, report, layers, info = export_model(model, head, relu_mae)
+    frames = held_out_frames(model, samples, seed, data)
+    reference = calibrate(layers, frames)[-1]
+    console.print(f"running {samples} frames encrypted (keys are made first)")
+    with Progress(console=console) as bar:
+        task = bar.add_task("encrypted inference", total=samples)
+        figures = evaluate_encrypted(
+            program, frames, reference, plaintext_cache_bytes=int(cache_gb * 2**30),
+            on_sample=lambda i, s: bar.update(task, advance=1, description=f"last {s:.1f} s"))
+    return program, frames, {"model": str(model), "kind": info["kind"],
+                             "relu_target_mae": relu_mae, "activations": report.layers,
+                             **figures}
+
+
 def fhe_eval_cmd(
     model: Path = typer.Option(..., "--model", help="teacher.zip or a ciphernav model file"),
     samples: int = typer.Option(20, help="held-out frames to run encrypted"),
@@ -102,25 +127,13 @@ def fhe_eval_cmd(
                              "method on row-wise ciphertexts, compared and timed separately"),
 ) -> None:
     """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes."""
-    from ciphernav.export.to_program import calibrate
-    from ciphernav.fhe.evaluation import evaluate_encrypted
     from ciphernav.provenance import write_json
 
     if conv not in ("packed", "hft"):
         raise typer.BadParameter(f"--conv must be packed or hft, got {conv!r}")
-    console.print(f"exporting {model}")
-    program, report, layers, info = export_model(model, head, relu_mae)
-    frames = held_out_frames(model, samples, seed, data)
-    reference = calibrate(layers, frames)[-1]
-    console.print(f"running {samples} frames encrypted (keys are made first)")
-    with Progress(console=console) as bar:
-        task = bar.add_task("encrypted inference", total=samples)
-        figures = evaluate_encrypted(
-            program, frames, reference, plaintext_cache_bytes=int(cache_gb * 2**30),
-            on_sample=lambda i, s: bar.update(task, advance=1, description=f"last {s:.1f} s"))
-    figures = {"model": str(model), "kind": info["kind"], "relu_target_mae": relu_mae,
-               "activations": report.layers,
-               "conv": conv, **figures}
+    program, frames, figures = evaluate_model(model, samples, seed, data, head, relu_mae,
+                                              cache_gb)
+    figures["conv"] = conv
     if conv == "hft":
         figures["conv_hft"] = hft_first_conv(program, frames, figures)
     write_json(json_out, figures)

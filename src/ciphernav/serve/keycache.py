@@ -33,11 +33,6 @@ class _Entry:
     rotations: Any | None
 
 
-def clear_global_maps(cc: Any) -> None:
-    """Empty OpenFHE's relinearisation and rotation key maps (every tag)."""
-    backend.clear_eval_keys(cc)
-
-
 class KeyCache:
     """The evaluation keys of live sessions, by key tag."""
 
@@ -57,7 +52,7 @@ class KeyCache:
             raise KeyTagInUse("these keys' tag already belongs to a live session; make a "
                               "fresh key pair per session")
         cc = ctx.cc
-        clear_global_maps(cc)
+        backend.clear_eval_keys(cc)
         try:
             try:
                 backend.eval_mult_keys_from_bytes(mult_bytes)
@@ -90,7 +85,7 @@ class KeyCache:
             self._rebuild(entry.cc)
 
     def _rebuild(self, cc: Any) -> None:
-        clear_global_maps(cc)
+        backend.clear_eval_keys(cc)
         for tag, e in self._entries.items():
             e.cc.InsertEvalMultKey(e.mult, tag)
             if e.rotations is not None:

@@ -22,7 +22,6 @@ from ciphernav.fhe import backend, execute
 from ciphernav.fhe import program as fprogram
 from ciphernav.fhe.compile import Plan, compile
 from ciphernav.serve.envelope import Kind, open_, seal
-from ciphernav.serve.keycache import clear_global_maps
 from ciphernav.serve.shapes import SAMPLES, ByteShape
 
 #: Security levels OpenFHE calls standard; anything else is a test-only ring.
@@ -133,7 +132,7 @@ def _sample(ctx: backend.Context, plan: Plan, rotations: bool) -> dict[str, byte
         ctx.rotation_keygen(keys, plan.rotations)
         ctx.bootstrap_keygen(keys)
         sample["rotation_keys"] = backend.rotation_keys_to_bytes(keys)
-    clear_global_maps(ctx.cc)  # the throwaway keys
+    backend.clear_eval_keys(ctx.cc)  # the throwaway keys
     return sample
 
 
