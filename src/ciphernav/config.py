@@ -185,7 +185,8 @@ class CKKSConfig:
     `key_budget_scaling_bits`) for fewer key-switching digits, which shrink every key. 29 bits
     is the floor measured to work: the trained Student2 (depth 44, ring 2^16) runs at 29 bits
     (layer MAE <= 0.0047); at 28 bits and depth 46 OpenFHE refused to decode its first layer
-    ("approximation error is too high").
+    ("approximation error is too high"). A chain that fits no ring up to `max_ring_dim` at
+    `min_scaling_bits` is tried at that floor too before the compiler resorts to bootstrapping.
     """
 
     security_level: str = "HEStd_128_classic"

@@ -48,6 +48,18 @@ def test_scaling_is_the_largest_that_keeps_the_ring():
     assert backend.smallest_ring(bigger) > p.ring_dim
 
 
+def test_a_chain_too_long_at_33_bits_fits_the_largest_ring_at_the_floor_without_bootstrap():
+    cfg = CKKSConfig()
+    at_min = backend.CKKSParams(0, 48, cfg.min_scaling_bits, cfg.min_scaling_bits + 12,
+                                cfg.security_level, 6)
+    assert (backend.smallest_ring(at_min) or 1 << 20) > cfg.max_ring_dim
+    p = C.choose_params(48, cfg)
+    assert p.ring_dim == cfg.max_ring_dim and p.bootstrap is None
+    assert cfg.key_budget_scaling_bits <= p.scaling_bits < cfg.min_scaling_bits
+    assert backend.smallest_ring(p) == p.ring_dim
+    assert C.choose_params(60, cfg) is None
+
+
 def test_a_key_budget_trades_scaling_for_fewer_digits_on_the_same_secure_ring():
     p = C.choose_params(12, CKKSConfig())
     keys = 100

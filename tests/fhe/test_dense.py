@@ -65,3 +65,15 @@ def test_plan_dense_takes_the_block_form_for_a_square_layer_on_a_replicated_inpu
     assert plan.map.num_diagonals == 1 and len(plan.rotations()) == 6
     assert packing.dense_block_map(packing.input_layout((64,), 64), np.ones((2, 64)),
                                    np.zeros(2)) is None  # period == slots: no room for blocks
+
+
+def test_a_wide_dense_layer_needs_keys_for_its_baby_steps_and_giant_gaps_not_every_giant():
+    rng = np.random.default_rng(4)
+    lay = packing.input_layout((1000,), 4096)
+    plan = plan_dense(lay, rng.normal(size=(64, 1000)), np.zeros(64))
+    giants = [g for g in plan.split.giant if g]
+    assert len(giants) > 4
+    expected = ({b for b in plan.split.baby if b} | packing.chain_rotations(plan.split.giant, 4096)
+                | {packing.signed(r, 4096) for r in plan.map.fold})
+    assert plan.rotations() == {int(packing.signed(r, 4096)) for r in expected}
+    assert len(plan.rotations()) < len(plan.split.baby) + len(giants)

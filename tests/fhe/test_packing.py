@@ -79,3 +79,23 @@ def test_bsgs_split_covers_every_offset():
     split = packing.bsgs_split(d, 1024)
     sums = {g + b for g in split.giant for b in split.baby}
     assert set(d.tolist()) <= sums
+
+
+def test_giant_chain_needs_keys_for_the_gaps_and_the_first_giant_only():
+    order, gaps, last = packing.giant_chain([40, -20, 0, 20, 60, 1024 - 40], 1024)
+    assert order == [-40, -20, 0, 20, 40, 60]
+    assert gaps == [20, 20, 20, 20, 20] and last == -40
+    assert packing.chain_rotations([0, 16, 32, 48, 64], 1024) == {16}
+    assert packing.chain_rotations([16, 48, 64], 1024) == {32, 16}
+
+
+def test_the_horner_chain_sums_the_same_rotations_as_one_rotation_per_giant():
+    rng = np.random.default_rng(3)
+    slots, inner = 64, {g: rng.normal(size=64) for g in (-24, 8, 16, 28)}
+    order, gaps, last = packing.giant_chain(list(inner), slots)
+    acc = inner[order[-1]]
+    for k in range(len(order) - 2, -1, -1):
+        acc = np.roll(acc, -gaps[k]) + inner[order[k]]
+    acc = np.roll(acc, -last)
+    direct = sum(np.roll(v, -g) for g, v in inner.items())
+    assert np.allclose(acc, direct)

@@ -12,14 +12,17 @@
    (relinearisation + the Program's rotations) would exceed `max_key_bytes`, the scaling is
    lowered as far as `key_budget_scaling_bits` if that admits fewer digits: each digit is a
    whole copy of every key (a Student2-sized chain of depth 44 at ring 2^16: 411 MB per key at
-   33 bits and 8 digits, 214 MB at 29 bits and 4).
+   33 bits and 8 digits, 214 MB at 29 bits and 4). A chain that no ring up to
+   `max_ring_dim` holds at `min_scaling_bits` is tried down to that floor too (Student1, depth
+   48, fits ring 2^16 at 29 bits).
    Programs deeper than `max_ring_dim` holds get bootstraps where the chain runs out: the
    longest 128-bit chain at that ring with 50-bit scaling and a 56-bit first modulus, a
    bootstrap before any step that would not fit the levels left (one level kept spare), each
    at the period of the live values (sparse-slot: small keys after a dense layer); dense layers
    then take their generic form (periodic outputs). Not yet measured at 128-bit (see the
    report: the teacher's keys alone exceed this machine's memory).
-4. Layouts, sparse diagonals, BSGS splits and the exact rotation-key set.
+4. Layouts, sparse diagonals, BSGS splits (giant steps in Horner order, so their keys are the
+   gaps between them) and the exact rotation-key set.
 """
 
 from __future__ import annotations
@@ -216,10 +219,16 @@ def choose_params(depth: int, cfg: CKKSConfig, min_ring: int = 0) -> backend.CKK
                     return params(ring, s, d)
         return None
     best: tuple[int, int] | None = None
-    for dnum in digits:
-        r = _ring(params(0, scalings[0], dnum))
-        if r is not None and r <= cfg.max_ring_dim and (best is None or r < best[0]):
-            best = (r, dnum)
+    # a chain too long for the largest ring at min_scaling_bits may fit it at the floor the
+    # key budget uses (deeper, without a bootstrap's 12-15 GB of keys)
+    for low in dict.fromkeys((cfg.min_scaling_bits, cfg.key_budget_scaling_bits)):
+        scalings = list(range(low, cfg.max_scaling_bits + 1))
+        for dnum in digits:
+            r = _ring(params(0, scalings[0], dnum))
+            if r is not None and r <= cfg.max_ring_dim and (best is None or r < best[0]):
+                best = (r, dnum)
+        if best is not None:
+            break
     if best is None:
         return None
     ring, dnum = max(best[0], min_ring), best[1]

@@ -20,6 +20,7 @@ matrix of the layer is ever formed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -354,11 +355,31 @@ class BSGS:
     giant: tuple[int, ...]
 
 
+def giant_chain(giants: Sequence[int], slots: int) -> tuple[list[int], list[int], int]:
+    """Horner order of the giant steps g_0 < ... < g_{K-1} (signed): y = rot(I_0 + rot(I_1 +
+    ... + rot(I_{K-1}, g_{K-1} - g_{K-2}) ..., g_1 - g_0), g_0).
+
+    The same K or K-1 key switches as rotating each inner sum by its own g_k, but the keys are
+    only the distinct gaps and g_0 (a dense layer's evenly spaced giants need two, not K).
+    Returns (the giants in chain order, the gap before each of them, the final rotation g_0).
+    """
+    gs = sorted({int(signed(g, slots)) for g in giants})
+    gaps = [int(signed(hi - lo, slots)) for lo, hi in zip(gs, gs[1:])]
+    return gs, gaps, gs[0] if gs else 0
+
+
+def chain_rotations(giants: Sequence[int], slots: int) -> set[int]:
+    """The rotation keys `giant_chain` uses."""
+    _, gaps, last = giant_chain(giants, slots)
+    return {r for r in (*gaps, last) if r % slots}
+
+
 def bsgs_split(offsets: np.ndarray, slots: int, out_cts: int = 1, max_n1: int = 4096) -> BSGS:
     """The baby size n1 minimising key switches |baby| + out_cts * |giant| (then keys).
 
     Halevi-Shoup's BSGS with hoisted baby steps: baby rotations of each input are shared by all
-    outputs, giant rotations are paid per output ciphertext.
+    outputs, giant rotations are paid per output ciphertext, along `giant_chain` (keys: the
+    baby steps, the giants' gaps and the first giant).
     """
     d = np.unique(np.asarray(signed(np.asarray(offsets, np.int64), slots)))
     best: tuple[tuple[int, int], int] | None = None
@@ -367,7 +388,7 @@ def bsgs_split(offsets: np.ndarray, slots: int, out_cts: int = 1, max_n1: int = 
         nb = len(np.unique(b[b != 0]))
         g = np.unique(d - b)
         ng = len(g[g != 0])
-        cost = (nb + out_cts * ng, nb + ng)
+        cost = (nb + out_cts * ng, nb + len(chain_rotations(g.tolist(), slots)))
         if best is None or cost < best[0]:
             best = (cost, n1)
     assert best is not None

@@ -1,10 +1,12 @@
 """Linear maps by generalised diagonals with baby-step giant-step (Halevi-Shoup 2014/2018).
 
-y_o = sum_g rot( sum_{i,b} rot(diag_{o,i,g+b}, -g) * rot(x_i, b), g ), then fold steps
-y <- y + rot(y, r), then + bias. Baby rotations rot(x_i, b) are hoisted (one digit
-decomposition per input ciphertext, EvalFastRotation per b) and shared by all outputs; giant
-rotations are paid once per (output, g). Depth: 1 (one plaintext product per diagonal).
-Rotations: |baby| per input + |giant| per output + len(fold) per output.
+y_o = sum_g rot( I_{o,g}, g ), I_{o,g} = sum_{i,b} rot(diag_{o,i,g+b}, -g) * rot(x_i, b), then
+fold steps y <- y + rot(y, r), then + bias. Baby rotations rot(x_i, b) are hoisted (one digit
+decomposition per input ciphertext, EvalFastRotation per b) and shared by all outputs; the
+giant sum is evaluated in Horner order (`packing.giant_chain`: rotate by the gaps between
+consecutive giants, then by the first), which needs keys for the gaps, not for every giant.
+Depth: 1 (one plaintext product per diagonal). Rotations: |baby| per input + |giant| per
+output + len(fold) per output; keys: baby steps, giant gaps, first giants and folds.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ciphernav.fhe.backend import Context
-from ciphernav.fhe.packing import BSGS, LinearMap, bsgs_split, signed
+from ciphernav.fhe.packing import BSGS, LinearMap, bsgs_split, chain_rotations, giant_chain, signed
 
 _TOKENS = itertools.count()
 
@@ -37,7 +39,8 @@ class LinearPlan:
         """Rotation indices this layer needs keys for."""
         s = self.map.slots
         rots = {int(signed(b, s)) for b in self.split.baby}
-        rots |= {int(signed(g, s)) for g in self.split.giant}
+        for t in self.terms:
+            rots |= chain_rotations(list(t), s)
         rots |= {int(signed(r, s)) for r in self.map.fold}
         return {r for r in rots if r % s}
 
@@ -81,10 +84,18 @@ def apply(ctx: Context, plan: LinearPlan, cts: list[Any], cache: bool = True) ->
             for i, b, _ in lst:
                 need[i].add(b)
     baby = {i: ctx.hoisted_rotations(cts[i], sorted(bs)) for i, bs in need.items()}
+    slots = plan.map.slots
     outs = []
     for o, t in enumerate(plan.terms):
+        by_signed = {int(signed(g, slots)): g for g in t}
+        if len(by_signed) != len(t):
+            raise ValueError(f"output ciphertext {o} has two giant steps of one rotation")
+        order, gaps, last = giant_chain(list(t), slots)
+        if not order:
+            raise ValueError(f"output ciphertext {o} of the layer has no diagonals")
         acc = None
-        for g in sorted(t):
+        for k in range(len(order) - 1, -1, -1):
+            g = by_signed[order[k]]
             inner = None
             for j, (i, b, v) in enumerate(t[g]):
                 key = ("diag", plan.token, o, g, j) if cache else None
@@ -93,13 +104,13 @@ def apply(ctx: Context, plan: LinearPlan, cts: list[Any], cache: bool = True) ->
                     inner = prod
                 else:
                     ctx.add_inplace(inner, prod)
-            inner = ctx.rotate(inner, g)
             if acc is None:
                 acc = inner
             else:
+                acc = ctx.rotate(acc, gaps[k])
                 ctx.add_inplace(acc, inner)
-        if acc is None:
-            raise ValueError(f"output ciphertext {o} of the layer has no diagonals")
+        if last % slots:
+            acc = ctx.rotate(acc, last)
         for r in plan.map.fold:
             acc = ctx.add(acc, ctx.rotate(acc, r))
         bias = plan.map.bias[o]
