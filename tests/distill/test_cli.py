@@ -38,3 +38,13 @@ def test_sweep_time_refuses_filter_counts_the_sweep_does_not_have(tmp_path):
     message = " ".join(res.output.replace("│", " ").split())
     assert "has filters [16], asked [32]" in message
     assert json.loads((tmp_path / "sweep.json").read_text()) == sweep
+
+
+def test_distill_fhe_refuses_a_convolution_too_wide_for_one_ciphertext_and_writes_nothing(
+        tmp_path):
+    res = runner.invoke(app, ["distill-fhe", "--teacher", str(tmp_path / "t.pt"), "--out",
+                              str(tmp_path / "run"), "--filters", "64"])
+    assert res.exit_code == 2
+    message = " ".join(res.output.replace("│", " ").split())
+    assert "does not fit 8192 slots" in message
+    assert not (tmp_path / "run").exists()

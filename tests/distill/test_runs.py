@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import numpy as np
@@ -6,7 +7,7 @@ import torch
 
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import Dataset, save_dataset, teacher_labels
-from ciphernav.distill.pipeline import run_distill
+from ciphernav.distill.pipeline import run_distill, run_distill_fhe
 from ciphernav.distill.sweep import PAPER_SWEEP, attach_encrypted, run_sweep
 from ciphernav.models.files import load_model, save_model
 from ciphernav.models.student import ConvPolicyNet
@@ -45,6 +46,21 @@ def test_distill_run_writes_students_heads_and_figures(teacher_and_data, tmp_pat
     assert saved["student2_selection"]["chosen"] in ([16, 8], [8, 8])
     assert load_model(tmp_path / "student1.pt")[1]["dtype"] == "float16"
     assert res["fhe_student_training"]["spec"]["depth"] == 8
+
+
+def test_distill_fhe_trains_only_the_fhe_student_with_the_given_width(teacher_and_data,
+                                                                     tmp_path):
+    d, data = teacher_and_data
+    cfg = dataclasses.replace(CFG, fhe_hidden=24, fhe_action_weight=20.0)
+    res = run_distill_fhe(d / "teacher_in.pt", tmp_path, cfg, data, progress=False)
+    assert (tmp_path / "student_fhe.pt").is_file() and not (tmp_path / "student1.pt").exists()
+    saved = json.loads((tmp_path / "distill.json").read_text())
+    assert {"teacher", "fhe_student", "fhe_student_training", "provenance"} <= set(saved)
+    assert "student2" not in saved
+    net, info = load_model(tmp_path / "student_fhe.pt")
+    assert info["arch"]["hidden"] == 24 and net.fc1.out_features == 24
+    assert "20.0 * mean_j" in res["fhe_student_training"]["training"]["loss"]
+    assert saved["data"]["training_steps"] == 40
 
 
 def test_sweep_writes_json_with_the_papers_figures_and_a_png(teacher_and_data, tmp_path):

@@ -54,7 +54,7 @@ def distill_cmd(
                                         "action (not only with its action head)"),
 ) -> None:
     """Distil Student1 and Student2 (and the action heads); figures in OUT/distill.json."""
-    from ciphernav.distill.pipeline import run_distill, summary_rows
+    from ciphernav.distill.pipeline import run_distill
 
     cands = None
     if candidates:
@@ -64,6 +64,39 @@ def distill_cmd(
                eval_episodes=episodes,
                eval_library_action=library_action)
     result = run_distill(teacher, out, cfg, data, fhe_aware, progress=sys.stderr.isatty())
+    _print_summary(result, out)
+
+
+def distill_fhe_cmd(
+    teacher: Path = typer.Option(..., "--teacher", help="teacher.zip written by `train`"),
+    out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
+    data: list[Path] = typer.Option(None, "--data", help="data from `collect` (else "
+                                    "collected); repeat to join several files"),
+    steps: int = typer.Option(None, help="steps to collect when --data is not given"),
+    epochs: int = typer.Option(DistillConfig.fhe_epochs, min=1, help="training epochs"),
+    filters: int = typer.Option(DistillConfig.fhe_filters, min=1, help="filters of its conv "
+                                "(its flattened output must fit one ciphertext)"),
+    hidden: int = typer.Option(DistillConfig.fhe_hidden, min=1, help="width of its fc1 layer"),
+    action_weight: float = typer.Option(DistillConfig.fhe_action_weight, min=0.0,
+                                        help="weight of the action loss beside the cosine "
+                                        "loss on the latent"),
+    episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
+) -> None:
+    """Distil only the FHE-aware student: OUT/student_fhe.pt and OUT/distill.json."""
+    from ciphernav.distill.pipeline import run_distill_fhe
+
+    cfg = _cfg(steps=steps, fhe_epochs=epochs, fhe_filters=filters, fhe_hidden=hidden,
+               fhe_action_weight=action_weight, eval_episodes=episodes)
+    try:
+        result = run_distill_fhe(teacher, out, cfg, data, progress=sys.stderr.isatty())
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    _print_summary(result, out)
+
+
+def _print_summary(result: dict, out: Path) -> None:
+    from ciphernav.distill.pipeline import summary_rows
+
     table = Table("model", "MACs", "MAE", "R2", "success")
     for row in summary_rows(result):
         table.add_row(*row)
@@ -154,5 +187,6 @@ def encrypted_figures(model: Path, frames: int, data: Path, cache_gb: float) -> 
 def register(app: typer.Typer) -> None:
     app.command("collect")(collect_cmd)
     app.command("distill")(distill_cmd)
+    app.command("distill-fhe")(distill_fhe_cmd)
     app.command("sweep")(sweep_cmd)
     app.command("sweep-time")(sweep_time_cmd)

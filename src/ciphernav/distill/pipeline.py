@@ -127,20 +127,14 @@ def choose_student2(candidates: list[dict[str, Any]], r2_target: float) -> dict[
     return max(candidates, key=lambda c: c["holdout_vs_teacher"]["r2"])
 
 
-def run_distill(
-    teacher_path: str | Path, out: str | Path, cfg: DistillConfig | None = None,
-    data: str | Path | Sequence[str | Path] | None = None, fhe_aware: bool = False,
-    progress: bool = True, closed_loop: bool = True,
-) -> dict[str, Any]:
-    cfg = cfg or DistillConfig()
-    out = Path(out)
+def _prepare(
+    teacher_path: str | Path, out: Path, cfg: DistillConfig,
+    data: str | Path | Sequence[str | Path] | None, progress: bool,
+) -> tuple[ConvPolicyNet, dict[str, Any], list[Path], Dataset]:
+    """The run folder, its config, the exported teacher and the data (collected if not given)."""
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.torch_threads)
-    sim = SimConfig(difficulty=cfg.difficulty)
     save(cfg, out / "distill_config.json")
-    t0 = time.perf_counter()
-    timings: dict[str, float] = {}
-
     teacher = load_teacher_net(teacher_path)
     t_info = save_model(out / "teacher.pt", teacher, "teacher-export",
                         {"from": str(teacher_path)})
@@ -149,10 +143,79 @@ def run_distill(
         ds = run_collect(teacher_path, cfg.steps, data, cfg, progress)
     else:
         ds = load_datasets(data_paths(data))
+    n_hold = int(ds.holdout.sum())
+    console.print(f"data: {len(ds.holdout) - n_hold} training and {n_hold} held-out "
+                  f"steps ({ds.meta['episodes']} episodes, {ds.meta['perturbed_share']:.0%} "
+                  "perturbed)")
+    return teacher, t_info, data_paths(data), ds
+
+
+def _data_record(paths: list[Path], ds: Dataset, train: Dataset, hold: Dataset
+                 ) -> dict[str, Any]:
+    return {"file": ", ".join(map(str, paths)),
+            **{k: v for k, v in ds.meta.items() if k != "sim"},
+            "training_steps": len(train), "holdout_steps_used": len(hold)}
+
+
+def _model_figures(result: dict[str, Any], models: list[tuple[str, str]], out: Path,
+                   hold: Dataset, cfg: DistillConfig, closed_loop: bool) -> None:
+    """Each saved model's figures into `result`, and the students' success gap to the teacher."""
+    sim = SimConfig(difficulty=cfg.difficulty)
+    for name, file in models:
+        result[name] = figures_for(name, out / file, hold, cfg, sim, closed_loop)
+    if closed_loop and cfg.eval_episodes > 0:
+        base = result["teacher"]["closed_loop"]["success_rate"]
+        result["success_gap_vs_teacher"] = {
+            n: round(base - result[n]["closed_loop"]["success_rate"], 4)
+            for n, _ in models if n != "teacher"}
+
+
+def run_distill_fhe(
+    teacher_path: str | Path, out: str | Path, cfg: DistillConfig | None = None,
+    data: str | Path | Sequence[str | Path] | None = None, progress: bool = True,
+    closed_loop: bool = True,
+) -> dict[str, Any]:
+    """Only the FHE-aware student (`distill.fhe`) from the teacher: student_fhe.pt and a
+    distill.json with the teacher's and its figures, as `run_distill --fhe-aware` writes them."""
+    from ciphernav.distill.fhe import train_and_save_fhe_student
+    from ciphernav.models.fhe_student import FHEStudent
+
+    cfg = cfg or DistillConfig()
+    FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden)  # a bad shape: no files
+    out = Path(out)
+    t0 = time.perf_counter()
+    teacher, _, paths, ds = _prepare(teacher_path, out, cfg, data, progress)
+    train, hold = ds.split(False), ds.split(True)
+    timings = {"data": time.perf_counter() - t0}
+    t = time.perf_counter()
+    result: dict[str, Any] = {
+        "teacher_source": str(teacher_path), "data": _data_record(paths, ds, train, hold),
+        "config": to_dict(cfg),
+        "fhe_student_training": train_and_save_fhe_student(
+            teacher, train, hold, out / "student_fhe.pt", cfg, progress)}
+    timings["fhe_student"] = time.perf_counter() - t
+    t = time.perf_counter()
+    _model_figures(result, [("teacher", "teacher.pt"), ("fhe_student", "student_fhe.pt")], out,
+                   hold, cfg, closed_loop)
+    timings["figures"] = time.perf_counter() - t
+    result["seconds"] = {k: round(v, 1) for k, v in timings.items()}
+    result["seconds"]["total"] = round(time.perf_counter() - t0, 1)
+    write_json(out / "distill.json", result)
+    return result
+
+
+def run_distill(
+    teacher_path: str | Path, out: str | Path, cfg: DistillConfig | None = None,
+    data: str | Path | Sequence[str | Path] | None = None, fhe_aware: bool = False,
+    progress: bool = True, closed_loop: bool = True,
+) -> dict[str, Any]:
+    cfg = cfg or DistillConfig()
+    out = Path(out)
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    teacher, t_info, paths, ds = _prepare(teacher_path, out, cfg, data, progress)
     timings["data"] = time.perf_counter() - t0
     train, hold = ds.split(False), ds.split(True)
-    console.print(f"data: {len(train)} training and {len(hold)} held-out steps "
-                  f"({ds.meta['episodes']} episodes, {ds.meta['perturbed_share']:.0%} perturbed)")
 
     t = time.perf_counter()
     s1, s1_hist = train_student1(teacher, train, cfg, progress=progress)
@@ -196,9 +259,7 @@ def run_distill(
 
     result: dict[str, Any] = {
         "teacher_source": str(teacher_path),
-        "data": {"file": ", ".join(map(str, data_paths(data))),
-                 **{k: v for k, v in ds.meta.items() if k != "sim"},
-                 "training_steps": len(train), "holdout_steps_used": len(hold)},
+        "data": _data_record(paths, ds, train, hold),
         "config": to_dict(cfg),
         "student2_selection": {"rule": rule, "candidates": cands,
                                "chosen": [chosen["features_dim"], chosen["trunk_hidden"]]},
@@ -223,14 +284,8 @@ def run_distill(
     models = [("teacher", "teacher.pt"), ("student1", "student1.pt"), ("student2", "student2.pt")]
     if fhe_aware:
         models.append(("fhe_student", "student_fhe.pt"))
-    for name, file in models:
-        result[name] = figures_for(name, out / file, hold, cfg, sim, closed_loop)
+    _model_figures(result, models, out, hold, cfg, closed_loop)
     timings["figures"] = time.perf_counter() - t
-    if closed_loop and cfg.eval_episodes > 0:
-        base = result["teacher"]["closed_loop"]["success_rate"]
-        result["success_gap_vs_teacher"] = {
-            n: round(base - result[n]["closed_loop"]["success_rate"], 4)
-            for n, _ in models[1:]}
     result["seconds"] = {k: round(v, 1) for k, v in timings.items()}
     result["seconds"]["total"] = round(time.perf_counter() - t0, 1)
     write_json(out / "distill.json", result)
