@@ -10,6 +10,8 @@ import typer
 from rich.console import Console
 from rich.progress import Progress
 
+from ciphernav.config import CKKSConfig
+
 console = Console()
 
 CALIBRATION_SEEDS = list(range(100_000, 100_012))  # training-side worlds, never evaluated on
@@ -47,6 +49,15 @@ RELU_TARGET_MAE = 0.005
 RELU_MAE = typer.Option(RELU_TARGET_MAE, "--relu-mae", min=1e-6,
                         help="largest mean ReLU error of a comparator on calibration data: "
                         "larger is shallower (fewer levels, smaller keys) and less exact")
+MAX_RING = typer.Option(CKKSConfig.max_ring_dim, "--max-ring", help="largest ring dimension "
+                        "the compiler may choose (a power of two); deeper Programs bootstrap")
+
+
+def ckks_config(max_ring: int) -> CKKSConfig:
+    """The default 128-bit parameter choice up to ring `max_ring`."""
+    if max_ring < 1024 or max_ring & (max_ring - 1):
+        raise typer.BadParameter(f"--max-ring must be a power of two >= 1024, got {max_ring}")
+    return CKKSConfig(max_ring_dim=max_ring)
 
 
 def export_model(model: Path, head: bool = True, relu_mae: float = RELU_TARGET_MAE
@@ -69,15 +80,17 @@ def compile_cmd(
     out: Path = typer.Option(..., "--out", help="Program folder to write"),
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
     relu_mae: float = RELU_MAE,
+    max_ring: int = MAX_RING,
 ) -> None:
     """Export a model to a Program (BN folded, activations as polynomials) and compile it."""
     from ciphernav.fhe import program as prog
     from ciphernav.fhe.compile import compile as compile_program
     from ciphernav.provenance import write_json
 
+    cfg = ckks_config(max_ring)
     console.print(f"exporting {model} (calibrating on training-side worlds)")
     program, report, _, info = export_model(model, head, relu_mae)
-    plan = compile_program(program)
+    plan = compile_program(program, cfg)
     prog.save(program, out)
     write_json(out / "export.json", {"model": str(model), "kind": info["kind"],
                                      "relu_target_mae": relu_mae,
@@ -89,13 +102,16 @@ def compile_cmd(
 
 
 def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head: bool,
-                   relu_mae: float, cache_gb: float) -> tuple[Any, np.ndarray, dict[str, Any]]:
+                   relu_mae: float, cache_gb: float, max_ring: int = CKKSConfig.max_ring_dim,
+                   key_folder: Path | None = None) -> tuple[Any, np.ndarray, dict[str, Any]]:
     """Export `model`, take `samples` held-out frames (`held_out_frames`) and run them
     encrypted with a progress bar: (Program, frames, `evaluate_encrypted`'s figures with the
-    model, its kind, the comparator target and the export's activation choices)."""
+    model, its kind, the comparator target and the export's activation choices). With
+    `key_folder` the rotation keys live there, one file per layer (`fhe.keystore`)."""
     from ciphernav.export.to_program import calibrate
     from ciphernav.fhe.evaluation import evaluate_encrypted
 
+    cfg = ckks_config(max_ring)
     console.print(f"exporting {model}")
     program, report, layers, info = export_model(model, head, relu_mae)
     frames = held_out_frames(model, samples, seed, data)
@@ -104,11 +120,12 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
     with Progress(console=console) as bar:
         task = bar.add_task("encrypted inference", total=samples)
         figures = evaluate_encrypted(
-            program, frames, reference, plaintext_cache_bytes=int(cache_gb * 2**30),
+            program, frames, reference, cfg, plaintext_cache_bytes=int(cache_gb * 2**30),
+            key_folder=key_folder,
             on_sample=lambda i, s: bar.update(task, advance=1, description=f"last {s:.1f} s"))
     return program, frames, {"model": str(model), "kind": info["kind"],
-                             "relu_target_mae": relu_mae, "activations": report.layers,
-                             **figures}
+                             "relu_target_mae": relu_mae, "max_ring_dim": max_ring,
+                             "activations": report.layers, **figures}
 
 
 def fhe_eval_cmd(
@@ -125,6 +142,10 @@ def fhe_eval_cmd(
     conv: str = typer.Option("packed", "--conv", help="packed: the runtime's kernels only; "
                              "hft: also the first conv2d layer by the paper's Fourier-domain "
                              "method on row-wise ciphertexts, compared and timed separately"),
+    max_ring: int = MAX_RING,
+    keys_on_disk: Path = typer.Option(None, "--keys-on-disk", help="folder for the rotation "
+                                      "keys, one file per layer, loaded layer by layer: peak "
+                                      "key memory is the largest layer's, not the whole set"),
 ) -> None:
     """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes."""
     from ciphernav.provenance import write_json
@@ -132,7 +153,7 @@ def fhe_eval_cmd(
     if conv not in ("packed", "hft"):
         raise typer.BadParameter(f"--conv must be packed or hft, got {conv!r}")
     program, frames, figures = evaluate_model(model, samples, seed, data, head, relu_mae,
-                                              cache_gb)
+                                              cache_gb, max_ring, keys_on_disk)
     figures["conv"] = conv
     if conv == "hft":
         figures["conv_hft"] = hft_first_conv(program, frames, figures)

@@ -186,13 +186,14 @@ def run_distill_fhe(
     t0 = time.perf_counter()
     teacher, _, paths, ds = _prepare(teacher_path, out, cfg, data, progress)
     train, hold = ds.split(False), ds.split(True)
+    result: dict[str, Any] = {"teacher_source": str(teacher_path),
+                              "data": _data_record(paths, ds, train, hold),
+                              "config": to_dict(cfg)}
+    del ds  # the split copies every frame: the joined original would double the memory
     timings = {"data": time.perf_counter() - t0}
     t = time.perf_counter()
-    result: dict[str, Any] = {
-        "teacher_source": str(teacher_path), "data": _data_record(paths, ds, train, hold),
-        "config": to_dict(cfg),
-        "fhe_student_training": train_and_save_fhe_student(
-            teacher, train, hold, out / "student_fhe.pt", cfg, progress)}
+    result["fhe_student_training"] = train_and_save_fhe_student(
+        teacher, train, hold, out / "student_fhe.pt", cfg, progress)
     timings["fhe_student"] = time.perf_counter() - t
     t = time.perf_counter()
     _model_figures(result, [("teacher", "teacher.pt"), ("fhe_student", "student_fhe.pt")], out,

@@ -543,6 +543,26 @@ def rotation_keys_nbytes(keys: Keys) -> int:
         return os.path.getsize(path) + _HEADER_BYTES
 
 
+def save_rotation_keys(keys: Keys, path: str | Path) -> int:
+    """Stream this key pair's rotation keys into the file `path` (OpenFHE's binary form, no
+    envelope: a file the caller wrote); returns its size in bytes."""
+    if not ofhe.CryptoContext.SerializeEvalAutomorphismKey(str(path), ofhe.BINARY,
+                                                           str(keys.public.GetKeyTag())):
+        raise BackendError(f"OpenFHE could not write the rotation keys to {path}")
+    return os.path.getsize(path)
+
+
+def load_rotation_keys(path: str | Path) -> None:
+    """Load rotation keys `save_rotation_keys` wrote into OpenFHE's key cache."""
+    if not ofhe.CryptoContext.DeserializeEvalAutomorphismKey(str(path), ofhe.BINARY):
+        raise BackendError(f"OpenFHE could not read rotation keys from {path}")
+
+
+def clear_rotation_keys(cc: Any) -> None:
+    """Empty OpenFHE's rotation key map (every key tag); relinearisation keys stay."""
+    cc.ClearEvalAutomorphismKeys()
+
+
 def rotation_keys_from_bytes(data: bytes) -> None:
     """Load rotation keys into OpenFHE's key cache."""
     _parse("rotation keys", ofhe.DeserializeEvalAutomorphismKeyString,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import resource
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from ciphernav.fhe.execute import (
     prepare,
     run,
 )
+from ciphernav.fhe.keystore import write_layer_keys
 from ciphernav.fhe.program import Program
 
 
@@ -51,6 +53,7 @@ def evaluate_encrypted(
     on_sample: Callable[[int, float], None] | None = None,
     cache_plaintexts: bool = True,
     plaintext_cache_bytes: int | None = None,
+    key_folder: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run `frames` (N, *input_shape, values as the Program expects) encrypted.
 
@@ -62,7 +65,9 @@ def evaluate_encrypted(
     `plaintext_cache_bytes` (None: all; the rest are encoded at each use). At ring 2^16 the
     cache decides peak memory: unbounded, the trained Student2 ran out of this machine's 24 GB.
     OpenMP threads: `config.threads` when set, else OpenMP's own setting (all cores unless
-    OMP_NUM_THREADS says otherwise).
+    OMP_NUM_THREADS says otherwise). With `key_folder` the rotation keys are written there one
+    file per layer and loaded layer by layer (`fhe.keystore`): peak key memory is the largest
+    layer's set; the loading is part of each frame's seconds and also reported apart.
     """
     frames = np.asarray(frames, dtype=float)
     if frames.ndim != len(program.input_shape) + 1 or frames.shape[1:] != program.input_shape:
@@ -72,13 +77,18 @@ def evaluate_encrypted(
     threads = backend.set_threads((config or CKKSConfig()).threads)
     t0 = time.perf_counter()
     ctx = make_context(plan)
-    keys = make_keys(ctx, plan)
+    layer_keys = None
+    if key_folder is None:
+        keys = make_keys(ctx, plan)
+    else:
+        keys = ctx.keygen()
+        layer_keys = write_layer_keys(ctx, keys, plan, key_folder)
     keygen = time.perf_counter() - t0
     # rotation keys are counted from a file OpenFHE streams them into: their bytes object would
     # be as large as the keys themselves (11 GB at ring 2^16) and dominate peak memory
     key_bytes = (len(backend.context_to_bytes(ctx)) + len(backend.public_key_to_bytes(keys))
                  + len(backend.eval_mult_keys_to_bytes(keys))
-                 + backend.rotation_keys_nbytes(keys))
+                 + (layer_keys.total_bytes if layer_keys else backend.rotation_keys_nbytes(keys)))
     t0 = time.perf_counter()
     cached = prepare(ctx, plan, plaintext_cache_bytes) if cache_plaintexts else 0
     prepare_seconds = time.perf_counter() - t0
@@ -87,15 +97,18 @@ def evaluate_encrypted(
     kinds = {op.name: op.kind for op in program.ops}
     layer_err: dict[str, list[float]] = {n: [] for n in names}
     layer_time: dict[str, list[float]] = {n: [] for n in names}
-    enc_out, plain_out, seconds, up, down = [], [], [], [], []
+    enc_out, plain_out, seconds, up, down, loads = [], [], [], [], [], []
     try:
         for i, x in enumerate(frames):
             cts = encrypt_input(ctx, plan, keys.public, x)
             up.append(sum(len(backend.ciphertext_to_bytes(c)) for c in cts))
+            loaded = layer_keys.load_seconds if layer_keys else 0.0
             result = run(ctx, plan, cts, key_tag=tag,
                          secret_key=keys.secret if per_layer else None,
-                         cache_plaintexts=cache_plaintexts)
+                         cache_plaintexts=cache_plaintexts,
+                         before_step=layer_keys.before_step if layer_keys else None)
             seconds.append(sum(result.times.values()))
+            loads.append((layer_keys.load_seconds if layer_keys else 0.0) - loaded)
             down.append(sum(len(backend.ciphertext_to_bytes(c)) for c in result.outputs))
             enc_out.append(decrypt_output(ctx, plan, keys.secret, result.outputs))
             oracle = plain.run(program, x, keep_layers=per_layer, warn=False)
@@ -130,6 +143,10 @@ def evaluate_encrypted(
         "seconds_per_inference": {"median": float(np.median(seconds)),
                                   "min": float(np.min(seconds)), "max": float(np.max(seconds))},
         "keygen_seconds": keygen,
+        "rotation_keys_per_layer": None if layer_keys is None else {
+            "folder": str(key_folder), "files": len(layer_keys.files),
+            "total_bytes": layer_keys.total_bytes, "largest_layer_bytes": layer_keys.largest_bytes,
+            "load_seconds_per_inference": float(np.median(loads))},
         "prepare_seconds": prepare_seconds,
         "cached_plaintexts": cached,
         "plaintext_cache_bytes": cache_bytes,

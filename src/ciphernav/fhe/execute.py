@@ -9,6 +9,7 @@ passes one for an evaluation run, in which case every layer is decrypted for com
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -130,7 +131,8 @@ def _step(ctx: backend.Context, step: Step, cts: list[Any], cache: bool) -> list
 
 
 def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None = None,
-        secret_key: Any = None, cache_plaintexts: bool = True, zero: Any = None) -> RunResult:
+        secret_key: Any = None, cache_plaintexts: bool = True, zero: Any = None,
+        before_step: Callable[[int, Step], None] | None = None) -> RunResult:
     """Server: evaluate the plan on the input ciphertexts.
 
     With `zero` (`ctx.exact_zero` under the inputs' public key, at the plan's input level)
@@ -138,15 +140,18 @@ def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None
     are otherwise slower in every op. Per-op wall time is always recorded; with `secret_key`
     (evaluation runs only) every op's output is also decrypted and decoded into `values`, keyed
     by op name. With `cache_plaintexts` the layers' encoded diagonals stay in `ctx` for the next
-    frame (faster, one plaintext of memory per diagonal).
+    frame (faster, one plaintext of memory per diagonal). `before_step(i, step)` runs before
+    each step (`keystore.LayerKeys.before_step` loads that layer's rotation keys).
     """
     check_inputs(ctx, plan, cts, key_tag)
     if zero is not None:
         cts = [ctx.adopt(c, zero) for c in cts]
     result = RunResult(outputs=cts)
     names = [op.name for op in plan.program.ops]
-    for step in plan.steps:
+    for i, step in enumerate(plan.steps):
         t0 = time.perf_counter()
+        if before_step is not None:
+            before_step(i, step)
         cts = _step(ctx, step, cts, cache_plaintexts)
         name = names[step.op] if step.op is not None else step.kind
         result.times[name] = result.times.get(name, 0.0) + time.perf_counter() - t0
