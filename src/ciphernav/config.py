@@ -187,6 +187,9 @@ class CKKSConfig:
     (layer MAE <= 0.0047); at 28 bits and depth 46 OpenFHE refused to decode its first layer
     ("approximation error is too high"). A chain that fits no ring up to `max_ring_dim` at
     `min_scaling_bits` is tried at that floor too before the compiler resorts to bootstrapping.
+    `max_layer_keys` > 0: each linear layer's BSGS split uses at most that many baby and giant
+    rotation keys where one exists (more key switches, fewer keys), for evaluations that hold
+    one layer's keys at a time (`fhe.keystore`); client and server must compile alike.
     """
 
     security_level: str = "HEStd_128_classic"
@@ -199,6 +202,7 @@ class CKKSConfig:
     max_depth: int = 0
     max_key_bytes: int = 12 * 2**30
     key_budget_scaling_bits: int = 29
+    max_layer_keys: int = 0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -77,3 +77,15 @@ def test_a_wide_dense_layer_needs_keys_for_its_baby_steps_and_giant_gaps_not_eve
                 | {packing.signed(r, 4096) for r in plan.map.fold})
     assert plan.rotations() == {int(packing.signed(r, 4096)) for r in expected}
     assert len(plan.rotations()) < len(plan.split.baby) + len(giants)
+
+
+def test_a_dense_layer_under_a_key_limit_matches_numpy_with_fewer_keys(tiny_context):
+    ctx, keys = tiny_context
+    rng = np.random.default_rng(5)
+    w, b, x = rng.normal(size=(16, 60)) / 8, rng.normal(size=16), rng.random(60)
+    lay = packing.input_layout((60,), ctx.slots)
+    free = linear.prepare(packing.dense_map(lay, w, b))
+    capped = linear.prepare(packing.dense_map(lay, w, b), max_keys=3)
+    assert len(capped.rotations()) < len(free.rotations())
+    got = _encrypted(ctx, keys, capped, lay, x)
+    assert np.abs(got - (w @ x + b)).max() < 1e-5

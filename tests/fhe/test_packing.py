@@ -99,3 +99,16 @@ def test_the_horner_chain_sums_the_same_rotations_as_one_rotation_per_giant():
     acc = np.roll(acc, -last)
     direct = sum(np.roll(v, -g) for g, v in inner.items())
     assert np.allclose(acc, direct)
+
+
+def test_a_key_limit_trades_key_switches_for_fewer_keys_and_still_covers_every_offset():
+    d = np.arange(0, 600, 3)
+    free = packing.bsgs_split(d, 4096)
+    capped = packing.bsgs_split(d, 4096, max_keys=6)
+
+    def keys(s):
+        return len({b for b in s.baby if b}) + len(packing.chain_rotations(s.giant, 4096))
+
+    assert keys(capped) <= 6 < keys(free)
+    assert len(capped.giant) > len(free.giant)
+    assert set(d.tolist()) <= {g + b for g in capped.giant for b in capped.baby}

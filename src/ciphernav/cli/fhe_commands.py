@@ -53,11 +53,16 @@ MAX_RING = typer.Option(CKKSConfig.max_ring_dim, "--max-ring", help="largest rin
                         "the compiler may choose (a power of two); deeper Programs bootstrap")
 
 
-def ckks_config(max_ring: int) -> CKKSConfig:
+MAX_LAYER_KEYS = typer.Option(0, "--max-layer-keys", min=0, help="at most this many baby and "
+                              "giant rotation keys per layer where a split allows (fewer keys, "
+                              "more key switches); 0: no limit")
+
+
+def ckks_config(max_ring: int, max_layer_keys: int = 0) -> CKKSConfig:
     """The default 128-bit parameter choice up to ring `max_ring`."""
     if max_ring < 1024 or max_ring & (max_ring - 1):
         raise typer.BadParameter(f"--max-ring must be a power of two >= 1024, got {max_ring}")
-    return CKKSConfig(max_ring_dim=max_ring)
+    return CKKSConfig(max_ring_dim=max_ring, max_layer_keys=max_layer_keys)
 
 
 def export_model(model: Path, head: bool = True, relu_mae: float = RELU_TARGET_MAE
@@ -103,7 +108,8 @@ def compile_cmd(
 
 def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head: bool,
                    relu_mae: float, cache_gb: float, max_ring: int = CKKSConfig.max_ring_dim,
-                   key_folder: Path | None = None) -> tuple[Any, np.ndarray, dict[str, Any]]:
+                   key_folder: Path | None = None, max_layer_keys: int = 0
+                   ) -> tuple[Any, np.ndarray, dict[str, Any]]:
     """Export `model`, take `samples` held-out frames (`held_out_frames`) and run them
     encrypted with a progress bar: (Program, frames, `evaluate_encrypted`'s figures with the
     model, its kind, the comparator target and the export's activation choices). With
@@ -111,7 +117,7 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
     from ciphernav.export.to_program import calibrate
     from ciphernav.fhe.evaluation import evaluate_encrypted
 
-    cfg = ckks_config(max_ring)
+    cfg = ckks_config(max_ring, max_layer_keys)
     console.print(f"exporting {model}")
     program, report, layers, info = export_model(model, head, relu_mae)
     frames = held_out_frames(model, samples, seed, data)
@@ -125,7 +131,8 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
             on_sample=lambda i, s: bar.update(task, advance=1, description=f"last {s:.1f} s"))
     return program, frames, {"model": str(model), "kind": info["kind"],
                              "relu_target_mae": relu_mae, "max_ring_dim": max_ring,
-                             "activations": report.layers, **figures}
+                             "max_layer_keys": max_layer_keys, "activations": report.layers,
+                             **figures}
 
 
 def fhe_eval_cmd(
@@ -146,6 +153,7 @@ def fhe_eval_cmd(
     keys_on_disk: Path = typer.Option(None, "--keys-on-disk", help="folder for the rotation "
                                       "keys, one file per layer, loaded layer by layer: peak "
                                       "key memory is the largest layer's, not the whole set"),
+    max_layer_keys: int = MAX_LAYER_KEYS,
 ) -> None:
     """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes."""
     from ciphernav.provenance import write_json
@@ -153,7 +161,8 @@ def fhe_eval_cmd(
     if conv not in ("packed", "hft"):
         raise typer.BadParameter(f"--conv must be packed or hft, got {conv!r}")
     program, frames, figures = evaluate_model(model, samples, seed, data, head, relu_mae,
-                                              cache_gb, max_ring, keys_on_disk)
+                                              cache_gb, max_ring, keys_on_disk,
+                                              max_layer_keys)
     figures["conv"] = conv
     if conv == "hft":
         figures["conv_hft"] = hft_first_conv(program, frames, figures)

@@ -280,7 +280,7 @@ def _min_ring(program: Program) -> int:
 
 
 def _choose_linear_forms(program: Program, steps: list[Step], first: Layout,
-                         generic_only: bool = False) -> list[LinearPlan]:
+                         generic_only: bool = False, max_keys: int = 0) -> list[LinearPlan]:
     """Each linear step's form, chosen for the whole chain (shortest path over layouts).
 
     A dense layer's cheapest form depends on its input layout, and its form decides the next
@@ -303,9 +303,9 @@ def _choose_linear_forms(program: Program, steps: list[Step], first: Layout,
             w, b = step.weights
             if op.kind == "conv2d":
                 forms = [plan_conv(layout, w, b, tuple(op.attrs["stride"]),
-                                   tuple(op.attrs["padding"]))]
+                                   tuple(op.attrs["padding"]), max_keys)]
             else:
-                forms = dense_forms(layout, w, b)[:1 if generic_only else None]
+                forms = dense_forms(layout, w, b, max_keys)[:1 if generic_only else None]
             for form in forms:
                 total = cost + linear_cost(form)
                 key = _signature(form.map.out)
@@ -339,7 +339,7 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
                            f"it needs {depth}")
     slots = params.slots
     first = input_layout(tuple(program.input_shape), slots)
-    plans = _choose_linear_forms(program, steps, first)
+    plans = _choose_linear_forms(program, steps, first, max_keys=cfg.max_layer_keys)
     rotations, decode = _lay_out(program, steps, plans, first, affine)
     if not program.ckks:
         params = fit_key_budget(params, len(rotations) + 1, cfg)

@@ -374,21 +374,26 @@ def chain_rotations(giants: Sequence[int], slots: int) -> set[int]:
     return {r for r in (*gaps, last) if r % slots}
 
 
-def bsgs_split(offsets: np.ndarray, slots: int, out_cts: int = 1, max_n1: int = 4096) -> BSGS:
+def bsgs_split(offsets: np.ndarray, slots: int, out_cts: int = 1, max_n1: int = 4096,
+               max_keys: int = 0) -> BSGS:
     """The baby size n1 minimising key switches |baby| + out_cts * |giant| (then keys).
 
     Halevi-Shoup's BSGS with hoisted baby steps: baby rotations of each input are shared by all
     outputs, giant rotations are paid per output ciphertext, along `giant_chain` (keys: the
-    baby steps, the giants' gaps and the first giant).
+    baby steps, the giants' gaps and the first giant). `max_keys` > 0: only splits needing at
+    most that many keys (fewest keys if none does), for layers whose keys are loaded one layer
+    at a time (`fhe.keystore`): a smaller baby set trades key switches for resident keys.
     """
     d = np.unique(np.asarray(signed(np.asarray(offsets, np.int64), slots)))
-    best: tuple[tuple[int, int], int] | None = None
+    best: tuple[tuple[int, int, int], int] | None = None
     for n1 in range(1, min(max_n1, slots) + 1):
         b = np.mod(d, n1)
         nb = len(np.unique(b[b != 0]))
         g = np.unique(d - b)
         ng = len(g[g != 0])
-        cost = (nb + out_cts * ng, nb + len(chain_rotations(g.tolist(), slots)))
+        keys = nb + len(chain_rotations(g.tolist(), slots))
+        over = max(0, keys - max_keys) if max_keys > 0 else 0
+        cost = (over, nb + out_cts * ng, keys)
         if best is None or cost < best[0]:
             best = (cost, n1)
     assert best is not None

@@ -20,6 +20,7 @@ from ciphernav.fhe.packing import Layout, conv_map
 
 
 def plan_conv(inp: Layout, weight: np.ndarray, bias: np.ndarray, stride: tuple[int, int],
-              padding: tuple[int, int]) -> LinearPlan:
-    """Diagonals, output layout and BSGS split of a convolution on layout `inp`."""
-    return prepare(conv_map(inp, weight, bias, stride, padding))
+              padding: tuple[int, int], max_keys: int = 0) -> LinearPlan:
+    """Diagonals, output layout and BSGS split of a convolution on layout `inp` (`max_keys` as
+    in `linear.prepare`)."""
+    return prepare(conv_map(inp, weight, bias, stride, padding), max_keys)

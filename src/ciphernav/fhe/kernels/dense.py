@@ -31,13 +31,15 @@ def linear_cost(plan: LinearPlan) -> float:
             + 0.1 * c["diagonals"])
 
 
-def dense_forms(inp: Layout, weight: np.ndarray, bias: np.ndarray) -> list[LinearPlan]:
-    """Every form of the layer that fits layout `inp` (generic first)."""
-    plans = [prepare(dense_map(inp, weight, bias))]
+def dense_forms(inp: Layout, weight: np.ndarray, bias: np.ndarray,
+                max_keys: int = 0) -> list[LinearPlan]:
+    """Every form of the layer that fits layout `inp` (generic first); `max_keys` as in
+    `linear.prepare`."""
+    plans = [prepare(dense_map(inp, weight, bias), max_keys)]
     for build in (dense_block_map, dense_strided_map):
         lmap = build(inp, weight, bias)
         if lmap is not None:
-            plans.append(prepare(lmap))
+            plans.append(prepare(lmap, max_keys))
     return plans
 
 

@@ -52,12 +52,13 @@ class LinearPlan:
                 "giant_rotations": giants, "fold_rotations": len(self.map.fold) * len(self.terms)}
 
 
-def prepare(lmap: LinearMap) -> LinearPlan:
-    """Choose the BSGS split and pre-rotate every diagonal by its giant step."""
+def prepare(lmap: LinearMap, max_keys: int = 0) -> LinearPlan:
+    """Choose the BSGS split (at most `max_keys` baby and giant keys when > 0) and pre-rotate
+    every diagonal by its giant step."""
     slots = lmap.slots
     out_cts = lmap.out.num_cts
     offsets = np.concatenate([d for d, _ in lmap.diags.values()]) if lmap.diags else np.zeros(1)
-    split = bsgs_split(offsets, slots, out_cts)
+    split = bsgs_split(offsets, slots, out_cts, max_keys=max_keys)
     terms: list[dict[int, list[tuple[int, int, np.ndarray]]]] = [defaultdict(list)
                                                                   for _ in range(out_cts)]
     for (o, i), (ds, vals) in lmap.diags.items():
