@@ -211,8 +211,8 @@ class ServerConfig:
 
     `models_dir` "" serves the Programs shipped in the package. The caps bound what one client
     can make the server hold: live sessions, bytes of one request body, bytes of evaluation keys
-    per session and in total (keys dominate memory: 349 MiB per session for the shipped
-    FHE-aware student at ring 2^14 with 41 rotations). `plaintext_cache_bytes` bounds the layers'
+    per session and in total (keys dominate memory: 299 MiB per session for the shipped
+    FHE-aware student at ring 2^14 with 35 rotations). `plaintext_cache_bytes` bounds the layers'
     encoded weights each model keeps from start-up on (`fhe.execute.prepare`), so that no
     request pays for encoding them; 0 encodes them at every use.
     `allow_insecure_params` admits Programs compiled below 128-bit security (tests only).

@@ -125,10 +125,15 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
     console.print(f"running {samples} frames encrypted (keys are made first)")
     with Progress(console=console) as bar:
         task = bar.add_task("encrypted inference", total=samples)
+
+        def done(i: int, seconds: float) -> None:
+            bar.update(task, advance=1, description=f"last {seconds:.1f} s")
+            if not console.is_terminal:  # a log has no live bar: one line per frame
+                console.print(f"frame {i + 1}/{samples}: {seconds:.1f} s")
+
         figures = evaluate_encrypted(
             program, frames, reference, cfg, plaintext_cache_bytes=int(cache_gb * 2**30),
-            key_folder=key_folder,
-            on_sample=lambda i, s: bar.update(task, advance=1, description=f"last {s:.1f} s"))
+            key_folder=key_folder, on_sample=done)
     return program, frames, {"model": str(model), "kind": info["kind"],
                              "relu_target_mae": relu_mae, "max_ring_dim": max_ring,
                              "max_layer_keys": max_layer_keys, "activations": report.layers,
