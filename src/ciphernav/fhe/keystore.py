@@ -12,8 +12,7 @@ their bootstrapping keys live in the same OpenFHE map and would be dropped too.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from ciphernav.fhe import backend
@@ -27,7 +26,7 @@ class LayerKeys:
     cc: object
     files: dict[int, Path]
     sizes: dict[int, int]
-    loaded: int | None = field(default=None)
+    loaded: int | None = None
     load_seconds: float = 0.0
 
     @property
@@ -51,23 +50,22 @@ class LayerKeys:
             self.loaded = index
 
 
-def write_layer_keys(ctx: backend.Context, keys: backend.Keys, plan: Plan, folder: str | Path,
-                     on_layer: Callable[[int, int], None] | None = None) -> LayerKeys:
+def write_layer_keys(ctx: backend.Context, keys: backend.Keys, plan: Plan, folder: str | Path
+                     ) -> LayerKeys:
     """Client: each linear step's rotation keys into `folder/step<k>.keys`, one layer in memory
-    at a time. `on_layer(k, bytes)` after each file. Leaves no rotation key resident."""
+    at a time. Leaves no rotation key resident."""
     if any(s.kind == "bootstrap" for s in plan.steps):
         raise ValueError("per-layer rotation keys are not supported for bootstrapped plans")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     files, sizes = {}, {}
     for k, step in enumerate(plan.steps):
-        if step.kind != "linear" or not step.linear.rotations():
+        rotations = step.linear.rotations() if step.kind == "linear" else set()
+        if not rotations:
             continue
         backend.clear_rotation_keys(ctx.cc)
-        ctx.rotation_keygen(keys, step.linear.rotations())
+        ctx.rotation_keygen(keys, rotations)
         files[k] = folder / f"step{k:03d}.keys"
         sizes[k] = backend.save_rotation_keys(keys, files[k])
-        if on_layer is not None:
-            on_layer(k, sizes[k])
     backend.clear_rotation_keys(ctx.cc)
     return LayerKeys(ctx.cc, files, sizes)
