@@ -102,13 +102,13 @@ def evaluate_encrypted(
         for i, x in enumerate(frames):
             cts = encrypt_input(ctx, plan, keys.public, x)
             up.append(sum(len(backend.ciphertext_to_bytes(c)) for c in cts))
-            loaded = layer_keys.load_seconds if layer_keys else 0.0
             result = run(ctx, plan, cts, key_tag=tag,
                          secret_key=keys.secret if per_layer else None,
                          cache_plaintexts=cache_plaintexts,
                          before_step=layer_keys.before_step if layer_keys else None)
             seconds.append(sum(result.times.values()))
-            loads.append((layer_keys.load_seconds if layer_keys else 0.0) - loaded)
+            if layer_keys is not None:  # load_seconds accumulates: this frame's share
+                loads.append(layer_keys.load_seconds - sum(loads))
             down.append(sum(len(backend.ciphertext_to_bytes(c)) for c in result.outputs))
             enc_out.append(decrypt_output(ctx, plan, keys.secret, result.outputs))
             oracle = plain.run(program, x, keep_layers=per_layer, warn=False)

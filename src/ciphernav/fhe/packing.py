@@ -361,7 +361,7 @@ def giant_chain(giants: Sequence[int], slots: int) -> tuple[list[int], list[int]
 
     The same K or K-1 key switches as rotating each inner sum by its own g_k, but the keys are
     only the distinct gaps and g_0 (a dense layer's evenly spaced giants need two, not K).
-    Returns (the giants in chain order, the gap before each of them, the final rotation g_0).
+    Returns (the giants ascending, gaps[k] = g_{k+1} - g_k, the final rotation g_0).
     """
     gs = sorted({int(signed(g, slots)) for g in giants})
     gaps = [int(signed(hi - lo, slots)) for lo, hi in zip(gs, gs[1:])]
