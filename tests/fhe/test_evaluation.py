@@ -1,7 +1,10 @@
+import mmap
+
 import numpy as np
+import pytest
 
 from ciphernav.fhe import program as prog
-from ciphernav.fhe.evaluation import evaluate_encrypted, r2_score
+from ciphernav.fhe.evaluation import StepPeaks, evaluate_encrypted, r2_score
 
 
 def test_r2_score_against_hand_computed_values():
@@ -44,3 +47,37 @@ def test_a_plaintext_cache_budget_bounds_the_cache_and_keeps_the_results(insecur
     assert 0 < capped["plaintext_cache_bytes"] <= budget < full["plaintext_cache_bytes"]
     assert capped["plaintext_cache_budget_bytes"] == budget
     assert capped["r2_vs_plain"] > 0.999 and capped["mae_vs_plain"] < 1e-3
+
+
+def _two_step_plan():
+    from types import SimpleNamespace
+
+    ops = [SimpleNamespace(name="big"), SimpleNamespace(name="small")]
+    steps = [SimpleNamespace(op=0, kind="linear"), SimpleNamespace(op=1, kind="poly")]
+    return SimpleNamespace(program=SimpleNamespace(ops=ops), steps=steps)
+
+
+def test_step_peaks_charge_a_transient_allocation_to_the_step_that_made_it():
+    memory = StepPeaks(_two_step_plan())
+    if not memory.available:
+        pytest.skip("no /proc/self/clear_refs on this system")
+    memory.before_step(0, None)
+    block = mmap.mmap(-1, 300 * 2**20)  # 300 MB of anonymous pages, touched, then unmapped
+    block.write(b"\1" * len(block))
+    block.close()
+    memory.before_step(1, None)
+    memory.end_run()
+    assert memory.peaks["big"] - memory.peaks["small"] > 200
+    assert memory.overall >= memory.peaks["big"]
+
+
+def test_encrypted_evaluation_reports_each_layers_peak_memory(insecure_ckks):
+    rng = np.random.default_rng(2)
+    ops = [prog.flatten("flat"), prog.dense("d1", rng.normal(0, 0.3, (2, 12)), np.zeros(2)),
+           prog.output()]
+    fig = evaluate_encrypted(prog.Program((1, 3, 4), ops), rng.random((1, 1, 3, 4)),
+                             config=insecure_ckks)
+    if fig["layers"][0]["peak_rss_mb"] is None:
+        pytest.skip("no /proc/self/clear_refs on this system")
+    assert 0 < fig["layers"][0]["peak_rss_mb"] <= fig["peak_rss_mb"]
+    assert 0 < fig["keygen_peak_rss_mb"] <= fig["peak_rss_mb"]

@@ -52,6 +52,7 @@ def distill_cmd(
     episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
     library_action: bool = typer.Option(True, help="also fly each model with the library's "
                                         "action (not only with its action head)"),
+    threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
 ) -> None:
     """Distil Student1 and Student2 (and the action heads); figures in OUT/distill.json."""
     from ciphernav.distill.pipeline import run_distill
@@ -61,8 +62,8 @@ def distill_cmd(
         cands = tuple(tuple(int(v) for v in c.split(":")) for c in candidates.split(","))
     cfg = _cfg(filters=filters, steps=steps, student1_epochs=epochs1, student2_epochs=epochs2,
                fhe_epochs=fhe_epochs, fhe_hidden=fhe_hidden, student2_candidates=cands,
-               eval_episodes=episodes,
-               eval_library_action=library_action)
+               eval_episodes=episodes, eval_library_action=library_action,
+               torch_threads=threads)
     result = run_distill(teacher, out, cfg, data, fhe_aware, progress=sys.stderr.isatty())
     _print_summary(result, out)
 
@@ -81,12 +82,13 @@ def distill_fhe_cmd(
                                         help="weight of the action loss beside the cosine "
                                         "loss on the latent"),
     episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
+    threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
 ) -> None:
     """Distil only the FHE-aware student: OUT/student_fhe.pt and OUT/distill.json."""
     from ciphernav.distill.pipeline import run_distill_fhe
 
     cfg = _cfg(steps=steps, fhe_epochs=epochs, fhe_filters=filters, fhe_hidden=hidden,
-               fhe_action_weight=action_weight, eval_episodes=episodes)
+               fhe_action_weight=action_weight, eval_episodes=episodes, torch_threads=threads)
     try:
         result = run_distill_fhe(teacher, out, cfg, data, progress=sys.stderr.isatty())
     except ValueError as e:

@@ -1,17 +1,19 @@
 """The distillation steps: Student1 from the teacher, Student2 from Student1, the action heads.
 
 All loops draw minibatches with a seeded generator, use Adam with a cosine learning-rate decay
-and show a progress bar (`progress=False` for logs and tests).
+and show a progress bar; with `progress=False` (logs and tests) one line per epoch instead.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
+from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from torch import nn
 
@@ -20,6 +22,8 @@ from ciphernav.distill.data import Dataset
 from ciphernav.distill.metrics import cosine_loss, mae, normalized_mse, r2
 from ciphernav.models.action_head import ActionHead
 from ciphernav.models.student import ConvPolicyNet, student1, student2
+
+_log = Console(stderr=True)
 
 
 def _bar(enabled: bool) -> Progress:
@@ -43,9 +47,10 @@ def fit(
         opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, total) / total)) * 0.97 + 0.03)
     rng = np.random.default_rng(seed)
     history: list[float] = []
+    t0 = time.perf_counter()
     with _bar(progress) as bar:
         task = bar.add_task(desc, total=total, msg="")
-        for _ in range(epochs):
+        for epoch in range(epochs):
             perm = rng.permutation(n)
             losses = []
             for b in range(per_epoch):
@@ -60,6 +65,9 @@ def fit(
                 losses.append(float(loss.detach()))
                 bar.update(task, advance=1, msg=f"loss {np.mean(losses[-50:]):.4f}")
             history.append(float(np.mean(losses)) if losses else float("nan"))
+            if not progress:  # a log has no live bar
+                _log.print(f"{desc}: epoch {epoch + 1}/{epochs}, loss {history[-1]:.4f}, "
+                           f"{time.perf_counter() - t0:.0f} s")
     return history
 
 

@@ -44,6 +44,78 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+_STATUS = Path("/proc/self/status")
+_CLEAR_REFS = Path("/proc/self/clear_refs")
+
+
+def _high_water_mb() -> float | None:
+    """Linux's VmHWM: peak resident memory since the last `_reset_high_water` (MB)."""
+    try:
+        for line in _STATUS.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def _reset_high_water() -> bool:
+    """Start a new VmHWM window at the current resident size; False where the kernel cannot."""
+    try:
+        _CLEAR_REFS.write_text("5")
+    except OSError:
+        return False
+    return True
+
+
+class StepPeaks:
+    """Peak resident memory of each step of a plan, over every frame (a `before_step` hook).
+
+    Each step opens a new high-water window (Linux: writing 5 to /proc/self/clear_refs resets
+    VmHWM to the current RSS); the window's peak is charged to the step it covered. `phase`
+    measures a stretch outside the run (key generation) the same way. A reset also lowers
+    getrusage's ru_maxrss, so the whole process's peak is `overall`, the largest window (every
+    stretch between resets is one). Where /proc offers neither, step figures are None and
+    `overall` is ru_maxrss.
+    """
+
+    def __init__(self, plan: Plan) -> None:
+        ops = plan.program.ops
+        self.names = [ops[s.op].name if s.op is not None else s.kind for s in plan.steps]
+        self.peaks: dict[str, float] = {}
+        self._before = peak_rss_mb()
+        self._largest = 0.0
+        self.available = _reset_high_water()
+        self._open: str | None = None
+
+    def before_step(self, index: int, step: object) -> None:
+        self._close()
+        self._open = self.names[index]
+
+    def end_run(self) -> None:
+        self._close()
+
+    @property
+    def overall(self) -> float:
+        """Peak resident memory of the process (MB), windows and what came before included."""
+        return max(self._before, self._largest, _high_water_mb() or 0.0, peak_rss_mb())
+
+    def _close(self) -> None:
+        peak = _high_water_mb() if self.available else None
+        if peak is not None:
+            self._largest = max(self._largest, peak)
+            if self._open is not None:
+                self.peaks[self._open] = max(self.peaks.get(self._open, 0.0), peak)
+        self._open = None
+        if self.available:
+            _reset_high_water()
+
+    def phase(self, name: str) -> None:
+        """Charge the window opened by the last reset to `name` (then open a new one)."""
+        self._open = name
+        self._close()
+
+
 def evaluate_encrypted(
     program: Program,
     frames: np.ndarray,
@@ -75,6 +147,7 @@ def evaluate_encrypted(
                          f"got {frames.shape}")
     plan: Plan = compile(program, config)
     threads = backend.set_threads((config or CKKSConfig()).threads)
+    memory = StepPeaks(plan)
     t0 = time.perf_counter()
     ctx = make_context(plan)
     layer_keys = None
@@ -84,6 +157,7 @@ def evaluate_encrypted(
         keys = ctx.keygen()
         layer_keys = write_layer_keys(ctx, keys, plan, key_folder)
     keygen = time.perf_counter() - t0
+    memory.phase("keygen")
     # rotation keys are counted from a file OpenFHE streams them into: their bytes object would
     # be as large as the keys themselves (11 GB at ring 2^16) and dominate peak memory
     key_bytes = (len(backend.context_to_bytes(ctx)) + len(backend.public_key_to_bytes(keys))
@@ -92,6 +166,12 @@ def evaluate_encrypted(
     t0 = time.perf_counter()
     cached = prepare(ctx, plan, plaintext_cache_bytes) if cache_plaintexts else 0
     prepare_seconds = time.perf_counter() - t0
+    memory.phase("prepare")
+
+    def before_step(index: int, step: Any) -> None:
+        memory.before_step(index, step)  # first: a layer's key loading counts in its window
+        if layer_keys is not None:
+            layer_keys.before_step(index, step)
     tag = ctx.key_tag(keys)
     names = [op.name for op in program.ops if op.kind not in ("flatten", "reshape", "output")]
     kinds = {op.name: op.kind for op in program.ops}
@@ -105,7 +185,8 @@ def evaluate_encrypted(
             result = run(ctx, plan, cts, key_tag=tag,
                          secret_key=keys.secret if per_layer else None,
                          cache_plaintexts=cache_plaintexts,
-                         before_step=layer_keys.before_step if layer_keys else None)
+                         before_step=before_step)
+            memory.end_run()
             seconds.append(sum(result.times.values()))
             if layer_keys is not None:  # load_seconds accumulates: this frame's share
                 loads.append(layer_keys.load_seconds - sum(loads))
@@ -136,13 +217,16 @@ def evaluate_encrypted(
         "samples": len(frames),
         "layers": [{"name": n, "kind": kinds[n],
                     "mae_vs_plain": float(np.mean(layer_err[n])) if layer_err[n] else None,
-                    "seconds": float(np.median(layer_time[n]))} for n in names],
+                    "seconds": float(np.median(layer_time[n])),
+                    "peak_rss_mb": memory.peaks.get(n)} for n in names],
         "mae_vs_plain": float(np.mean(np.abs(enc - ref_plain))),
         "r2_vs_plain": r2_score(ref_plain, enc),
         "max_abs_vs_plain": float(np.max(np.abs(enc - ref_plain))),
         "seconds_per_inference": {"median": float(np.median(seconds)),
                                   "min": float(np.min(seconds)), "max": float(np.max(seconds))},
         "keygen_seconds": keygen,
+        "keygen_peak_rss_mb": memory.peaks.get("keygen"),
+        "prepare_peak_rss_mb": memory.peaks.get("prepare"),
         "rotation_keys_per_layer": None if layer_keys is None else {
             "folder": str(key_folder), "files": len(layer_keys.files),
             "total_bytes": layer_keys.total_bytes, "largest_layer_bytes": layer_keys.largest_bytes,
@@ -153,7 +237,7 @@ def evaluate_encrypted(
         "plaintext_cache_budget_bytes": plaintext_cache_bytes,
         "omp_threads": threads,
         "key_upload_bytes": key_bytes,
-        "peak_rss_mb": peak_rss_mb(),
+        "peak_rss_mb": memory.overall,
         "bytes_up": int(np.median(up)),
         "bytes_down": int(np.median(down)),
         "encrypted_outputs": enc.tolist(),
