@@ -17,7 +17,7 @@ def _program(seed: int) -> prog.Program:
     return prog.Program((1, 4, 6), ops)
 
 
-def test_per_layer_key_files_give_the_same_outputs_as_resident_keys(insecure_ckks, tmp_path):
+def test_key_files_give_the_same_outputs_as_resident_keys(insecure_ckks, tmp_path):
     program = _program(0)
     frames = np.random.default_rng(1).random((2, 1, 4, 6))
     resident = evaluate_encrypted(program, frames, config=insecure_ckks, per_layer=False)
@@ -26,9 +26,9 @@ def test_per_layer_key_files_give_the_same_outputs_as_resident_keys(insecure_ckk
     assert np.abs(np.array(on_disk["encrypted_outputs"])
                   - np.array(resident["encrypted_outputs"])).max() < 1e-4
     assert on_disk["r2_vs_plain"] > 0.999
-    files = sorted((tmp_path / "keys").glob("step*.keys"))
+    files = sorted((tmp_path / "keys").glob("rot*.keys"))
     per = on_disk["rotation_keys_per_layer"]
-    assert per["files"] == len(files) == 2
+    assert per["files"] == len(files) == on_disk["params"]["rotation_keys"]
     assert per["total_bytes"] == sum(f.stat().st_size for f in files)
     assert 0 < per["largest_layer_bytes"] < per["total_bytes"]
     assert resident["rotation_keys_per_layer"] is None
@@ -45,6 +45,7 @@ def test_only_the_running_layers_rotation_keys_are_resident(insecure_ckks, tmp_p
         return set(ctx.cc.GetExistingEvalAutomorphismKeyIndices(tag))
 
     assert resident() == set()
+    assert set(layer_keys.files) == set(plan.rotations)  # one file per key, none twice
     seen = {}
 
     def hook(i, step):

@@ -113,7 +113,7 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
     """Export `model`, take `samples` held-out frames (`held_out_frames`) and run them
     encrypted with a progress bar: (Program, frames, `evaluate_encrypted`'s figures with the
     model, its kind, the comparator target and the export's activation choices). With
-    `key_folder` the rotation keys live there, one file per layer (`fhe.keystore`)."""
+    `key_folder` the rotation keys live there, one file per key (`fhe.keystore`)."""
     from ciphernav.export.to_program import calibrate
     from ciphernav.fhe.evaluation import evaluate_encrypted
 
@@ -156,7 +156,7 @@ def fhe_eval_cmd(
                              "method on row-wise ciphertexts, compared and timed separately"),
     max_ring: int = MAX_RING,
     keys_on_disk: Path = typer.Option(None, "--keys-on-disk", help="folder for the rotation "
-                                      "keys, one file per layer, loaded layer by layer: peak "
+                                      "keys, one file per key, loaded layer by layer: peak "
                                       "key memory is the largest layer's, not the whole set"),
     max_layer_keys: int = MAX_LAYER_KEYS,
 ) -> None:

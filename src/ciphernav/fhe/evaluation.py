@@ -138,7 +138,7 @@ def evaluate_encrypted(
     cache decides peak memory: unbounded, the trained Student2 ran out of this machine's 24 GB.
     OpenMP threads: `config.threads` when set, else OpenMP's own setting (all cores unless
     OMP_NUM_THREADS says otherwise). With `key_folder` the rotation keys are written there one
-    file per layer and loaded layer by layer (`fhe.keystore`): peak key memory is the largest
+    file per key and loaded layer by layer (`fhe.keystore`): peak key memory is the largest
     layer's set; the loading is part of each frame's seconds and also reported apart.
     """
     frames = np.asarray(frames, dtype=float)

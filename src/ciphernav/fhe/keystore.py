@@ -1,12 +1,13 @@
-"""Rotation keys on disk, one file per linear layer, in memory only while that layer runs.
+"""Rotation keys on disk, one file per key, in memory only while a layer that uses them runs.
 
 Where a Program's whole rotation-key set would not fit in memory (the teacher at ring 2^17:
-69 keys, 27 GB at the smallest key-switching setting), the client generates each linear layer's
-rotation keys, writes them to that layer's file and drops them before the next layer
-(`write_layer_keys`); the evaluator loads a layer's file just before the layer and drops it
-after (`LayerKeys.before_step`). Peak key memory is then the relinearisation key plus the largest
-layer's set; a key two layers share is written into both files. Not for bootstrapped plans:
-their bootstrapping keys live in the same OpenFHE map and would be dropped too.
+31 keys of 400 MB at the smallest key-switching setting), the client generates each rotation
+key alone and writes it to its own file (`write_layer_keys`); the evaluator makes exactly one
+linear layer's keys resident just before that layer (`LayerKeys.before_step`). Peak key memory
+is the relinearisation key plus the largest layer's set; a key several layers share is one file
+(loaded again for each of them). OpenFHE merges keys of one tag loaded from several files, and
+reading a file costs no memory beyond the keys it holds (measured at ring 2^16). Not for
+bootstrapped plans: their bootstrapping keys live in the same OpenFHE map and would be dropped.
 """
 
 from __future__ import annotations
@@ -21,11 +22,13 @@ from ciphernav.fhe.compile import Plan, Step
 
 @dataclass
 class LayerKeys:
-    """The per-layer rotation-key files of one key pair: step index -> file, and their sizes."""
+    """One key pair's rotation-key files (rotation -> file, size) and each linear step's keys."""
 
     cc: object
     files: dict[int, Path]
     sizes: dict[int, int]
+    #: step index -> the rotations that step uses
+    layers: dict[int, tuple[int, ...]]
     loaded: int | None = None
     load_seconds: float = 0.0
 
@@ -35,7 +38,8 @@ class LayerKeys:
 
     @property
     def largest_bytes(self) -> int:
-        return max(self.sizes.values(), default=0)
+        """The largest set one layer makes resident."""
+        return max((sum(self.sizes[r] for r in rots) for rots in self.layers.values()), default=0)
 
     def before_step(self, index: int, step: Step) -> None:
         """Make exactly step `index`'s rotation keys resident (a `run(before_step=...)` hook)."""
@@ -43,29 +47,29 @@ class LayerKeys:
             return
         backend.clear_rotation_keys(self.cc)
         self.loaded = None
-        if index in self.files:
+        if index in self.layers:
             t0 = time.perf_counter()
-            backend.load_rotation_keys(self.files[index])
+            for r in self.layers[index]:
+                backend.load_rotation_keys(self.files[r])
             self.load_seconds += time.perf_counter() - t0
             self.loaded = index
 
 
 def write_layer_keys(ctx: backend.Context, keys: backend.Keys, plan: Plan, folder: str | Path
                      ) -> LayerKeys:
-    """Client: each linear step's rotation keys into `folder/step<k>.keys`, one layer in memory
-    at a time. Leaves no rotation key resident."""
+    """Client: every rotation key of the plan into `folder/rot<r>.keys`, one key in memory at a
+    time. Leaves no rotation key resident."""
     if any(s.kind == "bootstrap" for s in plan.steps):
         raise ValueError("per-layer rotation keys are not supported for bootstrapped plans")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    layers = {k: tuple(sorted(step.linear.rotations())) for k, step in enumerate(plan.steps)
+              if step.kind == "linear" and step.linear.rotations()}
     files, sizes = {}, {}
-    for k, step in enumerate(plan.steps):
-        rotations = step.linear.rotations() if step.kind == "linear" else set()
-        if not rotations:
-            continue
+    for r in sorted({r for rots in layers.values() for r in rots}):
         backend.clear_rotation_keys(ctx.cc)
-        ctx.rotation_keygen(keys, rotations)
-        files[k] = folder / f"step{k:03d}.keys"
-        sizes[k] = backend.save_rotation_keys(keys, files[k])
+        ctx.rotation_keygen(keys, [r])
+        files[r] = folder / f"rot{r:+07d}.keys"
+        sizes[r] = backend.save_rotation_keys(keys, files[r])
     backend.clear_rotation_keys(ctx.cc)
-    return LayerKeys(ctx.cc, files, sizes)
+    return LayerKeys(ctx.cc, files, sizes, layers)
