@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch import nn
 
-from ciphernav.bench.harness import bench_network, merge_peer, plain_latency
+from ciphernav.bench.harness import MemorySettings, bench_network, merge_peer, plain_latency
 
 SHAPE = (1, 4, 6)
 
@@ -31,6 +31,18 @@ def test_bench_network_measures_plain_and_encrypted(insecure_ckks, isolate: bool
     assert fig["peak_rss_mb"] > 0 and fig["r2_vs_plain"] > 0.99
     assert fig["mae_vs_torch"] < 0.05 and fig["params"]["security"] == "HEStd_NotSet"
     assert fig["parameters"] == sum(p.numel() for m in tiny_layers() for p in m.parameters())
+
+
+def test_bench_network_with_keys_on_disk_and_a_cache_budget_keeps_the_results(
+        insecure_ckks, tmp_path) -> None:
+    rng = np.random.default_rng(2)
+    cal, frames = rng.random((16, *SHAPE)), rng.random((2, *SHAPE))
+    memory = MemorySettings(plaintext_cache_bytes=0, key_folder=tmp_path / "keys")
+    fig = bench_network("tiny", tiny_layers(), SHAPE, cal, frames, True, insecure_ckks,
+                        repeats=1, warmup=1, plain_repeats=2, isolate=False, memory=memory)
+    keys = fig["rotation_keys_per_layer"]
+    assert keys["files"] == len(list((tmp_path / "keys").glob("rot*.keys"))) > 0
+    assert fig["plaintext_cache_budget_bytes"] == 0 and fig["r2_vs_plain"] > 0.99
 
 
 def test_plain_only_and_too_few_frames(insecure_ckks) -> None:

@@ -15,6 +15,7 @@ import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -56,13 +57,25 @@ def plain_latency(layers: Sequence[nn.Module], frame: np.ndarray, repeats: int =
     return stats([once() for _ in range(repeats)])
 
 
+@dataclass(frozen=True)
+class MemorySettings:
+    """How a large network is fitted into memory: the plaintext cache budget (None: every
+    diagonal cached) and a folder for rotation keys on disk (`fhe.keystore`; None: resident)."""
+
+    plaintext_cache_bytes: int | None = None
+    key_folder: Path | None = None
+
+
 def _encrypted(program: Program, frames: np.ndarray, reference: np.ndarray,
-               config: CKKSConfig | None, warmup: int) -> dict[str, Any]:
+               config: CKKSConfig | None, warmup: int,
+               memory: MemorySettings = MemorySettings()) -> dict[str, Any]:
     from ciphernav.fhe.evaluation import evaluate_encrypted
 
     secs: list[float] = []
     figs = evaluate_encrypted(program, frames, reference, config, per_layer=False,
-                              on_sample=lambda i, s: secs.append(s))
+                              on_sample=lambda i, s: secs.append(s),
+                              plaintext_cache_bytes=memory.plaintext_cache_bytes,
+                              key_folder=memory.key_folder)
     kept = secs[warmup:] or secs
     return {
         "params": figs["params"],
@@ -73,6 +86,8 @@ def _encrypted(program: Program, frames: np.ndarray, reference: np.ndarray,
         "key_upload_bytes": figs["key_upload_bytes"],
         "bytes_up": figs["bytes_up"], "bytes_down": figs["bytes_down"],
         "peak_rss_mb": figs["peak_rss_mb"],
+        "rotation_keys_per_layer": figs["rotation_keys_per_layer"],
+        "plaintext_cache_budget_bytes": memory.plaintext_cache_bytes,
         "mae_vs_plain": figs["mae_vs_plain"], "r2_vs_plain": figs["r2_vs_plain"],
         "mae_vs_torch": figs.get("mae_vs_torch"), "r2_vs_torch": figs.get("r2_vs_torch"),
         "max_abs_vs_torch": float(np.max(np.abs(np.asarray(figs["encrypted_outputs"])
@@ -82,13 +97,14 @@ def _encrypted(program: Program, frames: np.ndarray, reference: np.ndarray,
 
 def encrypted_latency(program: Program, frames: np.ndarray, reference: np.ndarray,
                       config: CKKSConfig | None = None, warmup: int = 1,
-                      isolate: bool = True) -> dict[str, Any]:
+                      isolate: bool = True, memory: MemorySettings = MemorySettings()
+                      ) -> dict[str, Any]:
     """Encrypted figures of `program` on `frames`; with `isolate` in a fresh child process
     (spawned), so that its peak memory is its own and OpenFHE's state starts clean."""
     if not isolate:
-        return _encrypted(program, frames, reference, config, warmup)
+        return _encrypted(program, frames, reference, config, warmup, memory)
     with mp.get_context("spawn").Pool(1) as pool:
-        return pool.apply(_encrypted, (program, frames, reference, config, warmup))
+        return pool.apply(_encrypted, (program, frames, reference, config, warmup, memory))
 
 
 def network_parts(path: str | Path, head: bool = True) -> tuple[list[nn.Module], dict[str, Any]]:
@@ -105,7 +121,7 @@ def bench_network(
     calibration: np.ndarray, frames: np.ndarray, encrypted: bool = True,
     config: CKKSConfig | None = None, repeats: int = 3, warmup: int = 1,
     plain_repeats: int = 50, isolate: bool = True,
-    log: Callable[[str], None] = lambda s: None,
+    log: Callable[[str], None] = lambda s: None, memory: MemorySettings = MemorySettings(),
 ) -> dict[str, Any]:
     """All figures of one network. `frames` (N >= warmup + repeats, *input_shape) in [0, 1];
     `calibration` the frames the exporter calibrates activation ranges on."""
@@ -126,7 +142,7 @@ def bench_network(
     if encrypted:
         sel = np.asarray(frames[:need], float)
         reference = calibrate(layers, sel)[-1]
-        out.update(encrypted_latency(program, sel, reference, config, warmup, isolate))
+        out.update(encrypted_latency(program, sel, reference, config, warmup, isolate, memory))
         out["encrypted_over_plain"] = (out["encrypted_seconds"]["median"]
                                        / out["plain_seconds"]["median"])
         log(f"{name}: encrypted {out['encrypted_seconds']['median']:.3f} s "
@@ -139,9 +155,11 @@ def run_bench(
     repeats: int = 3, warmup: int = 1, plain_repeats: int = 50, seed: int = 0,
     isolate: bool = True, config: CKKSConfig | None = None, peers: Sequence[Path] = (),
     log: Callable[[str], None] = print, torch_threads: int = 1,
+    plaintext_cache_bytes: int | None = None, keys_on_disk: Path | None = None,
 ) -> dict[str, Any]:
     """Bench each model file (name -> path), encrypted for the names in `encrypted`; merge
-    peer JSON files (`bench/peers/*`); write `out` (bench.json) with provenance.
+    peer JSON files (`bench/peers/*`); write `out` (bench.json) with provenance. With
+    `keys_on_disk` each network's rotation keys go to its own subfolder there.
 
     Torch runs on `torch_threads` threads (1 by default: on a shared machine a second thread
     that is descheduled stalls every parallel op, which measures the load, not the network)."""
@@ -154,15 +172,21 @@ def run_bench(
         "cpu_count": os.cpu_count(), "load_average_start": list(os.getloadavg()),
         "settings": {"repeats": repeats, "warmup": warmup, "plain_repeats": plain_repeats,
                      "seed": seed, "isolate": isolate, "encrypted": list(encrypted),
-                     "torch_threads": torch_threads},
+                     "torch_threads": torch_threads,
+                     "max_ring_dim": (config or CKKSConfig()).max_ring_dim,
+                     "max_layer_keys": (config or CKKSConfig()).max_layer_keys,
+                     "plaintext_cache_bytes": plaintext_cache_bytes,
+                     "keys_on_disk": None if keys_on_disk is None else str(keys_on_disk)},
         "models": {},
     }
     for name, path in models.items():
         layers, info = network_parts(path)
         cal = calibration_frames(Path(path))
         frames = held_out_frames(Path(path), max(warmup + repeats, 1), seed, None)
+        memory = MemorySettings(plaintext_cache_bytes,
+                                None if keys_on_disk is None else Path(keys_on_disk) / name)
         fig = bench_network(name, layers, INPUT_SHAPE, cal, frames, name in encrypted, config,
-                            repeats, warmup, plain_repeats, isolate, log)
+                            repeats, warmup, plain_repeats, isolate, log, memory)
         result["models"][name] = {"file": str(path), "kind": info["kind"],
                                   "fingerprint": info.get("fingerprint"), **fig}
     result["load_average_end"] = list(os.getloadavg())

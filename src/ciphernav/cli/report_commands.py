@@ -7,6 +7,8 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from ciphernav.config import CKKSConfig
+
 console = Console()
 
 NAMES = ("teacher", "student1", "student2", "fhe_student")
@@ -60,6 +62,14 @@ def bench_cmd(
     isolate: bool = typer.Option(True, help="each encrypted run in a fresh process"),
     peer: list[Path] = typer.Option([], "--peer", help="peer JSON to merge (bench/peers)"),
     torch_threads: int = typer.Option(1, help="torch threads for the plaintext latency"),
+    max_ring: int = typer.Option(CKKSConfig.max_ring_dim, help="largest ring dimension the "
+                                 "compiler may choose (the teacher needs 131072)"),
+    max_layer_keys: int = typer.Option(0, min=0, help="at most this many baby and giant "
+                                       "rotation keys per layer (0: fastest split)"),
+    cache_gb: float = typer.Option(None, min=0.0, help="GB of cached plaintext diagonals per "
+                                   "network (default: all)"),
+    keys_on_disk: Path = typer.Option(None, "--keys-on-disk", help="folder for rotation keys, "
+                                      "one subfolder per network, loaded layer by layer"),
     combine: list[Path] = typer.Option([], "--combine", help="measure nothing: combine these "
                                        "bench.json rounds (medians over rounds) into OUT"),
     out: Path = typer.Option(Path("runs/bench/bench.json"), "--out"),
@@ -72,10 +82,15 @@ def bench_cmd(
         console.print(f"{len(combine)} rounds -> {out}")
         return
 
+    from ciphernav.cli.fhe_commands import ckks_config
+
     files = model_files(model, models_dir)
     enc = [n.strip() for n in encrypted.split(",") if n.strip()]
-    run_bench(files, enc, out, repeats, warmup, plain_repeats, seed, isolate, peers=peer,
-              log=console.print, torch_threads=torch_threads)
+    run_bench(files, enc, out, repeats, warmup, plain_repeats, seed, isolate,
+              config=ckks_config(max_ring, max_layer_keys), peers=peer, log=console.print,
+              torch_threads=torch_threads,
+              plaintext_cache_bytes=None if cache_gb is None else int(cache_gb * 2**30),
+              keys_on_disk=keys_on_disk)
     console.print(f"-> {out}")
 
 
