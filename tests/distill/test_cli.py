@@ -48,3 +48,18 @@ def test_distill_fhe_refuses_a_convolution_too_wide_for_one_ciphertext_and_write
     message = " ".join(res.output.replace("│", " ").split())
     assert "does not fit 8192 slots" in message
     assert not (tmp_path / "run").exists()
+
+
+def test_distill_fhe_writes_the_student_and_its_compiled_program(tmp_path):
+    torch.manual_seed(0)
+    save_model(tmp_path / "t.pt", ConvPolicyNet().eval(), "teacher-export")
+    res = runner.invoke(app, ["distill-fhe", "--teacher", str(tmp_path / "t.pt"), "--out",
+                              str(tmp_path / "run"), "--steps", "60", "--epochs", "1",
+                              "--hidden", "8", "--filters", "4", "--episodes", "1"])
+    assert res.exit_code == 0, res.output
+    run = tmp_path / "run"
+    assert (run / "student_fhe.pt").is_file() and (run / "distill.json").is_file()
+    assert (run / "program" / "program.json").is_file()
+    plan = json.loads((run / "program" / "export.json").read_text())["plan"]
+    assert plan["params"]["security_level"] == "HEStd_128_classic"
+    assert not any(s["step"] == "bootstrap" for s in plan["steps"])

@@ -66,6 +66,8 @@ def distill_cmd(
                torch_threads=threads)
     result = run_distill(teacher, out, cfg, data, fhe_aware, progress=sys.stderr.isatty())
     _print_summary(result, out)
+    if fhe_aware:
+        _compile_fhe_student(out)
 
 
 def distill_fhe_cmd(
@@ -84,7 +86,8 @@ def distill_fhe_cmd(
     episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
     threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
 ) -> None:
-    """Distil only the FHE-aware student: OUT/student_fhe.pt and OUT/distill.json."""
+    """Distil only the FHE-aware student: OUT/student_fhe.pt, its Program OUT/program and
+    OUT/distill.json."""
     from ciphernav.distill.pipeline import run_distill_fhe
 
     cfg = _cfg(steps=steps, fhe_epochs=epochs, fhe_filters=filters, fhe_hidden=hidden,
@@ -94,6 +97,15 @@ def distill_fhe_cmd(
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     _print_summary(result, out)
+    _compile_fhe_student(out)
+
+
+def _compile_fhe_student(out: Path) -> None:
+    """The FHE-aware student's Program beside it (OUT/program), as `ciphernav compile` writes
+    it: one leveled Program, the action included."""
+    from ciphernav.cli.fhe_commands import compile_model
+
+    compile_model(out / "student_fhe.pt", out / "program")
 
 
 def _print_summary(result: dict, out: Path) -> None:

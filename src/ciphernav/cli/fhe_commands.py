@@ -88,6 +88,13 @@ def compile_cmd(
     max_ring: int = MAX_RING,
 ) -> None:
     """Export a model to a Program (BN folded, activations as polynomials) and compile it."""
+    compile_model(model, out, head, relu_mae, max_ring)
+
+
+def compile_model(model: Path, out: Path, head: bool = True, relu_mae: float = RELU_TARGET_MAE,
+                  max_ring: int = CKKSConfig.max_ring_dim) -> Any:
+    """`ciphernav compile`: the model's Program saved in `out` with export.json (its activation
+    choices and the compiled plan's summary); returns the plan."""
     from ciphernav.fhe import program as prog
     from ciphernav.fhe.compile import compile as compile_program
     from ciphernav.provenance import write_json
@@ -104,6 +111,7 @@ def compile_cmd(
     console.print(f"Program -> {out}: ring 2^{p.ring_dim.bit_length() - 1}, depth {p.depth}, "
                   f"{len(plan.rotations)} rotation keys, "
                   f"{sum(s.kind == 'bootstrap' for s in plan.steps)} bootstraps")
+    return plan
 
 
 def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head: bool,
