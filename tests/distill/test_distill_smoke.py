@@ -8,6 +8,7 @@ from ciphernav.distill.data import (
     collect,
     load_dataset,
     load_datasets,
+    load_split,
     save_dataset,
     teacher_labels,
 )
@@ -73,6 +74,24 @@ def test_joined_data_files_keep_episodes_distinct_and_their_held_out_split(tiny,
                          tmp_path / "c.npz")
     with pytest.raises(ValueError, match="other simulator settings"):
         load_datasets([a, other])
+
+
+def test_split_on_load_gives_the_parts_of_the_joined_files(tiny, tmp_path):
+    meta = {"data_version": 1, "episodes": 8, "holdout_episodes": 2, "sim": {"a": 1}}
+    a = save_dataset(Dataset(**{**tiny.__dict__, "meta": meta}), tmp_path / "a.npz")
+    b = save_dataset(Dataset(**{**tiny.subset(np.arange(40)).__dict__,
+                                "meta": {**meta, "episodes": 5}}), tmp_path / "b.npz")
+    joined = load_datasets([a, b])
+    train, hold = load_split([a, b])
+    for got, want in ((train, joined.split(False)), (hold, joined.split(True))):
+        assert len(got) == len(want) > 0
+        for k in ("obs", "features", "latent", "action", "episode", "perturbed", "holdout"):
+            assert np.array_equal(getattr(got, k), getattr(want, k)), k
+    assert train.meta == hold.meta == joined.meta
+    one_train, one_hold = load_split([a])
+    assert len(one_train) + len(one_hold) == len(tiny) and not one_train.holdout.any()
+    with pytest.raises(FileNotFoundError, match="make it with"):
+        load_split([a, tmp_path / "missing.npz"])
 
 
 def test_student1_distillation_lowers_the_cosine_loss(teacher, tiny):

@@ -159,10 +159,15 @@ def save_dataset(ds: Dataset, path: str | Path) -> Path:
     return path
 
 
-def load_dataset(path: str | Path) -> Dataset:
+def _data_file(path: str | Path) -> Path:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no distillation data at {path}: make it with `ciphernav collect`")
+    return path
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    path = _data_file(path)
     with np.load(path) as z:
         missing = {"obs", "features", "latent", "action", "episode", "holdout", "meta"} - set(z)
         if missing:
@@ -189,38 +194,74 @@ def load_datasets(paths: Sequence[str | Path]) -> Dataset:
     """Several collected files as one: episode ids offset so they stay distinct, each file's
     held-out episodes kept held out. Filled one file at a time (memory: the joined data plus
     one file). The files must come from the same simulator settings and teacher shapes."""
+    return _join(paths, (None,))[0]
+
+
+def load_split(paths: Sequence[str | Path]) -> tuple[Dataset, Dataset]:
+    """(training, held-out) steps of one or several collected files, as `load_datasets(paths)`
+    then `.split(False)`, `.split(True)` would give them, but each part filled file by file:
+    memory is the two parts plus one file, not the joined data beside its two copies (19.3 GB
+    at 1.08M steps)."""
+    train, hold = _join(paths, (False, True))
+    return train, hold
+
+
+def _part_rows(path: str | Path, part: bool | None) -> int:
+    """Rows of a data file (part None) or of its training / held-out part."""
+    path = _data_file(path)
+    if part is None:
+        return _rows(path)
+    with np.load(path) as z:
+        if "holdout" not in z.files:
+            raise ValueError(f"{path} is not distillation data: no holdout")
+        return int(np.count_nonzero(z["holdout"] == part))
+
+
+def _join(paths: Sequence[str | Path], parts: Sequence[bool | None]) -> list[Dataset]:
+    """The steps of `paths` joined, one Dataset per part (None: every step; False/True: the
+    training / held-out steps), filled one file at a time."""
     if not paths:
         raise ValueError("no distillation data given")
     if len(paths) == 1:
-        return load_dataset(paths[0])
-    n = sum(_rows(p) for p in paths)
+        ds = load_dataset(paths[0])
+        return [ds if part is None else ds.split(part) for part in parts]
+    sizes = [sum(_part_rows(p, part) for p in paths) for part in parts]
     names = ("obs", "features", "latent", "action", "episode", "perturbed", "holdout")
-    out: dict[str, np.ndarray] = {}
+    outs: list[dict[str, np.ndarray]] = [{} for _ in parts]
+    at = [0] * len(parts)
     metas: list[dict[str, Any]] = []
-    sim, at, offset = None, 0, 0
+    sim, offset, steps, holdout_steps, perturbed = None, 0, 0, 0, 0
     for p in paths:
         ds = load_dataset(p)
-        if not out:
-            out = {k: np.zeros((n, *getattr(ds, k).shape[1:]), getattr(ds, k).dtype)
-                   for k in names}
+        if not outs[0]:
+            for out, n in zip(outs, sizes):
+                out.update({k: np.zeros((n, *getattr(ds, k).shape[1:]), getattr(ds, k).dtype)
+                            for k in names})
             sim = ds.meta.get("sim")
         if ds.meta.get("sim") != sim:
             raise ValueError(f"{p} was collected with other simulator settings than {paths[0]}")
         for k in names:
-            if getattr(ds, k).shape[1:] != out[k].shape[1:]:
+            if getattr(ds, k).shape[1:] != outs[0][k].shape[1:]:
                 raise ValueError(f"{p}: {k} has shape {getattr(ds, k).shape[1:]} per step, "
-                                 f"{paths[0]} has {out[k].shape[1:]}")
-            out[k][at:at + len(ds)] = getattr(ds, k)
-        out["episode"][at:at + len(ds)] += offset
+                                 f"{paths[0]} has {outs[0][k].shape[1:]}")
+        for j, part in enumerate(parts):
+            rows = slice(None) if part is None else np.flatnonzero(ds.holdout == part)
+            n = len(ds) if part is None else len(rows)
+            for k in names:
+                outs[j][k][at[j]:at[j] + n] = getattr(ds, k)[rows]
+            outs[j]["episode"][at[j]:at[j] + n] += offset
+            at[j] += n
         offset += int(ds.episode.max()) + 1
-        at += len(ds)
+        steps += len(ds)
+        holdout_steps += int(ds.holdout.sum())
+        perturbed += int(ds.perturbed.sum())
         metas.append({"file": str(p), **{k: v for k, v in ds.meta.items() if k != "sim"}})
         del ds
     meta = {
-        "data_version": DATA_VERSION, "steps": n,
+        "data_version": DATA_VERSION, "steps": steps,
         "episodes": sum(m["episodes"] for m in metas),
         "holdout_episodes": sum(m["holdout_episodes"] for m in metas),
-        "holdout_steps": int(out["holdout"].sum()),
-        "perturbed_share": float(out["perturbed"].mean()), "sim": sim, "parts": metas,
+        "holdout_steps": holdout_steps,
+        "perturbed_share": perturbed / steps, "sim": sim, "parts": metas,
     }
-    return Dataset(**out, meta=meta)
+    return [Dataset(**out, meta=meta) for out in outs]

@@ -17,7 +17,7 @@ import torch
 from rich.console import Console
 
 from ciphernav.config import DistillConfig, SimConfig, save, to_dict
-from ciphernav.distill.data import Dataset, collect, load_datasets, save_dataset
+from ciphernav.distill.data import Dataset, collect, load_split, save_dataset
 from ciphernav.distill.metrics import count_macs, count_params
 from ciphernav.distill.teacher import load_teacher_net
 from ciphernav.distill.train import (
@@ -130,8 +130,9 @@ def choose_student2(candidates: list[dict[str, Any]], r2_target: float) -> dict[
 def _prepare(
     teacher_path: str | Path, out: Path, cfg: DistillConfig,
     data: str | Path | Sequence[str | Path] | None, progress: bool,
-) -> tuple[ConvPolicyNet, dict[str, Any], list[Path], Dataset]:
-    """The run folder, its config, the exported teacher and the data (collected if not given)."""
+) -> tuple[ConvPolicyNet, dict[str, Any], list[Path], Dataset, Dataset]:
+    """The run folder, its config, the exported teacher and the data (collected if not given)
+    as its training and held-out parts."""
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(cfg.torch_threads)
     save(cfg, out / "distill_config.json")
@@ -141,19 +142,19 @@ def _prepare(
     if not data:
         data = out / "data.npz"
         ds = run_collect(teacher_path, cfg.steps, data, cfg, progress)
+        train, hold = ds.split(False), ds.split(True)
+        del ds
     else:
-        ds = load_datasets(data_paths(data))
-    n_hold = int(ds.holdout.sum())
-    console.print(f"data: {len(ds.holdout) - n_hold} training and {n_hold} held-out "
-                  f"steps ({ds.meta['episodes']} episodes, {ds.meta['perturbed_share']:.0%} "
-                  "perturbed)")
-    return teacher, t_info, data_paths(data), ds
+        train, hold = load_split(data_paths(data))
+    console.print(f"data: {len(train)} training and {len(hold)} held-out "
+                  f"steps ({train.meta['episodes']} episodes, "
+                  f"{train.meta['perturbed_share']:.0%} perturbed)")
+    return teacher, t_info, data_paths(data), train, hold
 
 
-def _data_record(paths: list[Path], ds: Dataset, train: Dataset, hold: Dataset
-                 ) -> dict[str, Any]:
+def _data_record(paths: list[Path], train: Dataset, hold: Dataset) -> dict[str, Any]:
     return {"file": ", ".join(map(str, paths)),
-            **{k: v for k, v in ds.meta.items() if k != "sim"},
+            **{k: v for k, v in train.meta.items() if k != "sim"},
             "training_steps": len(train), "holdout_steps_used": len(hold)}
 
 
@@ -184,12 +185,10 @@ def run_distill_fhe(
     FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden)  # a bad shape: no files
     out = Path(out)
     t0 = time.perf_counter()
-    teacher, _, paths, ds = _prepare(teacher_path, out, cfg, data, progress)
-    train, hold = ds.split(False), ds.split(True)
+    teacher, _, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress)
     result: dict[str, Any] = {"teacher_source": str(teacher_path),
-                              "data": _data_record(paths, ds, train, hold),
+                              "data": _data_record(paths, train, hold),
                               "config": to_dict(cfg)}
-    del ds  # the split copies every frame: the joined original would double the memory
     timings = {"data": time.perf_counter() - t0}
     t = time.perf_counter()
     result["fhe_student_training"] = train_and_save_fhe_student(
@@ -214,9 +213,8 @@ def run_distill(
     out = Path(out)
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    teacher, t_info, paths, ds = _prepare(teacher_path, out, cfg, data, progress)
+    teacher, t_info, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress)
     timings["data"] = time.perf_counter() - t0
-    train, hold = ds.split(False), ds.split(True)
 
     t = time.perf_counter()
     s1, s1_hist = train_student1(teacher, train, cfg, progress=progress)
@@ -260,7 +258,7 @@ def run_distill(
 
     result: dict[str, Any] = {
         "teacher_source": str(teacher_path),
-        "data": _data_record(paths, ds, train, hold),
+        "data": _data_record(paths, train, hold),
         "config": to_dict(cfg),
         "student2_selection": {"rule": rule, "candidates": cands,
                                "chosen": [chosen["features_dim"], chosen["trunk_hidden"]]},

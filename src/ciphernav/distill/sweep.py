@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from ciphernav.config import DistillConfig, SimConfig, to_dict  # noqa: E402
-from ciphernav.distill.data import load_datasets  # noqa: E402
+from ciphernav.distill.data import load_split  # noqa: E402
 from ciphernav.distill.metrics import count_macs, count_params  # noqa: E402
 from ciphernav.distill.pipeline import console, data_paths, run_collect  # noqa: E402
 from ciphernav.distill.teacher import load_teacher_net  # noqa: E402
@@ -130,9 +130,10 @@ def run_sweep(
     if not data:
         data = out / "data.npz"
         ds = run_collect(teacher_path, cfg.steps, data, cfg, progress)
+        train, hold = ds.split(False), ds.split(True)
+        del ds
     else:
-        ds = load_datasets(data_paths(data))
-    train, hold = ds.split(False), ds.split(True)
+        train, hold = load_split(data_paths(data))
     if max_train is not None and max_train < len(train):
         # the first max_train training steps, in collection order
         train = train.subset(np.arange(max_train))
