@@ -63,8 +63,9 @@ def write_layer_keys(ctx: backend.Context, keys: backend.Keys, plan: Plan, folde
         raise ValueError("per-layer rotation keys are not supported for bootstrapped plans")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    layers = {k: tuple(sorted(step.linear.rotations())) for k, step in enumerate(plan.steps)
-              if step.kind == "linear" and step.linear.rotations()}
+    used = {k: step.linear.rotations() for k, step in enumerate(plan.steps)
+            if step.kind == "linear"}
+    layers = {k: tuple(sorted(rots)) for k, rots in used.items() if rots}
     files, sizes = {}, {}
     for r in sorted({r for rots in layers.values() for r in rots}):
         backend.clear_rotation_keys(ctx.cc)
