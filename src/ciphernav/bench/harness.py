@@ -164,6 +164,7 @@ def run_bench(
     Torch runs on `torch_threads` threads (1 by default: on a shared machine a second thread
     that is descheduled stalls every parallel op, which measures the load, not the network)."""
     torch.set_num_threads(torch_threads)
+    ckks = config or CKKSConfig()
     from ciphernav.cli.fhe_commands import calibration_frames, held_out_frames
     from ciphernav.models.teacher import INPUT_SHAPE
     from ciphernav.provenance import write_json
@@ -173,8 +174,8 @@ def run_bench(
         "settings": {"repeats": repeats, "warmup": warmup, "plain_repeats": plain_repeats,
                      "seed": seed, "isolate": isolate, "encrypted": list(encrypted),
                      "torch_threads": torch_threads,
-                     "max_ring_dim": (config or CKKSConfig()).max_ring_dim,
-                     "max_layer_keys": (config or CKKSConfig()).max_layer_keys,
+                     "max_ring_dim": ckks.max_ring_dim,
+                     "max_layer_keys": ckks.max_layer_keys,
                      "plaintext_cache_bytes": plaintext_cache_bytes,
                      "keys_on_disk": None if keys_on_disk is None else str(keys_on_disk)},
         "models": {},

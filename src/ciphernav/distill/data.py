@@ -245,10 +245,10 @@ def _join(paths: Sequence[str | Path], parts: Sequence[bool | None]) -> list[Dat
                 raise ValueError(f"{p}: {k} has shape {getattr(ds, k).shape[1:]} per step, "
                                  f"{paths[0]} has {outs[0][k].shape[1:]}")
         for j, part in enumerate(parts):
-            rows = slice(None) if part is None else np.flatnonzero(ds.holdout == part)
-            n = len(ds) if part is None else len(rows)
+            piece = ds if part is None else ds.split(part)
+            n = len(piece)
             for k in names:
-                outs[j][k][at[j]:at[j] + n] = getattr(ds, k)[rows]
+                outs[j][k][at[j]:at[j] + n] = getattr(piece, k)
             outs[j]["episode"][at[j]:at[j] + n] += offset
             at[j] += n
         offset += int(ds.episode.max()) + 1
