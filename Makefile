@@ -36,6 +36,7 @@ BENCH_MODELS ?= src/ciphernav/assets
 PEER_NETWORKS ?= fhe_student
 BENCH_OUT ?= runs/bench
 ORION_ARGS ?=
+BENCH_ARGS ?=
 BENCH_ROUNDS ?= 2
 ROUNDS = $(shell seq 1 $(BENCH_ROUNDS))
 comma := ,
@@ -51,6 +52,6 @@ bench-peers: $(STAMP)
 	for n in $(PEER_NETWORKS); do $(PY) bench/peers/export_weights.py --models-dir $(BENCH_MODELS) --name $$n --out $(BENCH_OUT)/peers/$$n.npz || exit 1; done
 	for r in $(ROUNDS); do \
 	  $(ORION)/.venv/bin/python $(ORION)/run_orion.py --npz $(foreach n,$(PEER_NETWORKS),$(BENCH_OUT)/peers/$(n).npz) --out $(BENCH_OUT)/peers/orion_$$r.json $(ORION_ARGS) && \
-	  $(PY) bench/bench.py --models-dir $(BENCH_MODELS) --encrypted $(subst $(space),$(comma),$(PEER_NETWORKS)) --peer $(BENCH_OUT)/peers/orion_$$r.json --out $(BENCH_OUT)/peers/bench_$$r.json || exit 1; \
+	  $(PY) bench/bench.py --models-dir $(BENCH_MODELS) --encrypted $(subst $(space),$(comma),$(PEER_NETWORKS)) --peer $(BENCH_OUT)/peers/orion_$$r.json $(BENCH_ARGS) --out $(BENCH_OUT)/peers/bench_$$r.json || exit 1; \
 	done
 	$(PY) bench/bench.py $(foreach r,$(ROUNDS),--combine $(BENCH_OUT)/peers/bench_$(r).json) --out $(BENCH_OUT)/bench.json

@@ -91,3 +91,21 @@ def test_combine_rounds_takes_medians(tmp_path) -> None:
     assert fig["orion_seconds_median_of_rounds"] == 4.0
     assert out["settings"]["rounds"] == 3 and "provenance" in json.loads(
         (tmp_path / "bench.json").read_text())
+
+
+def test_combine_rounds_skips_a_peer_network_that_failed(tmp_path) -> None:
+    import json
+
+    from ciphernav.bench.harness import combine_rounds
+
+    paths = []
+    for i in range(2):
+        b = {"models": {"student2": {"encrypted_seconds": {"median": 60.0 + i},
+                                     "plain_seconds": {"median": 1e-3}}}}
+        merge_peer(b, {"peer": "orion", "models": {"student2": {"failed": {"exitcode": -9}}}})
+        p = tmp_path / f"r{i}.json"
+        p.write_text(json.dumps(b))
+        paths.append(p)
+    fig = combine_rounds(paths, tmp_path / "bench.json")["models"]["student2"]
+    assert fig["encrypted_seconds_median_of_rounds"] == 60.5
+    assert not any(k.startswith("orion_") or k.startswith("ours_over_") for k in fig)

@@ -137,6 +137,20 @@ def test_bench_section_quotes_bench_json(run_dir: Path, tmp_path: Path) -> None:
     assert not_measured("bench.json") not in md
 
 
+def test_bench_section_says_why_a_peer_did_not_finish(run_dir: Path, tmp_path: Path) -> None:
+    bench = {"models": {"student2": {"plain_seconds": {"median": 0.001, "n": 50},
+                                     "encrypted_seconds": {"median": 61.5, "n": 3}}},
+             "peers": {"orion": {"models": {"student2": {"failed": {
+                 "why": "stopped by the memory watchdog", "exitcode": 3,
+                 "during": "packing and bootstrap placement (orion.compile)"}}}}},
+             "provenance": {"commit": "abc", "date": "2026-12-13", "machine": {"cpu": "c"}}}
+    (run_dir / "bench.json").write_text(json.dumps(bench))
+    md = build_report(run_dir, tmp_path / "out").read_text()
+    assert ("did not finish: stopped by the memory watchdog during packing and bootstrap "
+            "placement (orion.compile)") in md
+    assert "61.500 (n=3)" in md
+
+
 def test_sweep_table_quotes_encrypted_seconds_when_the_sweep_has_them(run_dir: Path,
                                                                      tmp_path: Path) -> None:
     sw = json.loads((run_dir / "sweep.json").read_text())

@@ -11,8 +11,10 @@ Per network: scheme set-up and key generation, orion.fit on the calibration fram
 decrypt, decode; the first --warmup decisions are not counted, the median of the rest is quoted.
 Our polynomial activations are given to Orion as the same polynomials (on.Activation); ReLU is
 Orion's own composite sign ReLU, tanh an Orion Chebyshev fit (--tanh-degree) on its ranges.
-Error is against our torch network's outputs on the same frames. A watchdog ends the run when
-the resident memory passes --max-rss-gb (this machine is shared).
+Error is against our torch network's outputs on the same frames. Each network runs in a process
+of its own; a watchdog ends it when its resident memory passes --max-rss-gb (this machine is
+shared), and a network that dies is written as "failed" (why, and the step it was in) while
+the next one runs.
 """
 
 from __future__ import annotations
@@ -22,10 +24,12 @@ import contextlib
 import datetime as dt
 import io
 import json
+import multiprocessing
 import os
 import platform
 import re
 import resource
+import signal
 import subprocess
 import sys
 import threading
@@ -38,9 +42,35 @@ import orion.nn as on
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
-# 128-bit classic security at ring 2^14 allows log(QP) <= 438 (HE standard).
-DEFAULT_LOGQ = [40] + [30] * 10
-DEFAULT_LOGP = [45, 45]
+# Two parameter sets, chosen per network (--params auto) unless given. "shallow": ring 2^14,
+# log(QP) 430 <= 438, the 128-bit classic bound of the HE standard at 2^14, no room for
+# bootstrapping; enough for polynomial-activation networks. "deep": ring 2^16 with
+# bootstrapping, whose moduli Lattigo appends to these (the standard allows log(QP) <= 1772 at
+# 2^16); what Orion's composite-sign ReLU and its Chebyshev tanh need, as in Orion's own ResNet
+# configuration.
+PRESETS = {
+    "shallow": {"logn": 14, "logq": [40] + [30] * 10, "logp": [45, 45], "logscale": 30,
+                "boot_logp": [61] * 6},
+    "deep": {"logn": 16, "logq": [55] + [40] * 10, "logp": [61] * 3, "logscale": 40,
+             "boot_logp": [61] * 6},
+}
+DEEP_OPS = {"relu", "tanh"}
+
+
+def preset_for(spec: dict, choice: str) -> str:
+    if choice != "auto":
+        return choice
+    return "deep" if any(layer["op"] in DEEP_OPS for layer in spec["layers"]) else "shallow"
+
+
+def ckks_settings(spec: dict, args) -> tuple[str, dict]:
+    """The network's preset, with any parameter given on the command line in its place."""
+    name = preset_for(spec, args.params)
+    chosen = dict(PRESETS[name])
+    for key in chosen:
+        if getattr(args, key) is not None:
+            chosen[key] = getattr(args, key)
+    return name, chosen
 
 
 def rss_gb() -> float:
@@ -50,16 +80,19 @@ def rss_gb() -> float:
     return 0.0
 
 
-def watchdog(limit_gb: float, out: Path, name: str) -> None:
+def watchdog(limit_gb: float) -> None:
     def loop() -> None:
         while True:
             if rss_gb() > limit_gb:
-                out.write_text(json.dumps({"peer": "orion", "aborted": name,
-                                           "why": f"resident memory over {limit_gb} GB"}))
-                print(f"orion: {name} over {limit_gb} GB resident, stopping", flush=True)
+                print(f"orion: over {limit_gb} GB resident, stopping", flush=True)
                 os._exit(3)
             time.sleep(0.5)
     threading.Thread(target=loop, daemon=True).start()
+
+
+def phase_path(out: Path, npz: Path) -> Path:
+    """Where a network's process writes the step it is in: what is left if it is killed."""
+    return out.with_name(f"{out.stem}.{npz.stem}.phase")
 
 
 class Tee(io.StringIO):
@@ -127,13 +160,14 @@ def r2(y, p):
     return 1.0 - float(np.sum((y - p) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
 
 
-def run_one(npz: Path, args) -> tuple[str, dict]:
+def run_one(npz: Path, args, phase: Path) -> tuple[str, dict]:
     data = np.load(npz)
     spec = json.loads(str(data["spec"]))
     name = spec["name"]
-    cfg = {"ckks_params": {"LogN": args.logn, "LogQ": args.logq, "LogP": args.logp,
-                           "LogScale": args.logscale, "H": 192, "RingType": "standard"},
-           "boot_params": {"LogP": args.boot_logp},
+    preset, p = ckks_settings(spec, args)
+    cfg = {"ckks_params": {"LogN": p["logn"], "LogQ": p["logq"], "LogP": p["logp"],
+                           "LogScale": p["logscale"], "H": 192, "RingType": "standard"},
+           "boot_params": {"LogP": p["boot_logp"]},
            "orion": {"margin": 2, "embedding_method": "hybrid", "backend": "lattigo",
                      "fuse_modules": True, "debug": False}}
     torch.manual_seed(0)
@@ -142,15 +176,18 @@ def run_one(npz: Path, args) -> tuple[str, dict]:
     frames = torch.as_tensor(data["frames"])
     cal = torch.as_tensor(data["calibration"])
     log = Tee(sys.stdout)
+    phase.write_text("scheme set-up and key generation (orion.init_scheme)")
     t = time.perf_counter()
     orion.init_scheme(cfg)
     init_s = time.perf_counter() - t
     with contextlib.redirect_stdout(log):
+        phase.write_text("range fitting (orion.fit)")
         t = time.perf_counter()
         # A DataLoader of batch 1: Orion packs for the batch size the fit data has.
         loader = DataLoader(TensorDataset(cal, torch.zeros(len(cal))), batch_size=1)
         orion.fit(net, loader, batch_size=128)
         fit_s = time.perf_counter() - t
+        phase.write_text("packing and bootstrap placement (orion.compile)")
         t = time.perf_counter()
         input_level = orion.compile(net)
         compile_s = time.perf_counter() - t
@@ -160,6 +197,7 @@ def run_one(npz: Path, args) -> tuple[str, dict]:
     net.he()
     secs, outs, enc_s, dec_s = [], [], [], []
     for i in range(len(frames)):
+        phase.write_text(f"encrypted decision {i}")
         t = time.perf_counter()
         ct = orion.encrypt(orion.encode(frames[i:i + 1], input_level))
         enc_s.append(time.perf_counter() - t)
@@ -177,8 +215,8 @@ def run_one(npz: Path, args) -> tuple[str, dict]:
     fig = {
         "file": spec.get("file"), "kind": spec.get("kind"),
         "parameters": int(sum(p.numel() for p in net.parameters())),
-        "ckks": {"logn": args.logn, "logq": args.logq, "logp": args.logp,
-                 "logscale": args.logscale, "h": 192},
+        "ckks": {"preset": preset, "logn": p["logn"], "logq": p["logq"], "logp": p["logp"],
+                 "logscale": p["logscale"], "boot_logp": p["boot_logp"], "h": 192},
         "input_level": int(input_level) if input_level is not None else None,
         "bootstraps": int(m.group(1)) if m else None,
         "seconds": stats(kept), "seconds_all": secs, "warmup": args.warmup,
@@ -192,6 +230,49 @@ def run_one(npz: Path, args) -> tuple[str, dict]:
         "outputs": enc.tolist(), "torch_outputs": ref.tolist(),
     }
     return name, fig
+
+
+def run_child(npz: Path, args, conn) -> None:
+    phase = phase_path(args.out, npz)
+    watchdog(args.max_rss_gb)
+    conn.send(run_one(npz, args, phase))
+
+
+def why_ended(code: int | None, limit_gb: float) -> str:
+    if code == -signal.SIGKILL:
+        return "killed by SIGKILL (here: the kernel's out-of-memory killer)"
+    if code == 3:
+        return f"stopped by the memory watchdog (resident memory over {limit_gb} GB)"
+    return f"exit code {code}"
+
+
+def run_isolated(npz: Path, args) -> tuple[str, dict]:
+    """One network in a fresh process: Orion keeps a scheme's keys for the process's life, so
+    each network's peak memory is its own, and a network that dies (out of memory) is reported
+    as such, with the step it died in, while the next one runs."""
+    ctx = multiprocessing.get_context("spawn")
+    mine, theirs = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=run_child, args=(npz, args, theirs))
+    proc.start()
+    theirs.close()
+    try:
+        result = mine.recv()
+    except EOFError:
+        result = None
+    proc.join()
+    phase = phase_path(args.out, npz)
+    step = phase.read_text() if phase.exists() else "start-up"
+    phase.unlink(missing_ok=True)
+    if result is not None:
+        return result
+    spec = json.loads(str(np.load(npz)["spec"]))
+    preset, p = ckks_settings(spec, args)
+    why = why_ended(proc.exitcode, args.max_rss_gb)
+    print(f"orion {spec['name']}: no result, {why} during {step}", flush=True)
+    return spec["name"], {
+        "file": spec.get("file"), "kind": spec.get("kind"), "ckks": {"preset": preset, **p},
+        "failed": {"why": why, "exitcode": proc.exitcode, "during": step,
+                   "max_rss_gb": args.max_rss_gb}}
 
 
 def provenance() -> dict:
@@ -217,11 +298,13 @@ def main() -> None:
     ap.add_argument("--npz", type=Path, nargs="+", required=True)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--warmup", type=int, default=1)
-    ap.add_argument("--logn", type=int, default=14)
-    ap.add_argument("--logq", type=int, nargs="+", default=DEFAULT_LOGQ)
-    ap.add_argument("--logp", type=int, nargs="+", default=DEFAULT_LOGP)
-    ap.add_argument("--boot-logp", type=int, nargs="+", default=[61] * 6)
-    ap.add_argument("--logscale", type=int, default=30)
+    ap.add_argument("--params", choices=["auto", *PRESETS], default="auto",
+                    help="parameter set; auto: deep for networks with ReLU or tanh")
+    ap.add_argument("--logn", type=int, help="in place of the preset's")
+    ap.add_argument("--logq", type=int, nargs="+", help="in place of the preset's")
+    ap.add_argument("--logp", type=int, nargs="+", help="in place of the preset's")
+    ap.add_argument("--boot-logp", type=int, nargs="+", help="in place of the preset's")
+    ap.add_argument("--logscale", type=int, help="in place of the preset's")
     ap.add_argument("--tanh-degree", type=int, default=15)
     ap.add_argument("--max-rss-gb", type=float, default=8.0)
     args = ap.parse_args()
@@ -230,12 +313,12 @@ def main() -> None:
     result = {"peer": "orion", "orion_version": version("orion-fhe"),
               "torch_threads": torch.get_num_threads(), "models": {}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    watchdog(args.max_rss_gb, args.out, ",".join(p.stem for p in args.npz))
     for npz in args.npz:
-        name, fig = run_one(npz, args)
+        name, fig = run_isolated(npz, args)
         result["models"][name] = fig
-        print(f"orion {name}: median {fig['seconds']['median']:.3f} s, MAE vs torch "
-              f"{fig['mae_vs_torch']:.2e}, peak {fig['peak_rss_mb']:.0f} MB", flush=True)
+        if "failed" not in fig:
+            print(f"orion {name}: median {fig['seconds']['median']:.3f} s, MAE vs torch "
+                  f"{fig['mae_vs_torch']:.2e}, peak {fig['peak_rss_mb']:.0f} MB", flush=True)
     result["provenance"] = provenance()
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"-> {args.out}")

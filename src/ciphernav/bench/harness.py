@@ -241,8 +241,8 @@ def combine_rounds(paths: Sequence[str | Path], out: str | Path) -> dict[str, An
             if fig.get("encrypted_over_plain") is not None:
                 e["encrypted_over_plain"] = fig["encrypted_over_plain"]
             for peer, body in (r.get("peers") or {}).items():
-                o = (body.get("models") or {}).get(net)
-                if o:
+                o = (body.get("models") or {}).get(net) or {}
+                if o.get("seconds"):
                     e[f"{peer}_seconds"] = o["seconds"]["median"]
             entry["models"][net] = e
         base["rounds"].append(entry)

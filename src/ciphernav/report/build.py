@@ -326,7 +326,12 @@ class Report:
                          fmt(r.get("peak_rss_mb"), ",.0f"), fmt(r.get("mae_vs_torch"), ".2e")])
             for peer, body in (b.get("peers") or {}).items():
                 o = (body.get("models") or {}).get(m)
-                if o:
+                if o and o.get("failed"):
+                    f = o["failed"]
+                    peer_rows.append([TITLES.get(m, m), peer,
+                                      f"did not finish: {f.get('why')} during {f.get('during')}",
+                                      "–", "–", "–", "–", "–"])
+                elif o:
                     peer_rows.append([TITLES.get(m, m), peer,
                                       _median_cell(r, f"{peer}_seconds", o["seconds"]),
                                       fmt(o.get("peak_rss_mb"), ",.0f"),
