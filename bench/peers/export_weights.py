@@ -70,7 +70,7 @@ def export(model: Path, name: str, frames: int, seed: int, out: Path) -> Path:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", type=Path, help="model file (default: the --name file of "
-                    "--models-dir: teacher.pt, student1.pt, student2.pt, student_fhe.pt)")
+                    "--models-dir: teacher.pt or .zip, student1.pt, student2.pt, student_fhe.pt)")
     ap.add_argument("--models-dir", type=Path)
     ap.add_argument("--name", required=True, help="teacher/student1/student2/fhe_student")
     ap.add_argument("--frames", type=int, default=4)
@@ -78,11 +78,11 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     if a.model is None:
-        from ciphernav.bench.harness import ASSET_FILES
+        from ciphernav.bench.harness import ASSET_FILES, find_model
 
         if a.models_dir is None or a.name not in ASSET_FILES:
             ap.error("give --model, or --models-dir with --name one of " + ", ".join(ASSET_FILES))
-        a.model = a.models_dir / ASSET_FILES[a.name]
+        a.model = find_model(a.models_dir, a.name) or a.models_dir / ASSET_FILES[a.name][0]
     if not a.model.is_file():
         ap.error(f"no model file {a.model} (set BENCH_MODELS=folder with the model files)")
     print(export(a.model, a.name, a.frames, a.seed, a.out))

@@ -29,3 +29,13 @@ def test_bench_model_lookup(tmp_path: Path) -> None:
         model_files(["nobody=a.pt"], None)
     with pytest.raises(typer.BadParameter):
         model_files([], tmp_path / "empty")
+
+
+def test_bench_model_lookup_finds_the_shipped_teacher_zip_and_a_run_folders_teacher_pt(
+        tmp_path: Path) -> None:
+    shipped = model_files([], None)
+    assert shipped["teacher"].name == "teacher.zip" and shipped["teacher"].is_file()
+    assert set(shipped) == {"teacher", "student1", "student2", "fhe_student"}
+    (tmp_path / "teacher.zip").write_bytes(b"x")
+    (tmp_path / "teacher.pt").write_bytes(b"x")
+    assert model_files([], tmp_path) == {"teacher": tmp_path / "teacher.pt"}

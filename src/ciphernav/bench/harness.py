@@ -26,9 +26,15 @@ from torch import nn
 from ciphernav.config import CKKSConfig
 from ciphernav.fhe.program import Program
 
-#: Where the shipped model files would be, by network name (src/ciphernav/assets/).
-ASSET_FILES = {"teacher": "teacher.pt", "student1": "student1.pt", "student2": "student2.pt",
-               "fhe_student": "student_fhe.pt"}
+#: A network's model file names in a folder, first found wins: a distillation run folder
+#: holds teacher.pt (its teacher export), the shipped assets teacher.zip (the SB3 policy).
+ASSET_FILES = {"teacher": ("teacher.pt", "teacher.zip"), "student1": ("student1.pt",),
+               "student2": ("student2.pt",), "fhe_student": ("student_fhe.pt",)}
+
+
+def find_model(folder: Path, name: str) -> Path | None:
+    """The model file of network `name` in `folder`, or None."""
+    return next((folder / f for f in ASSET_FILES[name] if (folder / f).is_file()), None)
 
 
 def stats(values: Sequence[float]) -> dict[str, float | int]:

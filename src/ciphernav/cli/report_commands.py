@@ -27,7 +27,7 @@ def report_cmd(
 
 def model_files(models: list[str], folder: Path | None) -> dict[str, Path]:
     """name -> model file: `name=path` pairs, else the files found in `folder` (or assets)."""
-    from ciphernav.bench.harness import ASSET_FILES
+    from ciphernav.bench.harness import ASSET_FILES, find_model
 
     if models:
         out = {}
@@ -40,9 +40,10 @@ def model_files(models: list[str], folder: Path | None) -> dict[str, Path]:
         return out
     if folder is None:
         folder = Path(__file__).resolve().parents[1] / "assets"
-    found = {n: folder / f for n, f in ASSET_FILES.items() if (folder / f).is_file()}
+    found = {n: p for n in ASSET_FILES if (p := find_model(folder, n)) is not None}
     if not found:
-        raise typer.BadParameter(f"no model files ({', '.join(ASSET_FILES.values())}) in "
+        names = ", ".join(f for files in ASSET_FILES.values() for f in files)
+        raise typer.BadParameter(f"no model files ({names}) in "
                                  f"{folder}; give --model NAME=PATH or --models-dir")
     return found
 
@@ -50,7 +51,7 @@ def model_files(models: list[str], folder: Path | None) -> dict[str, Path]:
 def bench_cmd(
     model: list[str] = typer.Option([], "--model", help="NAME=PATH (repeatable); NAME: "
                                     + "/".join(NAMES)),
-    models_dir: Path = typer.Option(None, "--models-dir", help="folder with teacher.pt, "
+    models_dir: Path = typer.Option(None, "--models-dir", help="folder with teacher.pt or .zip, "
                                     "student1.pt, student2.pt, student_fhe.pt (default: the "
                                     "shipped assets)"),
     encrypted: str = typer.Option("fhe_student,student2", help="comma-separated networks to "
