@@ -14,3 +14,44 @@ def test_a_ring_limit_that_is_not_a_power_of_two_is_refused_before_any_work(tmp_
     message = " ".join(res.output.replace("│", " ").split())
     assert "--max-ring must be a power of two >= 1024, got 100000" in message
     assert not (tmp_path / "out").exists()
+
+
+def _square_program():
+    from ciphernav.fhe import program as P
+
+    return P.Program((1, 2, 2), [P.flatten("f"), P.poly("sq", [0, 0, 1], (-0.5, 0.5)), P.output()])
+
+
+def test_interval_check_warns_naming_the_layer_and_its_share(capsys):
+    import numpy as np
+
+    from ciphernav.cli import fhe_commands as fc
+
+    pool = np.zeros((4, 1, 2, 2), dtype=np.uint8)
+    pool[0, 0, 0, 0] = 255  # one input of 16 at 1.0, outside [-0.5, 0.5]
+    report = fc.interval_check(_square_program(), pool)
+    assert report["layers"]["sq"] == {"outside": 1, "inputs": 16, "fraction": 1 / 16}
+    out = " ".join(capsys.readouterr().out.split())
+    assert "outside their calibrated interval on 4 held-out frames: sq 6.25e-02 (1 of 16)" in out
+
+
+def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypatch):
+    import json
+
+    import numpy as np
+
+    from ciphernav.cli import fhe_commands as fc
+
+    pool = np.full((600, 1, 2, 2), 100, dtype=np.uint8)
+    monkeypatch.setattr(fc, "export_model", lambda model, head, relu_mae: (
+        _square_program(), None, None, {"kind": "tiny"}))
+    monkeypatch.setattr(fc, "held_out_pool", lambda model, samples, seed, data: pool)
+    out = tmp_path / "intervals.json"
+    res = runner.invoke(app, ["check-intervals", "--model", str(tmp_path / "m.pt"),
+                              "--json", str(out), "--worlds", "3"])
+    assert res.exit_code == 0, res.output
+    got = json.loads(out.read_text())
+    assert got["frames"] == fc.INTERVAL_FRAMES and got["pool_frames"] == 600
+    assert got["layers"] == {"sq": {"outside": 0, "inputs": 4 * fc.INTERVAL_FRAMES,
+                                    "fraction": 0.0}}
+    assert got["kind"] == "tiny" and got["worlds"] == 3 and "provenance" in got

@@ -30,3 +30,14 @@ def test_out_of_interval_inputs_are_counted_and_warned():
     with pytest.warns(RuntimeWarning, match="sq: 2"):
         res = plain.run(prog, np.array([0.5, -2.0, 3.0, 0.0]))
     assert res.out_of_range == {"sq": 2}
+
+
+def test_interval_report_sums_outside_inputs_over_frames():
+    prog = P.Program((3,), [P.poly("sq", [0, 0, 1], (-1, 1)),
+                            P.relu_compare("r", 2.0, [list(polys.cheon_f(3))]), P.output()])
+    frames = np.array([[0.5, -2.0, 3.0], [0.0, 0.1, 0.2]])
+    rep = plain.interval_report(prog, frames)
+    assert rep["frames"] == 2
+    assert rep["layers"]["sq"] == {"outside": 2, "inputs": 6, "fraction": pytest.approx(1 / 3)}
+    # the squares 4 and 9 of the first frame exceed the comparator's scale 2
+    assert rep["layers"]["r"] == {"outside": 2, "inputs": 6, "fraction": pytest.approx(1 / 3)}

@@ -1,4 +1,5 @@
-"""`ciphernav compile` and `ciphernav fhe-eval`: a model file -> Program -> encrypted figures."""
+"""`ciphernav compile`, `fhe-eval` and `check-intervals`: a model file -> Program -> encrypted
+figures, and how often held-out inputs leave the Program's calibrated intervals."""
 
 from __future__ import annotations
 
@@ -25,23 +26,51 @@ def calibration_frames(model: Path, episodes: int = 12, every: int = 3) -> np.nd
     return record_frames(load_batch_policy(model), CALIBRATION_SEEDS[:episodes], every) / 255.0
 
 
-def held_out_frames(model: Path, samples: int, seed: int, data: Path | None) -> np.ndarray:
-    """`samples` frames in [0, 1]: from `data` (its held-out split) or flown on evaluation
-    worlds of `seed` by the model itself, spread evenly over the flights."""
+def held_out_pool(model: Path, samples: int, seed: int, data: Path | None) -> np.ndarray:
+    """Every held-out frame (uint8) `held_out_frames` picks from: `data`'s held-out split, or
+    the frames the model sees flying evaluation worlds of `seed` (one world per 10 samples,
+    at least two)."""
     from ciphernav.rl.policies import load_batch_policy
     from ciphernav.sim.evaluation import evaluation_seed, record_frames
 
     if data is not None:
         from ciphernav.distill.data import load_dataset
 
-        obs = load_dataset(data).split(holdout=True).obs
-    else:
-        seeds = [evaluation_seed(seed, e) for e in range(max(2, samples // 10))]
-        obs = record_frames(load_batch_policy(model), seeds, every=5)
-    if len(obs) < samples:
-        raise typer.BadParameter(f"only {len(obs)} frames available, {samples} asked")
-    pick = np.linspace(0, len(obs) - 1, samples).round().astype(int)
-    return obs[pick] / 255.0
+        return load_dataset(data).split(holdout=True).obs
+    seeds = [evaluation_seed(seed, e) for e in range(max(2, samples // 10))]
+    return record_frames(load_batch_policy(model), seeds, every=5)
+
+
+def spread(pool: np.ndarray, count: int) -> np.ndarray:
+    """`count` frames of `pool` spread evenly over it, scaled to [0, 1]."""
+    if len(pool) < count:
+        raise typer.BadParameter(f"only {len(pool)} frames available, {count} asked")
+    return pool[np.linspace(0, len(pool) - 1, count).round().astype(int)] / 255.0
+
+
+def held_out_frames(model: Path, samples: int, seed: int, data: Path | None) -> np.ndarray:
+    """`samples` frames in [0, 1] spread evenly over `held_out_pool`."""
+    return spread(held_out_pool(model, samples, seed, data), samples)
+
+
+#: most held-out frames the oracle checks for activation inputs outside their intervals
+INTERVAL_FRAMES = 500
+
+
+def interval_check(program: Any, pool: np.ndarray) -> dict[str, Any]:
+    """`fhe.plain.interval_report` over up to INTERVAL_FRAMES frames of `pool`, with a
+    warning naming each activation whose inputs left its interval."""
+    from ciphernav.fhe.plain import interval_report
+
+    report = interval_report(program, spread(pool, min(len(pool), INTERVAL_FRAMES)))
+    bad = {k: v for k, v in report["layers"].items() if v["outside"]}
+    if bad:
+        detail = ", ".join(f"{k} {v['fraction']:.2e} ({v['outside']} of {v['inputs']})"
+                           for k, v in bad.items())
+        console.print(f"[yellow]warning: activation inputs outside their calibrated interval "
+                      f"on {report['frames']} held-out frames: {detail}; there the "
+                      f"polynomials (and the encrypted outputs) are not trustworthy[/yellow]")
+    return report
 
 
 #: the comparators' default error target (`export_layers(relu_target_mae=...)`)
@@ -120,7 +149,8 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
                    ) -> tuple[Any, np.ndarray, dict[str, Any]]:
     """Export `model`, take `samples` held-out frames (`held_out_frames`) and run them
     encrypted with a progress bar: (Program, frames, `evaluate_encrypted`'s figures with the
-    model, its kind, the comparator target and the export's activation choices). With
+    model, its kind, the comparator target, the export's activation choices and how often
+    activation inputs leave their intervals on the held-out pool, `interval_check`). With
     `key_folder` the rotation keys live there, one file per key (`fhe.keystore`)."""
     from ciphernav.export.to_program import calibrate
     from ciphernav.fhe.evaluation import evaluate_encrypted
@@ -128,7 +158,9 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
     cfg = ckks_config(max_ring, max_layer_keys)
     console.print(f"exporting {model}")
     program, report, layers, info = export_model(model, head, relu_mae)
-    frames = held_out_frames(model, samples, seed, data)
+    pool = held_out_pool(model, samples, seed, data)
+    frames = spread(pool, samples)
+    intervals = interval_check(program, pool)
     reference = calibrate(layers, frames)[-1]
     console.print(f"running {samples} frames encrypted (keys are made first)")
     with Progress(console=console) as bar:
@@ -145,7 +177,7 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
     return program, frames, {"model": str(model), "kind": info["kind"],
                              "relu_target_mae": relu_mae, "max_ring_dim": max_ring,
                              "max_layer_keys": max_layer_keys, "activations": report.layers,
-                             **figures}
+                             "out_of_range": intervals, **figures}
 
 
 def fhe_eval_cmd(
@@ -220,6 +252,34 @@ def hft_first_conv(program: Any, frames: np.ndarray, figures: dict[str, Any],
             "packed_mae_vs_plain": packed.get("mae_vs_plain")}
 
 
+def check_intervals_cmd(
+    model: Path = typer.Option(..., "--model", help="teacher.zip or a ciphernav model file"),
+    json_out: Path = typer.Option(..., "--json", help="where the rates go"),
+    worlds: int = typer.Option(10, min=2, help="evaluation worlds flown for held-out frames"),
+    data: Path = typer.Option(None, "--data", help="data.npz: its held-out split instead"),
+    seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
+    head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
+    relu_mae: float = RELU_MAE,
+) -> None:
+    """How often held-out activation inputs leave their calibrated intervals (plaintext
+    oracle only, nothing encrypted)."""
+    from ciphernav.provenance import write_json
+
+    console.print(f"exporting {model} (calibrating on training-side worlds)")
+    program, _, _, info = export_model(model, head, relu_mae)
+    console.print("checking held-out frames with the oracle")
+    pool = held_out_pool(model, 10 * worlds, seed, data)
+    report = interval_check(program, pool)
+    write_json(json_out, {"model": str(model), "kind": info["kind"], "seed": seed,
+                          "data": None if data is None else str(data),
+                          "worlds": None if data is not None else worlds,
+                          "relu_target_mae": relu_mae, "pool_frames": len(pool), **report})
+    worst = max(report["layers"].items(), key=lambda kv: kv[1]["fraction"])
+    console.print(f"{report['frames']} frames; largest share outside: {worst[0]} "
+                  f"{worst[1]['fraction']:.2e} -> {json_out}")
+
+
 def register(app: typer.Typer) -> None:
     app.command("compile")(compile_cmd)
     app.command("fhe-eval")(fhe_eval_cmd)
+    app.command("check-intervals")(check_intervals_cmd)

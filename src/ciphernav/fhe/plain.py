@@ -3,13 +3,14 @@
 Every encrypted layer is checked against this. Activation inputs outside their polynomial's
 interval (poly: u = input_scale * x outside [a, b]; relu_compare: |x / scale| > 1) are counted
 per op and reported with a RuntimeWarning, since there the approximation (and the encrypted
-run) is no longer trustworthy.
+run) is no longer trustworthy; `interval_report` gives those rates over many frames.
 """
 
 from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -19,11 +20,13 @@ from ciphernav.fhe.program import Op, Program
 
 @dataclass
 class PlainResult:
-    """Output, every op's output (when asked), and out-of-interval counts per activation op."""
+    """Output, every op's output (when asked), and per activation op the count of inputs
+    outside its interval (`out_of_range`) out of all its inputs (`inputs`)."""
 
     output: np.ndarray
     layers: dict[str, np.ndarray] = field(default_factory=dict)
     out_of_range: dict[str, int] = field(default_factory=dict)
+    inputs: dict[str, int] = field(default_factory=dict)
 
 
 def conv2d(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, stride: tuple[int, int],
@@ -90,6 +93,8 @@ def run(program: Program, x: np.ndarray, keep_layers: bool = False,
         raise ValueError(f"input shape {x.shape} != Program input shape {program.input_shape}")
     result = PlainResult(output=x)
     for op in program.ops:
+        if op.kind in ("poly", "relu_compare"):
+            result.inputs[op.name] = x.size
         x, outside = apply_op(op, x)
         if op.kind in ("poly", "relu_compare"):
             result.out_of_range[op.name] = outside
@@ -102,6 +107,22 @@ def run(program: Program, x: np.ndarray, keep_layers: bool = False,
         warnings.warn(f"activation inputs outside their calibrated interval ({detail})",
                       RuntimeWarning, stacklevel=2)
     return result
+
+
+def interval_report(program: Program, frames: np.ndarray) -> dict[str, Any]:
+    """How often each activation's inputs leave its calibrated interval over `frames`
+    (N, *input_shape): {"frames", "layers": {op: {"outside", "inputs", "fraction"}}}, the
+    fraction being outside / inputs over all frames."""
+    outside: dict[str, int] = {}
+    inputs: dict[str, int] = {}
+    for x in frames:
+        res = run(program, x, warn=False)
+        for name, n in res.inputs.items():
+            inputs[name] = inputs.get(name, 0) + n
+            outside[name] = outside.get(name, 0) + res.out_of_range[name]
+    return {"frames": len(frames),
+            "layers": {name: {"outside": outside[name], "inputs": inputs[name],
+                              "fraction": outside[name] / inputs[name]} for name in inputs}}
 
 
 def run_exact(program: Program, x: np.ndarray) -> np.ndarray:
