@@ -30,9 +30,11 @@ def test_interval_check_warns_naming_the_layer_and_its_share(capsys):
     pool = np.zeros((4, 1, 2, 2), dtype=np.uint8)
     pool[0, 0, 0, 0] = 255  # one input of 16 at 1.0, outside [-0.5, 0.5]
     report = fc.interval_check(_square_program(), pool)
-    assert report["layers"]["sq"] == {"outside": 1, "inputs": 16, "fraction": 1 / 16}
+    assert report["layers"]["sq"] == {"approximates": True, "outside": 1, "inputs": 16,
+                                      "fraction": 1 / 16}
     out = " ".join(capsys.readouterr().out.split())
-    assert "outside their calibrated interval on 4 held-out frames: sq 6.25e-02 (1 of 16)" in out
+    assert ("outside their calibrated interval in 1 of 4 held-out frames: sq 6.25e-02 (1 of 16)"
+            in out)
 
 
 def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypatch):
@@ -52,6 +54,7 @@ def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypa
     assert res.exit_code == 0, res.output
     got = json.loads(out.read_text())
     assert got["frames"] == fc.INTERVAL_FRAMES and got["pool_frames"] == 600
-    assert got["layers"] == {"sq": {"outside": 0, "inputs": 4 * fc.INTERVAL_FRAMES,
-                                    "fraction": 0.0}}
+    assert got["frames_outside"] == 0
+    assert got["layers"] == {"sq": {"approximates": True, "outside": 0,
+                                    "inputs": 4 * fc.INTERVAL_FRAMES, "fraction": 0.0}}
     assert got["kind"] == "tiny" and got["worlds"] == 3 and "provenance" in got

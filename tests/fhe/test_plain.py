@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 
@@ -37,7 +39,19 @@ def test_interval_report_sums_outside_inputs_over_frames():
                             P.relu_compare("r", 2.0, [list(polys.cheon_f(3))]), P.output()])
     frames = np.array([[0.5, -2.0, 3.0], [0.0, 0.1, 0.2]])
     rep = plain.interval_report(prog, frames)
-    assert rep["frames"] == 2
-    assert rep["layers"]["sq"] == {"outside": 2, "inputs": 6, "fraction": pytest.approx(1 / 3)}
+    assert rep["frames"] == 2 and rep["frames_outside"] == 1
+    assert rep["layers"]["sq"] == {"approximates": True, "outside": 2, "inputs": 6,
+                                   "fraction": pytest.approx(1 / 3)}
     # the squares 4 and 9 of the first frame exceed the comparator's scale 2
-    assert rep["layers"]["r"] == {"outside": 2, "inputs": 6, "fraction": pytest.approx(1 / 3)}
+    assert rep["layers"]["r"] == {"approximates": True, "outside": 2, "inputs": 6,
+                                  "fraction": pytest.approx(1 / 3)}
+
+
+def test_a_trained_polynomial_outside_its_interval_is_counted_but_not_warned():
+    prog = P.Program((2,), [P.poly("quad", [0, 0, 1], (-1, 1), max_error=0.0), P.output()])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = plain.run(prog, np.array([3.0, 0.0]))
+    assert res.out_of_range == {"quad": 1} and res.output[0] == 9.0
+    rep = plain.interval_report(prog, np.array([[3.0, 0.0]]))
+    assert rep["frames_outside"] == 0 and rep["layers"]["quad"]["approximates"] is False

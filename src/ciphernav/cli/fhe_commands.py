@@ -59,17 +59,18 @@ INTERVAL_FRAMES = 500
 
 def interval_check(program: Any, pool: np.ndarray) -> dict[str, Any]:
     """`fhe.plain.interval_report` over up to INTERVAL_FRAMES frames of `pool`, with a
-    warning naming each activation whose inputs left its interval."""
+    warning naming each approximating activation whose inputs left its interval."""
     from ciphernav.fhe.plain import interval_report
 
     report = interval_report(program, spread(pool, min(len(pool), INTERVAL_FRAMES)))
-    bad = {k: v for k, v in report["layers"].items() if v["outside"]}
+    bad = {k: v for k, v in report["layers"].items() if v["outside"] and v["approximates"]}
     if bad:
         detail = ", ".join(f"{k} {v['fraction']:.2e} ({v['outside']} of {v['inputs']})"
                            for k, v in bad.items())
         console.print(f"[yellow]warning: activation inputs outside their calibrated interval "
-                      f"on {report['frames']} held-out frames: {detail}; there the "
-                      f"polynomials (and the encrypted outputs) are not trustworthy[/yellow]")
+                      f"in {report['frames_outside']} of {report['frames']} held-out frames: "
+                      f"{detail}; there the polynomials (and the encrypted outputs) are not "
+                      f"trustworthy[/yellow]")
     return report
 
 
@@ -274,9 +275,12 @@ def check_intervals_cmd(
                           "data": None if data is None else str(data),
                           "worlds": None if data is not None else worlds,
                           "relu_target_mae": relu_mae, "pool_frames": len(pool), **report})
-    worst = max(report["layers"].items(), key=lambda kv: kv[1]["fraction"])
-    console.print(f"{report['frames']} frames; largest share outside: {worst[0]} "
-                  f"{worst[1]['fraction']:.2e} -> {json_out}")
+    shares = {k: v["fraction"] for k, v in report["layers"].items() if v["approximates"]}
+    worst = max(shares, key=shares.get, default=None)
+    console.print(f"{report['frames_outside']} of {report['frames']} frames with inputs outside "
+                  f"an approximation's interval" + (f" (largest share: {worst} "
+                                                    f"{shares[worst]:.2e})" if worst else "")
+                  + f" -> {json_out}")
 
 
 def register(app: typer.Typer) -> None:

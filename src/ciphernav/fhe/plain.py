@@ -2,8 +2,11 @@
 
 Every encrypted layer is checked against this. Activation inputs outside their polynomial's
 interval (poly: u = input_scale * x outside [a, b]; relu_compare: |x / scale| > 1) are counted
-per op and reported with a RuntimeWarning, since there the approximation (and the encrypted
-run) is no longer trustworthy; `interval_report` gives those rates over many frames.
+per op. Where the op approximates another function (a comparator for ReLU, a fit of tanh),
+they are reported with a RuntimeWarning, since there the approximation (and the encrypted
+run) is no longer trustworthy; a trained polynomial activation (max_error 0) is the function
+itself, so its interval is only the range it was trained on. `interval_report` gives those
+rates over many frames.
 """
 
 from __future__ import annotations
@@ -84,6 +87,11 @@ def apply_op(op: Op, x: np.ndarray) -> tuple[np.ndarray, int]:
     return x, 0
 
 
+def approximates(op: Op) -> bool:
+    """Whether `op` stands in for another function only inside its interval."""
+    return op.kind == "relu_compare" or (op.kind == "poly" and op.attrs["max_error"] != 0.0)
+
+
 def run(program: Program, x: np.ndarray, keep_layers: bool = False,
         warn: bool = True) -> PlainResult:
     """Evaluate `program` on one input of shape `program.input_shape`."""
@@ -101,7 +109,8 @@ def run(program: Program, x: np.ndarray, keep_layers: bool = False,
         if keep_layers:
             result.layers[op.name] = x.copy()
     result.output = x
-    bad = {k: v for k, v in result.out_of_range.items() if v}
+    approx = {op.name for op in program.ops if approximates(op)}
+    bad = {k: v for k, v in result.out_of_range.items() if v and k in approx}
     if warn and bad:
         detail = ", ".join(f"{k}: {v}" for k, v in bad.items())
         warnings.warn(f"activation inputs outside their calibrated interval ({detail})",
@@ -111,18 +120,26 @@ def run(program: Program, x: np.ndarray, keep_layers: bool = False,
 
 def interval_report(program: Program, frames: np.ndarray) -> dict[str, Any]:
     """How often each activation's inputs leave its calibrated interval over `frames`
-    (N, *input_shape): {"frames", "layers": {op: {"outside", "inputs", "fraction"}}}, the
-    fraction being outside / inputs over all frames."""
+    (N, *input_shape): {"frames", "frames_outside", "layers": {op: {"approximates",
+    "outside", "inputs", "fraction"}}}, the fraction being outside / inputs over all frames;
+    `frames_outside` counts the frames with an input outside the interval of an op that
+    `approximates` (there a polynomial of high degree can diverge, and every later layer
+    with it)."""
+    approx = {op.name for op in program.ops if approximates(op)}
     outside: dict[str, int] = {}
     inputs: dict[str, int] = {}
-    for x in frames:
-        res = run(program, x, warn=False)
-        for name, n in res.inputs.items():
-            inputs[name] = inputs.get(name, 0) + n
-            outside[name] = outside.get(name, 0) + res.out_of_range[name]
-    return {"frames": len(frames),
-            "layers": {name: {"outside": outside[name], "inputs": inputs[name],
-                              "fraction": outside[name] / inputs[name]} for name in inputs}}
+    frames_outside = 0
+    with np.errstate(all="ignore"):  # a diverging polynomial overflows: counted, not warned
+        for x in frames:
+            res = run(program, x, warn=False)
+            frames_outside += any(v for k, v in res.out_of_range.items() if k in approx)
+            for name, n in res.inputs.items():
+                inputs[name] = inputs.get(name, 0) + n
+                outside[name] = outside.get(name, 0) + res.out_of_range[name]
+    return {"frames": len(frames), "frames_outside": frames_outside,
+            "layers": {name: {"approximates": name in approx, "outside": outside[name],
+                              "inputs": inputs[name], "fraction": outside[name] / inputs[name]}
+                       for name in inputs}}
 
 
 def run_exact(program: Program, x: np.ndarray) -> np.ndarray:
