@@ -45,16 +45,17 @@ def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypa
     from ciphernav.cli import fhe_commands as fc
 
     pool = np.full((600, 1, 2, 2), 100, dtype=np.uint8)
-    monkeypatch.setattr(fc, "export_model", lambda model, head, relu_mae: (
+    monkeypatch.setattr(fc, "export_model", lambda model, head, relu_mae, tanh_margin: (
         _square_program(), None, None, {"kind": "tiny"}))
     monkeypatch.setattr(fc, "held_out_pool", lambda model, samples, seed, data: pool)
     out = tmp_path / "intervals.json"
     res = runner.invoke(app, ["check-intervals", "--model", str(tmp_path / "m.pt"),
-                              "--json", str(out), "--worlds", "3"])
+                              "--json", str(out), "--worlds", "3", "--tanh-margin", "1.4"])
     assert res.exit_code == 0, res.output
     got = json.loads(out.read_text())
     assert got["frames"] == fc.INTERVAL_FRAMES and got["pool_frames"] == 600
     assert got["frames_outside"] == 0
     assert got["layers"] == {"sq": {"approximates": True, "outside": 0,
                                     "inputs": 4 * fc.INTERVAL_FRAMES, "fraction": 0.0}}
-    assert got["kind"] == "tiny" and got["worlds"] == 3 and "provenance" in got
+    assert got["kind"] == "tiny" and got["worlds"] == 3 and got["tanh_margin"] == 1.4
+    assert "provenance" in got

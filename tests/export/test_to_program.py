@@ -48,6 +48,27 @@ def test_tanh_with_inputs_beyond_two_gets_a_fitted_polynomial():
     assert abs(plain.run(program, x).output[0] - np.tanh(2.8)) < 1e-3
 
 
+def test_a_wider_tanh_margin_widens_only_the_tanh_interval_and_keeps_its_error():
+    calib = np.linspace(-4, 4, 81)[:, None]
+    narrow, _ = export_layers([nn.ReLU(), nn.Tanh()], (1,), calib)
+    wide, _ = export_layers([nn.ReLU(), nn.Tanh()], (1,), calib, tanh_margin=1.5)
+    assert wide.ops[0].attrs["scale"] == narrow.ops[0].attrs["scale"] == pytest.approx(4 * 1.1)
+    assert narrow.ops[1].attrs["interval"][1] == pytest.approx(4 * 1.1)
+    assert wide.ops[1].attrs["interval"][1] == pytest.approx(4 * 1.5)
+
+
+def test_a_wider_tanh_margin_keeps_inputs_beyond_the_calibration_right():
+    calib = np.linspace(-4, 4, 81)[:, None]
+    narrow, _ = export_layers([nn.Tanh()], (1,), calib)
+    wide, report = export_layers([nn.Tanh()], (1,), calib, tanh_margin=1.5)
+    assert report.layers[0]["max_error"] < 1e-3
+    x = np.array([5.5])  # outside the narrow fit's interval [-4.4, 4.4], inside [-6, 6]
+    with pytest.warns(RuntimeWarning, match="tanh1: 1"):
+        narrow_y = plain.run(narrow, x).output[0]
+    assert abs(plain.run(wide, x).output[0] - np.tanh(5.5)) < 1e-3
+    assert abs(narrow_y - np.tanh(5.5)) > 1e-2
+
+
 def test_tanh_inside_two_keeps_the_paper_polynomial():
     calib = np.linspace(-1.5, 1.5, 51)[:, None]
     _, report = export_layers([nn.Tanh()], (1,), calib)

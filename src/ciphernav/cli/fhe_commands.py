@@ -79,6 +79,11 @@ RELU_TARGET_MAE = 0.005
 RELU_MAE = typer.Option(RELU_TARGET_MAE, "--relu-mae", min=1e-6,
                         help="largest mean ReLU error of a comparator on calibration data: "
                         "larger is shallower (fewer levels, smaller keys) and less exact")
+#: calibrated tanh ranges are widened by this factor before a polynomial is fitted
+TANH_MARGIN = 1.1
+TANH_MARGIN_OPT = typer.Option(TANH_MARGIN, "--tanh-margin", min=1.0, help="widen each "
+                               "calibrated tanh range by this factor before fitting: wider is "
+                               "deeper and keeps more held-out inputs inside (check-intervals)")
 MAX_RING = typer.Option(CKKSConfig.max_ring_dim, "--max-ring", help="largest ring dimension "
                         "the compiler may choose (a power of two); deeper Programs bootstrap")
 
@@ -95,8 +100,8 @@ def ckks_config(max_ring: int, max_layer_keys: int = 0) -> CKKSConfig:
     return CKKSConfig(max_ring_dim=max_ring, max_layer_keys=max_layer_keys)
 
 
-def export_model(model: Path, head: bool = True, relu_mae: float = RELU_TARGET_MAE
-                 ) -> tuple[Any, Any, list, dict[str, Any]]:
+def export_model(model: Path, head: bool = True, relu_mae: float = RELU_TARGET_MAE,
+                 tanh_margin: float = TANH_MARGIN) -> tuple[Any, Any, list, dict[str, Any]]:
     """(Program, export report, server layers, model info) for a model file."""
     from ciphernav.export.networks import server_layers
     from ciphernav.export.to_program import export_layers
@@ -106,7 +111,7 @@ def export_model(model: Path, head: bool = True, relu_mae: float = RELU_TARGET_M
     net, head_net, info = load_network(model, head)
     layers = server_layers(net, head_net)
     program, report = export_layers(layers, INPUT_SHAPE, calibration_frames(model),
-                                    relu_target_mae=relu_mae)
+                                    relu_target_mae=relu_mae, tanh_margin=tanh_margin)
     return program, report, layers, info
 
 
@@ -116,13 +121,15 @@ def compile_cmd(
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
     relu_mae: float = RELU_MAE,
     max_ring: int = MAX_RING,
+    tanh_margin: float = TANH_MARGIN_OPT,
 ) -> None:
     """Export a model to a Program (BN folded, activations as polynomials) and compile it."""
-    compile_model(model, out, head, relu_mae, max_ring)
+    compile_model(model, out, head, relu_mae, max_ring, tanh_margin)
 
 
 def compile_model(model: Path, out: Path, head: bool = True, relu_mae: float = RELU_TARGET_MAE,
-                  max_ring: int = CKKSConfig.max_ring_dim) -> Any:
+                  max_ring: int = CKKSConfig.max_ring_dim, tanh_margin: float = TANH_MARGIN
+                  ) -> Any:
     """`ciphernav compile`: the model's Program saved in `out` with export.json (its activation
     choices and the compiled plan's summary); returns the plan."""
     from ciphernav.fhe import program as prog
@@ -131,11 +138,11 @@ def compile_model(model: Path, out: Path, head: bool = True, relu_mae: float = R
 
     cfg = ckks_config(max_ring)
     console.print(f"exporting {model} (calibrating on training-side worlds)")
-    program, report, _, info = export_model(model, head, relu_mae)
+    program, report, _, info = export_model(model, head, relu_mae, tanh_margin)
     plan = compile_program(program, cfg)
     prog.save(program, out)
     write_json(out / "export.json", {"model": str(model), "kind": info["kind"],
-                                     "relu_target_mae": relu_mae,
+                                     "relu_target_mae": relu_mae, "tanh_margin": tanh_margin,
                                      "activations": report.layers, "plan": plan.summary()})
     p = plan.params
     console.print(f"Program -> {out}: ring 2^{p.ring_dim.bit_length() - 1}, depth {p.depth}, "
@@ -146,8 +153,8 @@ def compile_model(model: Path, out: Path, head: bool = True, relu_mae: float = R
 
 def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head: bool,
                    relu_mae: float, cache_gb: float, max_ring: int = CKKSConfig.max_ring_dim,
-                   key_folder: Path | None = None, max_layer_keys: int = 0
-                   ) -> tuple[Any, np.ndarray, dict[str, Any]]:
+                   key_folder: Path | None = None, max_layer_keys: int = 0,
+                   tanh_margin: float = TANH_MARGIN) -> tuple[Any, np.ndarray, dict[str, Any]]:
     """Export `model`, take `samples` held-out frames (`held_out_frames`) and run them
     encrypted with a progress bar: (Program, frames, `evaluate_encrypted`'s figures with the
     model, its kind, the comparator target, the export's activation choices and how often
@@ -158,7 +165,7 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
 
     cfg = ckks_config(max_ring, max_layer_keys)
     console.print(f"exporting {model}")
-    program, report, layers, info = export_model(model, head, relu_mae)
+    program, report, layers, info = export_model(model, head, relu_mae, tanh_margin)
     pool = held_out_pool(model, samples, seed, data)
     frames = spread(pool, samples)
     intervals = interval_check(program, pool)
@@ -176,7 +183,8 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
             program, frames, reference, cfg, plaintext_cache_bytes=int(cache_gb * 2**30),
             key_folder=key_folder, on_sample=done)
     return program, frames, {"model": str(model), "kind": info["kind"],
-                             "relu_target_mae": relu_mae, "max_ring_dim": max_ring,
+                             "relu_target_mae": relu_mae, "tanh_margin": tanh_margin,
+                             "max_ring_dim": max_ring,
                              "max_layer_keys": max_layer_keys, "activations": report.layers,
                              "out_of_range": intervals, **figures}
 
@@ -200,6 +208,7 @@ def fhe_eval_cmd(
                                       "keys, one file per key, loaded layer by layer: peak "
                                       "key memory is the largest layer's, not the whole set"),
     max_layer_keys: int = MAX_LAYER_KEYS,
+    tanh_margin: float = TANH_MARGIN_OPT,
 ) -> None:
     """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes."""
     from ciphernav.provenance import write_json
@@ -208,7 +217,7 @@ def fhe_eval_cmd(
         raise typer.BadParameter(f"--conv must be packed or hft, got {conv!r}")
     program, frames, figures = evaluate_model(model, samples, seed, data, head, relu_mae,
                                               cache_gb, max_ring, keys_on_disk,
-                                              max_layer_keys)
+                                              max_layer_keys, tanh_margin)
     figures["conv"] = conv
     if conv == "hft":
         figures["conv_hft"] = hft_first_conv(program, frames, figures)
@@ -261,20 +270,22 @@ def check_intervals_cmd(
     seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
     relu_mae: float = RELU_MAE,
+    tanh_margin: float = TANH_MARGIN_OPT,
 ) -> None:
     """How often held-out activation inputs leave their calibrated intervals (plaintext
     oracle only, nothing encrypted)."""
     from ciphernav.provenance import write_json
 
     console.print(f"exporting {model} (calibrating on training-side worlds)")
-    program, _, _, info = export_model(model, head, relu_mae)
+    program, _, _, info = export_model(model, head, relu_mae, tanh_margin)
     console.print("checking held-out frames with the oracle")
     pool = held_out_pool(model, 10 * worlds, seed, data)
     report = interval_check(program, pool)
     write_json(json_out, {"model": str(model), "kind": info["kind"], "seed": seed,
                           "data": None if data is None else str(data),
                           "worlds": None if data is not None else worlds,
-                          "relu_target_mae": relu_mae, "pool_frames": len(pool), **report})
+                          "relu_target_mae": relu_mae, "tanh_margin": tanh_margin,
+                          "pool_frames": len(pool), **report})
     shares = {k: v["fraction"] for k, v in report["layers"].items() if v["approximates"]}
     worst = max(shares, key=shares.get, default=None)
     console.print(f"{report['frames_outside']} of {report['frames']} frames with inputs outside "

@@ -7,7 +7,9 @@ polynomials the encrypted run evaluates, from the ranges seen on calibration dat
   CompG), s = the largest |x| on calibration data times `margin`;
 - tanh: the paper's degree-7 odd polynomial on [-2, 2] when the calibrated inputs stay inside
   it; otherwise (tanh is not scale-invariant) the lowest-degree Chebyshev interpolant on the
-  calibrated interval whose error there is below `tanh_tolerance`;
+  calibrated interval (widened by `tanh_margin`) whose error there is below `tanh_tolerance`.
+  Such an interpolant of high degree diverges just outside its interval, so a wider margin
+  trades degree (levels) for held-out inputs that stay inside;
 - a polynomial activation trained in place (`models.poly.PolyActivation`): its own
   coefficients on its own interval.
 """
@@ -86,11 +88,13 @@ def export_layers(
     tanh_tolerance: float = 1e-3,
     relu_target_mae: float = 0.005,
     max_relu_samples: int = 200_000,
+    tanh_margin: float | None = None,
 ) -> tuple[prog.Program, ExportReport]:
     """The Program of `layers` applied in order to inputs of `input_shape`.
 
     `calibration` is a batch (N, *input_shape) of inputs as the network sees them (pixels in
-    [0, 1]); every activation's interval comes from it, widened by `margin`.
+    [0, 1]); every activation's interval comes from it, widened by `margin` (tanh's by
+    `tanh_margin` when given).
     """
     layers = [m for m in layers if not isinstance(m, _SKIP)]
     calibration = np.asarray(calibration, dtype=np.float64)
@@ -140,7 +144,7 @@ def export_layers(
                                   "max_error": choice.max_error})
         elif isinstance(layer, nn.Tanh):
             name = fresh("tanh")
-            op, info = _tanh_op(name, seen, margin, tanh_tolerance, rng)
+            op, info = _tanh_op(name, seen, tanh_margin or margin, tanh_tolerance, rng)
             ops.append(op)
             report.layers.append({"op": name, "replaces": "tanh", "input_range": rng, **info})
         elif isinstance(layer, PolyActivation):
