@@ -101,10 +101,10 @@ def run(program: Program, x: np.ndarray, keep_layers: bool = False,
         raise ValueError(f"input shape {x.shape} != Program input shape {program.input_shape}")
     result = PlainResult(output=x)
     for op in program.ops:
-        if op.kind in ("poly", "relu_compare"):
-            result.inputs[op.name] = x.size
+        size = x.size
         x, outside = apply_op(op, x)
         if op.kind in ("poly", "relu_compare"):
+            result.inputs[op.name] = size
             result.out_of_range[op.name] = outside
         if keep_layers:
             result.layers[op.name] = x.copy()
