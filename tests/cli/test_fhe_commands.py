@@ -47,7 +47,7 @@ def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypa
     pool = np.full((600, 1, 2, 2), 100, dtype=np.uint8)
     monkeypatch.setattr(fc, "export_model", lambda model, head, relu_mae, tanh_margin: (
         _square_program(), None, None, {"kind": "tiny"}))
-    monkeypatch.setattr(fc, "held_out_pool", lambda model, samples, seed, data: pool)
+    monkeypatch.setattr(fc, "held_out_pool", lambda model, worlds, seed, data: pool)
     out = tmp_path / "intervals.json"
     res = runner.invoke(app, ["check-intervals", "--model", str(tmp_path / "m.pt"),
                               "--json", str(out), "--worlds", "3", "--tanh-margin", "1.4"])

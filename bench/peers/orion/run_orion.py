@@ -232,8 +232,7 @@ def run_one(npz: Path, args, phase: Path) -> tuple[str, dict]:
     return name, fig
 
 
-def run_child(npz: Path, args, conn) -> None:
-    phase = phase_path(args.out, npz)
+def run_child(npz: Path, args, phase: Path, conn) -> None:
     watchdog(args.max_rss_gb)
     conn.send(run_one(npz, args, phase))
 
@@ -252,7 +251,8 @@ def run_isolated(npz: Path, args) -> tuple[str, dict]:
     as such, with the step it died in, while the next one runs."""
     ctx = multiprocessing.get_context("spawn")
     mine, theirs = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=run_child, args=(npz, args, theirs))
+    phase = phase_path(args.out, npz)
+    proc = ctx.Process(target=run_child, args=(npz, args, phase, theirs))
     proc.start()
     theirs.close()
     try:
@@ -260,7 +260,6 @@ def run_isolated(npz: Path, args) -> tuple[str, dict]:
     except EOFError:
         result = None
     proc.join()
-    phase = phase_path(args.out, npz)
     step = phase.read_text() if phase.exists() else "start-up"
     phase.unlink(missing_ok=True)
     if result is not None:

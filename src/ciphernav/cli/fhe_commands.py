@@ -26,10 +26,9 @@ def calibration_frames(model: Path, episodes: int = 12, every: int = 3) -> np.nd
     return record_frames(load_batch_policy(model), CALIBRATION_SEEDS[:episodes], every) / 255.0
 
 
-def held_out_pool(model: Path, samples: int, seed: int, data: Path | None) -> np.ndarray:
-    """Every held-out frame (uint8) `held_out_frames` picks from: `data`'s held-out split, or
-    the frames the model sees flying evaluation worlds of `seed` (one world per 10 samples,
-    at least two)."""
+def held_out_pool(model: Path, worlds: int, seed: int, data: Path | None) -> np.ndarray:
+    """Held-out frames (uint8): `data`'s held-out split, or the frames the model sees flying
+    `worlds` evaluation worlds of `seed`."""
     from ciphernav.rl.policies import load_batch_policy
     from ciphernav.sim.evaluation import evaluation_seed, record_frames
 
@@ -37,8 +36,13 @@ def held_out_pool(model: Path, samples: int, seed: int, data: Path | None) -> np
         from ciphernav.distill.data import load_dataset
 
         return load_dataset(data).split(holdout=True).obs
-    seeds = [evaluation_seed(seed, e) for e in range(max(2, samples // 10))]
+    seeds = [evaluation_seed(seed, e) for e in range(worlds)]
     return record_frames(load_batch_policy(model), seeds, every=5)
+
+
+def pool_worlds(samples: int) -> int:
+    """Evaluation worlds flown for `samples` held-out frames: one per 10, at least two."""
+    return max(2, samples // 10)
 
 
 def spread(pool: np.ndarray, count: int) -> np.ndarray:
@@ -50,7 +54,7 @@ def spread(pool: np.ndarray, count: int) -> np.ndarray:
 
 def held_out_frames(model: Path, samples: int, seed: int, data: Path | None) -> np.ndarray:
     """`samples` frames in [0, 1] spread evenly over `held_out_pool`."""
-    return spread(held_out_pool(model, samples, seed, data), samples)
+    return spread(held_out_pool(model, pool_worlds(samples), seed, data), samples)
 
 
 #: most held-out frames the oracle checks for activation inputs outside their intervals
@@ -166,7 +170,7 @@ def evaluate_model(model: Path, samples: int, seed: int, data: Path | None, head
     cfg = ckks_config(max_ring, max_layer_keys)
     console.print(f"exporting {model}")
     program, report, layers, info = export_model(model, head, relu_mae, tanh_margin)
-    pool = held_out_pool(model, samples, seed, data)
+    pool = held_out_pool(model, pool_worlds(samples), seed, data)
     frames = spread(pool, samples)
     intervals = interval_check(program, pool)
     reference = calibrate(layers, frames)[-1]
@@ -265,7 +269,7 @@ def hft_first_conv(program: Any, frames: np.ndarray, figures: dict[str, Any],
 def check_intervals_cmd(
     model: Path = typer.Option(..., "--model", help="teacher.zip or a ciphernav model file"),
     json_out: Path = typer.Option(..., "--json", help="where the rates go"),
-    worlds: int = typer.Option(10, min=2, help="evaluation worlds flown for held-out frames"),
+    worlds: int = typer.Option(10, min=1, help="evaluation worlds flown for held-out frames"),
     data: Path = typer.Option(None, "--data", help="data.npz: its held-out split instead"),
     seed: int = typer.Option(0, help="evaluation seed of the worlds the frames come from"),
     head: bool = typer.Option(True, help="use the model's action head <stem>_head.pt if any"),
@@ -279,7 +283,7 @@ def check_intervals_cmd(
     console.print(f"exporting {model} (calibrating on training-side worlds)")
     program, _, _, info = export_model(model, head, relu_mae, tanh_margin)
     console.print("checking held-out frames with the oracle")
-    pool = held_out_pool(model, 10 * worlds, seed, data)
+    pool = held_out_pool(model, worlds, seed, data)
     report = interval_check(program, pool)
     write_json(json_out, {"model": str(model), "kind": info["kind"], "seed": seed,
                           "data": None if data is None else str(data),

@@ -92,6 +92,12 @@ def approximates(op: Op) -> bool:
     return op.kind == "relu_compare" or (op.kind == "poly" and op.attrs["max_error"] != 0.0)
 
 
+def untrusted(program: Program, result: PlainResult) -> dict[str, int]:
+    """The ops of `result` that `approximate` with inputs outside their interval: counts."""
+    return {op.name: result.out_of_range[op.name] for op in program.ops
+            if approximates(op) and result.out_of_range.get(op.name)}
+
+
 def run(program: Program, x: np.ndarray, keep_layers: bool = False,
         warn: bool = True) -> PlainResult:
     """Evaluate `program` on one input of shape `program.input_shape`."""
@@ -109,8 +115,7 @@ def run(program: Program, x: np.ndarray, keep_layers: bool = False,
         if keep_layers:
             result.layers[op.name] = x.copy()
     result.output = x
-    approx = {op.name for op in program.ops if approximates(op)}
-    bad = {k: v for k, v in result.out_of_range.items() if v and k in approx}
+    bad = untrusted(program, result)
     if warn and bad:
         detail = ", ".join(f"{k}: {v}" for k, v in bad.items())
         warnings.warn(f"activation inputs outside their calibrated interval ({detail})",
@@ -125,21 +130,21 @@ def interval_report(program: Program, frames: np.ndarray) -> dict[str, Any]:
     `frames_outside` counts the frames with an input outside the interval of an op that
     `approximates` (there a polynomial of high degree can diverge, and every later layer
     with it)."""
-    approx = {op.name for op in program.ops if approximates(op)}
     outside: dict[str, int] = {}
     inputs: dict[str, int] = {}
     frames_outside = 0
     with np.errstate(all="ignore"):  # a diverging polynomial overflows: counted, not warned
         for x in frames:
             res = run(program, x, warn=False)
-            frames_outside += any(v for k, v in res.out_of_range.items() if k in approx)
+            frames_outside += bool(untrusted(program, res))
             for name, n in res.inputs.items():
                 inputs[name] = inputs.get(name, 0) + n
                 outside[name] = outside.get(name, 0) + res.out_of_range[name]
     return {"frames": len(frames), "frames_outside": frames_outside,
-            "layers": {name: {"approximates": name in approx, "outside": outside[name],
-                              "inputs": inputs[name], "fraction": outside[name] / inputs[name]}
-                       for name in inputs}}
+            "layers": {op.name: {"approximates": approximates(op), "outside": outside[op.name],
+                                 "inputs": inputs[op.name],
+                                 "fraction": outside[op.name] / inputs[op.name]}
+                       for op in program.ops if op.name in inputs}}
 
 
 def run_exact(program: Program, x: np.ndarray) -> np.ndarray:
