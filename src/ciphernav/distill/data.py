@@ -72,6 +72,50 @@ def teacher_labels(net: ConvPolicyNet, obs: np.ndarray, batch: int = 512
     return np.concatenate(fs), np.concatenate(zs), np.concatenate(acts)
 
 
+class Perturbation:
+    """The perturbations of collection: a noise level per episode (Gaussian noise on the flown
+    command) and, at every step, a chance to start a burst of one random command."""
+
+    def __init__(self, cfg: DistillConfig, rng: np.random.Generator, n_envs: int) -> None:
+        self.cfg, self.rng = cfg, rng
+        self.noise = np.zeros(n_envs)
+        self.burst_left = np.zeros(n_envs, np.int64)
+        self.burst_action = np.zeros((n_envs, 2))
+        self._perturbed = np.zeros(n_envs, bool)
+
+    def start(self, e: int) -> None:
+        """A new episode in slot `e`: draw its noise level, end any burst."""
+        self.noise[e] = self.rng.choice(np.asarray(self.cfg.noise_levels, float))
+        self.burst_left[e] = 0
+
+    def perturbed(self, e: int) -> bool:
+        """Whether slot `e`'s last `apply` changed the command (noise or a burst)."""
+        return bool(self._perturbed[e])
+
+    def apply(self, e: int, action: np.ndarray) -> np.ndarray:
+        """The command slot `e` flies instead of `action` (maybe starting a burst)."""
+        cfg, a = self.cfg, np.asarray(action, np.float64)
+        if self.burst_left[e] == 0 and self.rng.random() < cfg.burst_prob:
+            self.burst_left[e] = self.rng.integers(cfg.burst_min, cfg.burst_max + 1)
+            self.burst_action[e] = self.rng.uniform(-1, 1, 2)
+        self._perturbed[e] = self.noise[e] > 0 or self.burst_left[e] > 0
+        if self.burst_left[e] > 0:
+            self.burst_left[e] -= 1
+            return self.burst_action[e].copy()
+        if self.noise[e] > 0:
+            return a + self.rng.normal(0, self.noise[e], 2)
+        return a
+
+
+def holdout_episodes(episode: np.ndarray, fraction: float, rng: np.random.Generator
+                     ) -> tuple[np.ndarray, int]:
+    """Which steps are held out (whole episodes, a `fraction` of them), and how many episodes."""
+    episodes = np.unique(episode)
+    n_hold = max(1, int(round(fraction * len(episodes)))) if len(episodes) > 1 else 0
+    held = rng.choice(episodes, n_hold, replace=False) if n_hold else np.array([], np.int32)
+    return np.isin(episode, held), n_hold
+
+
 def collect(
     teacher: ConvPolicyNet, steps: int, cfg: DistillConfig | None = None,
     sim: SimConfig | None = None, progress: bool = True,
@@ -86,9 +130,7 @@ def collect(
     envs = [ObstacleNavEnv(sim) for _ in range(n_envs)]
     next_episode = 0
     ep_id = np.zeros(n_envs, np.int64)
-    noise = np.zeros(n_envs)
-    burst_left = np.zeros(n_envs, np.int64)
-    burst_action = np.zeros((n_envs, 2))
+    shake = Perturbation(cfg, rng, n_envs)
     obs = np.zeros((n_envs, *envs[0].observation_space.shape), np.uint8)
 
     def start(e: int) -> None:
@@ -98,8 +140,7 @@ def collect(
             raise ValueError("collection seeds must stay below the evaluation seeds")
         obs[e] = envs[e].reset(seed=seed)[0]
         ep_id[e] = next_episode
-        noise[e] = rng.choice(np.asarray(cfg.noise_levels, float))
-        burst_left[e] = 0
+        shake.start(e)
         next_episode += 1
 
     for e in range(n_envs):
@@ -119,29 +160,18 @@ def collect(
             for e in range(take):
                 out_obs[n], out_ep[n] = obs[e], ep_id[e]
                 out_feat[n], out_lat[n], out_act[n] = feat[e], lat[e], act[e]
-                a = act[e].astype(np.float64)
-                if burst_left[e] == 0 and rng.random() < cfg.burst_prob:
-                    burst_left[e] = rng.integers(cfg.burst_min, cfg.burst_max + 1)
-                    burst_action[e] = rng.uniform(-1, 1, 2)
-                perturbed = noise[e] > 0 or burst_left[e] > 0
-                if burst_left[e] > 0:
-                    a = burst_action[e]
-                    burst_left[e] -= 1
-                elif noise[e] > 0:
-                    a = a + rng.normal(0, noise[e], 2)
-                out_pert[n] = perturbed
+                a = shake.apply(e, act[e])
+                out_pert[n] = shake.perturbed(e)
                 n += 1
                 o, _, term, trunc, _ = envs[e].step(np.clip(a, -1, 1))
                 obs[e] = o
                 if term or trunc:
                     start(e)
             bar.update(task, completed=n)
-    episodes = np.unique(out_ep)
-    n_hold = max(1, int(round(cfg.holdout_fraction * len(episodes)))) if len(episodes) > 1 else 0
-    held = rng.choice(episodes, n_hold, replace=False) if n_hold else np.array([], np.int32)
-    holdout = np.isin(out_ep, held)
+    holdout, n_hold = holdout_episodes(out_ep, cfg.holdout_fraction, rng)
     meta = {
-        "data_version": DATA_VERSION, "steps": int(steps), "episodes": int(len(episodes)),
+        "data_version": DATA_VERSION, "steps": int(steps),
+        "episodes": int(len(np.unique(out_ep))),
         "holdout_episodes": int(n_hold), "holdout_steps": int(holdout.sum()),
         "perturbed_share": float(out_pert.mean()), "collect_seed": cfg.collect_seed,
         "noise_levels": list(cfg.noise_levels), "burst_prob": cfg.burst_prob,

@@ -1,7 +1,9 @@
 """Closed-loop evaluation on seeds reserved for it, never used in training.
 
-A policy here is any function from a batch of observations (B, 1, 50, 150) uint8 to actions
-(B, 2); the episodes run in lockstep so that a network is called once per step for all of them.
+A policy here is any function from a batch of observations (B, 1, 50, 150) uint8 to plans
+(B, 2 P): P commands, P = 1 for a policy that answers with one action. The episodes run side by
+side so that a network is called once per step for all the drones that ask a decision then
+(every drone at every step in lockstep flight; see `sim.latency` for flight under latency).
 The world they fly is an `EnvFactory`: the built-in one by default; a simulator with a single
 vehicle (AirSim) flies its episodes one after another.
 """
@@ -15,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from ciphernav.config import SimConfig
+from ciphernav.sim.latency import Drone, Latency, LatencyError
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
@@ -60,34 +63,54 @@ def evaluate_policy(
     config: SimConfig | None = None,
     on_episode: Callable[[int], None] | None = None,
     world: EnvFactory = BUILTIN,
+    latency: Latency | None = None,
+    in_flight: int = 1,
 ) -> dict[str, float | int]:
     """Fly `episodes` evaluation worlds; success, collision rate, mean return and steps.
 
-    The episodes fly in waves of at most `world.max_envs` (all at once in the built-in world).
+    The policy answers each observation with a plan (B, 2 P): P commands; P = 1 for a policy
+    that makes no plans. With `latency` (fixed seconds; default 0, lockstep) the world keeps
+    moving while a decision is computed, as `sim.latency` states: the drone flies its plan in
+    force and holds the last command past its end. The episodes fly in waves of at most
+    `world.max_envs` (all at once in the built-in world), one policy call per step for every
+    drone that asks a decision at that step.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    latency = latency or Latency(0.0)
+    if latency.measured:
+        raise LatencyError("plaintext evaluation has no measured latency: give seconds")
+    cfg = config or SimConfig()
     wave = episodes if world.max_envs is None else min(episodes, world.max_envs)
     returns = np.zeros(episodes)
     steps = np.zeros(episodes, int)
     success = np.zeros(episodes, bool)
     collision = np.zeros(episodes, bool)
+    counts = {"decisions": 0, "dropped_plans": 0, "late_plans": 0, "held_steps": 0}
     envs = [world.make(config) for _ in range(wave)]
     try:
         for first in range(0, episodes, wave):
             episode = np.arange(first, min(first + wave, episodes))
             obs = np.stack([envs[i].reset(seed=evaluation_seed(seed, int(e)))[0]
                             for i, e in enumerate(episode)])
+            drones = [Drone(cfg.dt, in_flight) for _ in episode]
             alive = np.ones(episode.size, bool)
             while alive.any():
                 idx = np.flatnonzero(alive)
-                actions = np.asarray(policy(obs[idx]), dtype=np.float32)
-                if actions.shape != (idx.size, 2):
-                    raise ValueError(
-                        f"policy returned shape {actions.shape}, expected {(idx.size, 2)}")
-                for a, i in zip(actions, idx):
+                for i in idx:
+                    drones[i].deliver()
+                ask = [i for i in idx if drones[i].wants_decision]
+                if ask:
+                    plans = np.asarray(policy(obs[ask]), dtype=np.float32)
+                    if plans.ndim != 2 or plans.shape[0] != len(ask) or plans.shape[1] % 2:
+                        raise ValueError(f"policy returned shape {plans.shape}, expected "
+                                         f"({len(ask)}, 2 P)")
+                    for i, values in zip(ask, plans):
+                        drones[i].ask(values, latency.of(None))
+                for i in idx:
                     e = episode[i]
-                    o, r, term, trunc, info = envs[i].step(a)
+                    o, r, term, trunc, info = envs[i].step(drones[i].command().value)
+                    drones[i].advance()
                     obs[i] = o
                     returns[e] += r
                     steps[e] += 1
@@ -95,6 +118,8 @@ def evaluate_policy(
                         alive[i] = False
                         success[e] = info["is_success"]
                         collision[e] = info["collision"] or info["out_of_corridor"]
+                        for k in counts:
+                            counts[k] += drones[i].figures()[k]
                         if on_episode is not None:
                             on_episode(int(e))
     finally:
@@ -106,6 +131,9 @@ def evaluate_policy(
         "collision_rate": float(collision.mean()),
         "mean_return": float(returns.mean()),
         "mean_steps": float(steps.mean()),
+        "latency_seconds": float(latency.of(None)),
+        "in_flight": int(in_flight),
+        **counts,
     }
 
 

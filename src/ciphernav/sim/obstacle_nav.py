@@ -101,9 +101,7 @@ class ObstacleNavEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         a = validated_action(action)
         cfg = self.cfg
-        cmd = a * np.array([cfg.max_lateral_speed, cfg.max_vertical_speed])
-        self.vel += (cmd - self.vel) * min(1.0, cfg.dt / cfg.velocity_time_constant)
-        self.pos = self.pos + cfg.dt * np.array([cfg.forward_speed, self.vel[0], self.vel[1]])
+        self.pos, self.vel = self._move(self.pos, self.vel, a)
         self.steps += 1
         self.trail.append(self.pos.copy())
 
@@ -122,10 +120,28 @@ class ObstacleNavEnv(gym.Env):
         obs = self.stack.push(self._frame())
         return obs, float(reward), terminated, truncated, self._info(success, collision, out, clear)
 
-    def render(self) -> np.ndarray | None:
+    def predict_path(self, commands: np.ndarray) -> np.ndarray:
+        """Positions (n, 3) the drone would pass flying `commands` (n, 2) from now, with the
+        world's own dynamics and no collisions: what a plan predicts."""
+        pos, vel, path = self.pos.copy(), self.vel.copy(), []
+        for a in np.asarray(commands, np.float64).reshape(-1, 2):
+            pos, vel = self._move(pos, vel, np.clip(a, -1.0, 1.0))
+            path.append(pos)
+        return np.array(path).reshape(-1, 3)
+
+    def _move(self, pos: np.ndarray, vel: np.ndarray, a: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """One control period: velocities follow the command (first order), then integrate."""
+        cfg = self.cfg
+        cmd = a * np.array([cfg.max_lateral_speed, cfg.max_vertical_speed])
+        vel = vel + (cmd - vel) * min(1.0, cfg.dt / cfg.velocity_time_constant)
+        return pos + cfg.dt * np.array([cfg.forward_speed, vel[0], vel[1]]), vel
+
+    def render(self, plan_path: np.ndarray | None = None) -> np.ndarray | None:
         if self.render_mode != "rgb_array" or self.obstacles is None:
             return None
-        return render_view(self.cfg, self.obstacles, self._depth, np.array(self.trail))
+        return render_view(self.cfg, self.obstacles, self._depth, np.array(self.trail),
+                           plan_path)
 
     def _frame(self) -> np.ndarray:
         assert self.obstacles is not None

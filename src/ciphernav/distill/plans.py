@@ -1,0 +1,170 @@
+"""Plan labels, and data from drones flying under latency (DAgger).
+
+A *plan label* for a state is what the teacher would do from there: its closed-loop commands
+over the next `horizon` control steps, flown on a copy of the world (`teacher_plans`). The
+world is static and deterministic, so a drone that flies a perfect plan open loop from the
+state's time passes exactly where the teacher would have flown; a plan answering a frame that is
+L seconds old is flown from its step ceil(L / dt) on (`sim.latency`). A copy that ends (goal,
+collision) before the horizon holds its last command.
+
+`collect_plans` flies a policy (the teacher, or a student: DAgger, Ross et al. 2011, "A
+Reduction of Imitation Learning and Structured Prediction to No-Regret Online Learning") on
+training worlds under a latency drawn per episode from `latencies`, with the same perturbations
+as `distill.data.collect` (a noise level per episode, random bursts), and stores every
+`every`-th observation with the teacher's labels there: its features, latent and plan. The
+plan lands in `Dataset.action` as (N, 2 horizon) values, command after command (its first two
+are the teacher's action at the observation), with `meta["plan_steps"] = horizon`.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from rich.progress import Progress
+
+from ciphernav.config import DistillConfig, SimConfig, to_dict
+from ciphernav.distill.data import (
+    DATA_VERSION,
+    Dataset,
+    Perturbation,
+    holdout_episodes,
+    teacher_labels,
+)
+from ciphernav.models.student import ConvPolicyNet
+from ciphernav.sim.evaluation import EVAL_SEED_BASE, BatchPolicy
+from ciphernav.sim.latency import Drone, Latency
+from ciphernav.sim.obstacle_nav import ObstacleNavEnv
+
+LABEL_BATCH = 64
+
+
+@torch.no_grad()
+def _teacher_actions(teacher: ConvPolicyNet, obs: np.ndarray) -> np.ndarray:
+    x = torch.as_tensor(obs).float() / 255.0
+    return torch.clamp(teacher(x), -1.0, 1.0).numpy().astype(np.float64)
+
+
+def teacher_plans(teacher: ConvPolicyNet, envs: Sequence[ObstacleNavEnv], obs: np.ndarray,
+                  horizon: int) -> np.ndarray:
+    """(n, horizon, 2): the teacher's commands flying a copy of each world from its state
+    (`obs[i]` is what `envs[i]`'s camera holds now); the worlds themselves are not touched."""
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    copies = [copy.deepcopy(e) for e in envs]
+    cur = np.array(obs, copy=True)
+    plans = np.zeros((len(copies), horizon, 2))
+    alive = np.ones(len(copies), bool)
+    for t in range(horizon):
+        idx = np.flatnonzero(alive)
+        if idx.size == 0:
+            plans[:, t] = plans[:, t - 1]
+            continue
+        acts = _teacher_actions(teacher, cur[idx])
+        plans[~alive, t] = plans[~alive, t - 1]
+        for a, i in zip(acts, idx):
+            plans[i, t] = a
+            o, _, term, trunc, _ = copies[i].step(a)
+            cur[i] = o
+            alive[i] = not (term or trunc)
+    return plans
+
+
+def teacher_as_plan_policy(teacher: ConvPolicyNet) -> BatchPolicy:
+    """The teacher as a policy of one-command plans."""
+    return lambda obs: _teacher_actions(teacher, obs).astype(np.float32)
+
+
+def collect_plans(
+    teacher: ConvPolicyNet, steps: int, horizon: int, cfg: DistillConfig | None = None,
+    sim: SimConfig | None = None, flyer: BatchPolicy | None = None,
+    latencies: Sequence[float] = (0.0,), every: int = 1, progress: bool = True,
+) -> Dataset:
+    """Fly `flyer` (default: the teacher) until `steps` observations are stored; see the module
+    docstring."""
+    cfg = cfg or DistillConfig()
+    sim = sim or SimConfig(difficulty=cfg.difficulty)
+    if steps < 1 or every < 1:
+        raise ValueError(f"steps and every must be >= 1, got {steps} and {every}")
+    lat = [Latency(float(s)) for s in latencies]
+    if not lat:
+        raise ValueError("give at least one latency")
+    flyer = flyer or teacher_as_plan_policy(teacher)
+    rng = np.random.default_rng(cfg.collect_seed)
+    n_envs = max(1, min(cfg.collect_envs, steps))
+    envs = [ObstacleNavEnv(sim) for _ in range(n_envs)]
+    obs = np.zeros((n_envs, *envs[0].observation_space.shape), np.uint8)
+    drones: list[Drone] = [Drone(sim.dt) for _ in range(n_envs)]
+    latency = [lat[0]] * n_envs
+    shake = Perturbation(cfg, rng, n_envs)
+    ep_id = np.zeros(n_envs, np.int64)
+    next_episode = 0
+
+    def start(e: int) -> None:
+        nonlocal next_episode
+        seed = cfg.collect_seed + next_episode
+        if seed >= EVAL_SEED_BASE:
+            raise ValueError("collection seeds must stay below the evaluation seeds")
+        obs[e] = envs[e].reset(seed=seed)[0]
+        drones[e] = Drone(sim.dt)
+        latency[e] = lat[int(rng.integers(len(lat)))]
+        ep_id[e] = next_episode
+        shake.start(e)
+        next_episode += 1
+
+    for e in range(n_envs):
+        start(e)
+    keep_obs, keep_ep, keep_pert, keep_plan = [], [], [], []
+    queue: list[int] = []
+    n = 0
+    with Progress(disable=not progress) as bar:
+        task = bar.add_task("collect plans", total=steps)
+        while n < steps:
+            for d in drones:
+                d.deliver()
+            ask = [e for e in range(n_envs) if drones[e].wants_decision]
+            if ask:
+                answers = np.asarray(flyer(obs[ask]), np.float64)
+                for e, values in zip(ask, answers):
+                    drones[e].ask(np.clip(values, -1, 1), latency[e].of(None))
+            queue = [e for e in range(n_envs) if drones[e].step % every == 0]
+            queue = queue[:steps - n]
+            if queue:
+                keep_plan.append(teacher_plans(teacher, [envs[e] for e in queue], obs[queue],
+                                               horizon))
+                keep_obs.append(obs[queue].copy())
+                keep_ep.append(ep_id[queue].copy())
+                keep_pert.append(np.array([shake.perturbed(e) for e in queue]))
+                n += len(queue)
+            for e in range(n_envs):
+                a = shake.apply(e, drones[e].command().value)
+                drones[e].advance()
+                o, _, term, trunc, _ = envs[e].step(np.clip(a, -1, 1))
+                obs[e] = o
+                if term or trunc:
+                    start(e)
+            bar.update(task, completed=n)
+    return _dataset(teacher, np.concatenate(keep_obs), np.concatenate(keep_plan),
+                    np.concatenate(keep_ep), np.concatenate(keep_pert), rng, cfg, sim,
+                    {"plan_steps": int(horizon), "latencies": [float(s) for s in latencies],
+                     "every": int(every)})
+
+
+def _dataset(teacher: ConvPolicyNet, obs: np.ndarray, plans: np.ndarray, episode: np.ndarray,
+             perturbed: np.ndarray, rng: np.random.Generator, cfg: DistillConfig,
+             sim: SimConfig, extra: dict[str, Any]) -> Dataset:
+    feat, lat, _ = teacher_labels(teacher, obs)
+    holdout, n_hold = holdout_episodes(episode, cfg.holdout_fraction, rng)
+    meta = {
+        "data_version": DATA_VERSION, "steps": int(len(obs)),
+        "episodes": int(len(np.unique(episode))), "holdout_episodes": int(n_hold),
+        "holdout_steps": int(holdout.sum()), "perturbed_share": float(perturbed.mean()),
+        "collect_seed": cfg.collect_seed, "noise_levels": list(cfg.noise_levels),
+        "burst_prob": cfg.burst_prob, "burst_len": [cfg.burst_min, cfg.burst_max],
+        "sim": to_dict(sim), **extra,
+    }
+    return Dataset(obs, feat.astype(np.float16), lat, plans.reshape(len(obs), -1)
+                   .astype(np.float32), episode.astype(np.int32), perturbed, holdout, meta)

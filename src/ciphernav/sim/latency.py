@@ -1,0 +1,204 @@
+"""Latency-honest flight: the world keeps moving while a decision is computed.
+
+## Time
+The control period is the world's `dt` (0.1 s, also the camera's period). Control step `s`
+covers simulated time `[s dt, (s + 1) dt)`. Decision k is asked at step `s_k` with the
+observation the camera holds then (its last `stack` frames up to `s_k dt`). Its answer is a
+*plan*: `P >= 1` commands for the steps `s_k, s_k + 1, ..., s_k + P - 1`, counted from the
+time of the frame it came from. A policy that makes no plans answers `P = 1`.
+
+The answer arrives `L_k` seconds after it was asked (`L_k` fixed for studies, or what the
+decision measured end to end: encrypt, upload, server, download, decrypt) and is applied from
+the first control step at or after `s_k dt + L_k`:
+
+    r_k = s_k + ceil(L_k / dt)
+
+From step `r_k` on the drone flies command `s - s_k` of the plan at step `s`; past the plan's
+end it holds the plan's last command (for `P = 1` that is the baseline "hold the last
+command"). A newer plan replaces the rest of the one in force. Until the first answer arrives
+the drone holds `initial` (hover: zero lateral and vertical velocity). `L = 0` is lockstep
+flight: the answer to step s's observation flies at step s.
+
+## Decisions in flight
+At most `in_flight` decisions are outstanding (1 by default: the next observation is sent at
+the step its predecessor's answer is applied). With more, a new observation is sent at every
+step while fewer than `in_flight` are outstanding.
+
+## Stale and late answers
+A plan answering an observation older than the one of the plan in force is dropped and
+counted (`dropped`), never applied; it can happen with several decisions in flight. A plan
+that arrives after its own last step (`ceil(L / dt) >= P`) is `late`: it is applied, but only
+its last command is flown. `held_steps` counts the steps flown on a held command (before the
+first answer, or past the end of the plan in force).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+COMMAND_SIZE = 2
+HOVER = np.zeros(COMMAND_SIZE)
+#: Rounding guard: a latency of exactly k control periods arrives at step k, not k + 1.
+_EPS = 1e-9
+
+
+class LatencyError(ValueError):
+    """A latency that is not a duration (negative, not a number, or not 'measured')."""
+
+
+@dataclass(frozen=True)
+class Latency:
+    """How long each decision takes to arrive: `seconds` fixed, or None for measured."""
+
+    seconds: float | None = 0.0
+
+    def __post_init__(self) -> None:
+        if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds >= 0):
+            raise LatencyError(f"latency must be a finite number of seconds >= 0, got "
+                               f"{self.seconds!r}")
+
+    @classmethod
+    def parse(cls, text: str | float) -> Latency:
+        """'measured', or seconds as a number >= 0 ('0' is lockstep flight)."""
+        if isinstance(text, str) and text.strip().lower() == "measured":
+            return cls(None)
+        try:
+            seconds = float(text)
+        except (TypeError, ValueError):
+            raise LatencyError(f"latency must be 'measured' or a number of seconds >= 0, got "
+                               f"{text!r}") from None
+        return cls(seconds)
+
+    @property
+    def measured(self) -> bool:
+        return self.seconds is None
+
+    def of(self, measured_seconds: float | None) -> float:
+        """The latency a decision is flown with: the fixed one, else what it measured."""
+        if self.seconds is not None:
+            return self.seconds
+        if measured_seconds is None:
+            raise LatencyError("latency is 'measured' but the decision measured nothing")
+        return float(measured_seconds)
+
+    def __str__(self) -> str:
+        return "measured" if self.seconds is None else f"{self.seconds:g}"
+
+
+def as_plan(values: np.ndarray) -> np.ndarray:
+    """A model's output (2 P values: P commands of (lateral, vertical)) as a (P, 2) plan."""
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if v.size == 0 or v.size % COMMAND_SIZE:
+        raise ValueError(f"a plan is P x {COMMAND_SIZE} values, got {v.size}")
+    return v.reshape(-1, COMMAND_SIZE)
+
+
+def arrival_step(frame_step: int, seconds: float, dt: float) -> int:
+    """The first control step at or after `frame_step * dt + seconds`."""
+    return frame_step + max(0, math.ceil(seconds / dt - _EPS))
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """An answer: `commands` (P, 2) counted from `frame_step`, applied from `arrive_step`."""
+
+    commands: np.ndarray
+    frame_step: int
+    arrive_step: int
+    latency: float
+    decision: int
+
+    @property
+    def late(self) -> bool:
+        return self.arrive_step - self.frame_step >= len(self.commands)
+
+
+@dataclass(frozen=True, eq=False)
+class Command:
+    """What the drone flies at one step and where it came from (`plan_step` None: held)."""
+
+    value: np.ndarray
+    plan: Plan | None
+    plan_step: int | None
+
+
+@dataclass
+class Drone:
+    """One drone's plan bookkeeping over one episode (see the module docstring).
+
+    Per step: `deliver()` the answers due, `ask(...)` while `wants_decision`, then
+    `command()` and `advance()` after flying it.
+    """
+
+    dt: float
+    in_flight: int = 1
+    initial: np.ndarray = field(default_factory=lambda: HOVER.copy())
+    step: int = 0
+    current: Plan | None = None
+    pending: list[Plan] = field(default_factory=list)
+    decisions: int = 0
+    dropped: int = 0
+    late: int = 0
+    held_steps: int = 0
+    _asked_at: int = -1
+
+    def __post_init__(self) -> None:
+        if self.in_flight < 1:
+            raise ValueError(f"in_flight must be >= 1, got {self.in_flight}")
+        if self.dt <= 0:
+            raise ValueError(f"dt must be positive, got {self.dt}")
+
+    @property
+    def wants_decision(self) -> bool:
+        """Room for another decision in flight, and none asked at this step yet."""
+        return len(self.pending) < self.in_flight and self._asked_at != self.step
+
+    def ask(self, values: np.ndarray, seconds: float) -> Plan:
+        """Record the answer to this step's observation, arriving `seconds` later."""
+        plan = Plan(as_plan(values), self.step, arrival_step(self.step, seconds, self.dt),
+                    float(seconds), self.decisions)
+        self.decisions += 1
+        self._asked_at = self.step
+        self.pending.append(plan)
+        self.deliver()
+        return plan
+
+    def deliver(self) -> None:
+        """Apply the answers that have arrived by this step, in order of arrival."""
+        due = sorted((p for p in self.pending if p.arrive_step <= self.step),
+                     key=lambda p: (p.arrive_step, p.decision))
+        for plan in due:
+            self.pending.remove(plan)
+            if self.current is not None and plan.frame_step < self.current.frame_step:
+                self.dropped += 1
+                continue
+            self.late += plan.late
+            self.current = plan
+
+    def command(self) -> Command:
+        """The command for this step."""
+        plan = self.current
+        if plan is None:
+            self.held_steps += 1
+            return Command(self.initial.copy(), None, None)
+        i = self.step - plan.frame_step
+        if i < len(plan.commands):
+            return Command(plan.commands[i].copy(), plan, i)
+        self.held_steps += 1
+        return Command(plan.commands[-1].copy(), plan, None)
+
+    def advance(self) -> None:
+        self.step += 1
+
+    def remaining(self) -> np.ndarray:
+        """The commands of the plan in force from this step on ((0, 2) when none)."""
+        if self.current is None:
+            return np.zeros((0, COMMAND_SIZE))
+        return self.current.commands[max(0, self.step - self.current.frame_step):]
+
+    def figures(self) -> dict[str, int]:
+        return {"decisions": self.decisions, "dropped_plans": self.dropped,
+                "late_plans": self.late, "held_steps": self.held_steps, "steps": self.step}

@@ -1,0 +1,122 @@
+"""The time bookkeeping of latency-honest flight (`sim.latency`), with fixed fake delays."""
+
+import numpy as np
+import pytest
+
+from ciphernav.sim.evaluation import evaluate_policy
+from ciphernav.sim.latency import Drone, Latency, LatencyError, arrival_step, as_plan
+
+
+def _fly(drone: Drone, steps: int, answer, seconds) -> list:
+    """Run the per-step protocol; `answer(step)` is the plan a decision asked at `step` gets,
+    `seconds(k)` decision k's latency. Returns the Command of every step."""
+    flown = []
+    for _ in range(steps):
+        drone.deliver()
+        if drone.wants_decision:
+            drone.ask(answer(drone.step), seconds(drone.decisions))
+        flown.append(drone.command())
+        drone.advance()
+    return flown
+
+
+def test_arrival_is_the_first_control_step_at_or_after_frame_time_plus_latency():
+    assert arrival_step(5, 0.0, 0.1) == 5
+    assert arrival_step(5, 0.3, 0.1) == 8          # exactly 3 periods, despite rounding
+    assert arrival_step(5, 0.31, 0.1) == 9
+    assert arrival_step(0, 2.0, 0.1) == 20
+
+
+def test_zero_latency_is_lockstep_each_step_flies_its_own_answer():
+    d = Drone(0.1)
+    flown = _fly(d, 6, lambda s: np.array([s / 10, -s / 10]), lambda k: 0.0)
+    assert [c.value[0] for c in flown] == pytest.approx([s / 10 for s in range(6)])
+    assert all(c.plan_step == 0 for c in flown)
+    assert d.figures() == {"decisions": 6, "dropped_plans": 0, "late_plans": 0,
+                           "held_steps": 0, "steps": 6}
+
+
+def test_fixed_delay_applies_each_answer_at_the_right_step_and_holds_meanwhile():
+    # a one-command policy whose answer names the step it was asked at; delay 0.25 s = 3 steps
+    d = Drone(0.1)
+    flown = _fly(d, 10, lambda s: np.array([float(s), 0.0]), lambda k: 0.25)
+    # hover until the first answer (asked at 0) lands at step 3; the next is asked at 3, lands 6
+    assert [c.value[0] for c in flown] == [0, 0, 0, 0, 0, 0, 3, 3, 3, 6]
+    assert [c.plan is None for c in flown[:3]] == [True] * 3
+    assert d.decisions == 4 and d.late == 3            # every 1-command answer is late
+    assert d.held_steps == 10                          # nothing flown as planned
+
+
+def test_a_plan_is_flown_from_its_frame_time_and_the_next_plan_replaces_its_rest():
+    # plans of 8 commands; command i of the plan asked at step s is s * 100 + i
+    d = Drone(0.1)
+    flown = _fly(d, 9, lambda s: np.array([[s * 100 + i, 0.0] for i in range(8)]),
+                 lambda k: 0.2)
+    values = [int(c.value[0]) for c in flown]
+    # steps 0,1 hover; plan 0 lands at 2 (its step 2), plan 1 (asked at 2) lands at 4 ...
+    assert values == [0, 0, 2, 3, 202, 203, 402, 403, 602]
+    assert [c.plan_step for c in flown[2:]] == [2, 3, 2, 3, 2, 3, 2]
+    assert d.late == 0 and d.held_steps == 2
+
+
+def test_hold_last_baseline_past_the_end_of_a_plan():
+    d = Drone(0.1)
+    flown = _fly(d, 6, lambda s: np.array([[1.0, 0.5], [0.2, 0.1]]), lambda k: 0.0 if k == 0
+                 else 10.0)
+    assert [tuple(c.value) for c in flown] == [(1.0, 0.5), (0.2, 0.1)] + [(0.2, 0.1)] * 4
+    assert [c.plan_step for c in flown] == [0, 1, None, None, None, None]
+
+
+def test_an_answer_older_than_the_plan_in_force_is_dropped_and_counted():
+    d = Drone(0.1, in_flight=2)
+    # decision 0 (frame 0) is slow, decision 1 (frame 1) fast: 1 lands first, 0 is stale
+    flown = _fly(d, 12, lambda s: np.array([[float(s), 0.0]] * 20),
+                 lambda k: {0: 0.8, 1: 0.2}.get(k, 5.0))
+    assert d.dropped == 1
+    assert all(c.plan is None or c.plan.frame_step != 0 for c in flown)
+    assert flown[3].plan is not None and flown[3].plan.frame_step == 1
+
+
+def test_several_decisions_in_flight_are_asked_at_consecutive_steps():
+    d = Drone(0.1, in_flight=3)
+    _fly(d, 3, lambda s: np.zeros(2), lambda k: 10.0)
+    assert [p.frame_step for p in d.pending] == [0, 1, 2]
+
+
+@pytest.mark.parametrize("text", ["-1", "nan", "inf", "fast", ""])
+def test_a_negative_or_non_numeric_latency_is_refused(text):
+    with pytest.raises(LatencyError, match="latency"):
+        Latency.parse(text)
+
+
+def test_latency_parses_measured_and_seconds():
+    assert Latency.parse("measured").measured
+    assert Latency.parse("0.5").of(1.7) == 0.5
+    assert Latency.parse("measured").of(1.7) == 1.7
+
+
+def test_a_plan_must_be_pairs_of_commands():
+    assert as_plan(np.arange(6)).shape == (3, 2)
+    with pytest.raises(ValueError, match="plan"):
+        as_plan(np.arange(5))
+
+
+def test_evaluation_under_latency_holds_commands_between_answers():
+    seen = []
+
+    def policy(obs):
+        seen.append(len(obs))
+        return np.zeros((len(obs), 2), np.float32)
+
+    lockstep = evaluate_policy(policy, episodes=2, seed=3)
+    calls_lockstep = len(seen)
+    late = evaluate_policy(policy, episodes=2, seed=3, latency=Latency(1.0))
+    assert late["mean_steps"] == lockstep["mean_steps"]       # flying straight either way
+    assert late["decisions"] <= lockstep["decisions"] / 10 + 2
+    assert len(seen) - calls_lockstep < calls_lockstep / 5
+    assert late["held_steps"] == 2 * late["mean_steps"]
+
+
+def test_plaintext_evaluation_refuses_a_measured_latency():
+    with pytest.raises(LatencyError, match="measured"):
+        evaluate_policy(lambda o: np.zeros((len(o), 2)), episodes=1, latency=Latency(None))
