@@ -161,9 +161,15 @@ class DistillConfig:
     fhe_epochs: int = 16
     fhe_action_weight: float = 5.0
     fhe_range_weight: float = 0.1
+    # Plans (the real-time flight): `fhe_plan` commands per answer (1: one action), and the
+    # FHE-aware student to start from ("": a fresh network); its head grows to the plan.
+    fhe_plan: int = 1
+    fhe_init: str = ""
     # evaluation
     eval_episodes: int = 100
     eval_library_action: bool = True  # also fly each student with the library's action
+    # closed-loop evaluation also at this latency (seconds; 0: lockstep only)
+    eval_latency: float = 0.0
     seed: int = 0
     # One thread: OpenMP's barrier spinning collapses throughput on the two shared cores.
     torch_threads: int = 1

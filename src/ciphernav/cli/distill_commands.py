@@ -20,17 +20,43 @@ def _cfg(**kw) -> DistillConfig:
 
 
 def collect_cmd(
-    policy: Path = typer.Option(..., "--policy", help="the teacher (teacher.zip or teacher.pt)"),
+    policy: Path = typer.Option(..., "--policy", help="the policy that flies: the teacher "
+                                "(teacher.zip or teacher.pt), or a student for DAgger "
+                                "(then give --teacher and --plan)"),
     steps: int = typer.Option(DistillConfig.steps, help="observations to store"),
     out: Path = typer.Option(..., "--out", help="e.g. runs/NAME/data.npz"),
     seed: int = typer.Option(DistillConfig.collect_seed, help="first training-world seed"),
     holdout: float = typer.Option(DistillConfig.holdout_fraction, help="held-out episode share"),
+    teacher: Path = typer.Option(None, "--teacher", help="the teacher that labels (default: "
+                                 "--policy, when it is the teacher)"),
+    plan: int = typer.Option(0, "--plan", min=0, help="label each observation with the "
+                             "teacher's next K commands, flown on a copy of the world (0: its "
+                             "action only)"),
+    latency: str = typer.Option("0", "--latency", help="seconds each decision of the flying "
+                                "policy takes, e.g. '2' or '0,1,2' (one drawn per episode)"),
+    every: int = typer.Option(1, min=1, help="store every N-th step of each flight (--plan)"),
+    threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
 ) -> None:
-    """Fly the teacher on training worlds (some steps perturbed); store frames and its outputs."""
-    from ciphernav.distill.pipeline import run_collect
+    """Fly the teacher (or a student, DAgger) on training worlds; store frames and the
+    teacher's outputs there (its action, or with --plan its K-step plan)."""
+    from ciphernav.distill.pipeline import run_collect, run_collect_plans
+    from ciphernav.sim.latency import Latency, LatencyError
 
-    ds = run_collect(policy, steps, out, _cfg(collect_seed=seed, holdout_fraction=holdout),
-                     progress=sys.stderr.isatty())
+    try:
+        latencies = [Latency.parse(v).of(None) for v in latency.split(",")]
+    except LatencyError as e:
+        raise typer.BadParameter(str(e), param_hint="--latency") from None
+    cfg = _cfg(collect_seed=seed, holdout_fraction=holdout, torch_threads=threads)
+    if plan == 0 and (teacher is not None or latencies != [0.0] or every != 1):
+        raise typer.BadParameter("--teacher, --latency and --every label plans: give --plan K")
+    if plan == 0:
+        ds = run_collect(policy, steps, out, cfg, progress=sys.stderr.isatty())
+    else:
+        try:
+            ds = run_collect_plans(teacher or policy, policy, plan, latencies, every, steps,
+                                   out, cfg, progress=sys.stderr.isatty())
+        except ValueError as e:
+            raise typer.BadParameter(str(e)) from None
     m = ds.meta
     console.print(f"{m['steps']} steps in {m['episodes']} episodes ({m['perturbed_share']:.0%} "
                   f"perturbed), {m['holdout_steps']} held out by episode -> {out}")
@@ -85,13 +111,25 @@ def distill_fhe_cmd(
                                         "loss on the latent"),
     episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
     threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
+    plan: int = typer.Option(DistillConfig.fhe_plan, min=1, help="commands per answer (a "
+                             "plan of K commands; the data must be collected with --plan K)"),
+    latency: str = typer.Option("0", "--latency", help="also fly the closed-loop check at "
+                                "this latency (seconds)"),
+    init: Path = typer.Option(None, "--init", help="start from this FHE-aware student (its "
+                              "head grown to the plan) instead of a fresh network"),
 ) -> None:
     """Distil only the FHE-aware student: OUT/student_fhe.pt, its Program OUT/program and
     OUT/distill.json."""
     from ciphernav.distill.pipeline import run_distill_fhe
+    from ciphernav.sim.latency import Latency, LatencyError
 
+    try:
+        eval_latency = Latency.parse(latency).of(None)
+    except LatencyError as e:
+        raise typer.BadParameter(str(e), param_hint="--latency") from None
     cfg = _cfg(steps=steps, fhe_epochs=epochs, fhe_filters=filters, fhe_hidden=hidden,
-               fhe_action_weight=action_weight, eval_episodes=episodes, torch_threads=threads)
+               fhe_action_weight=action_weight, eval_episodes=episodes, torch_threads=threads,
+               fhe_plan=plan, eval_latency=eval_latency, fhe_init=str(init) if init else None)
     try:
         result = run_distill_fhe(teacher, out, cfg, data, progress=sys.stderr.isatty())
     except ValueError as e:

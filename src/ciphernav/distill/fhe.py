@@ -20,16 +20,39 @@ from ciphernav.distill.data import Dataset
 from ciphernav.distill.metrics import cosine_loss, normalized_mse
 from ciphernav.distill.train import action_figures, actions, fit, images
 from ciphernav.models.fhe_student import FHEStudent
-from ciphernav.models.files import save_model
+from ciphernav.models.files import load_model, save_model
 from ciphernav.models.poly import poly_modules, range_penalty
 from ciphernav.models.student import ConvPolicyNet
+
+
+def initial_student(cfg: DistillConfig, outputs: int) -> FHEStudent:
+    """A fresh FHE-aware student with `outputs` values (2 per plan command), or the one at
+    `cfg.fhe_init` with its head grown to `outputs`: every plan step starts as its action
+    (a plan that holds the current command), every other layer as trained."""
+    if not cfg.fhe_init:
+        return FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden,
+                          action_dim=outputs)
+    base, info = load_model(cfg.fhe_init, kind="fhe_student")
+    assert isinstance(base, FHEStudent)
+    old = base.head.out_features
+    if outputs % old:
+        raise ValueError(f"{cfg.fhe_init} answers {old} values: a plan of {outputs} values "
+                         f"cannot start from it")
+    net = FHEStudent(**{k: v for k, v in info["arch"].items() if k != "action_dim"},
+                     action_dim=outputs)
+    state = {k: v for k, v in base.state_dict().items() if not k.startswith("head.")}
+    net.load_state_dict(state, strict=False)
+    with torch.no_grad():
+        net.head.weight.copy_(base.head.weight.repeat(outputs // old, 1))
+        net.head.bias.copy_(base.head.bias.repeat(outputs // old))
+    return net
 
 
 def train_fhe_student(
     train: Dataset, cfg: DistillConfig, progress: bool = True, epochs: int | None = None,
 ) -> tuple[FHEStudent, dict[str, Any]]:
     torch.manual_seed(cfg.seed)
-    net = FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden)
+    net = initial_student(cfg, int(train.action.shape[1]))
     z_t = torch.as_tensor(train.latent)
     a_t = torch.as_tensor(train.action)
     var = a_t.var(dim=0).clamp_min(1e-6)

@@ -19,6 +19,7 @@ from rich.console import Console
 from ciphernav.config import DistillConfig, SimConfig, save, to_dict
 from ciphernav.distill.data import Dataset, collect, load_split, save_dataset
 from ciphernav.distill.metrics import count_macs, count_params
+from ciphernav.distill.plans import collect_plans
 from ciphernav.distill.teacher import load_teacher_net
 from ciphernav.distill.train import (
     action_figures,
@@ -32,8 +33,9 @@ from ciphernav.distill.train import (
 from ciphernav.models.files import load_model, save_model
 from ciphernav.models.student import ConvPolicyNet
 from ciphernav.provenance import write_json
-from ciphernav.rl.policies import head_path_for, load_model_policy
+from ciphernav.rl.policies import head_path_for, load_batch_policy, load_model_policy
 from ciphernav.sim.evaluation import evaluate_policy
+from ciphernav.sim.latency import Latency
 
 console = Console(stderr=True)
 
@@ -55,6 +57,23 @@ def run_collect(policy: str | Path, steps: int, out: str | Path,
     return ds
 
 
+def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int,
+                      latencies: Sequence[float], every: int, steps: int, out: str | Path,
+                      cfg: DistillConfig | None = None, progress: bool = True) -> Dataset:
+    """`collect_plans`: `policy` flies (the teacher itself, or a student: DAgger) under the
+    latencies, the teacher at `teacher_path` labels plans of `horizon` commands."""
+    cfg = cfg or DistillConfig()
+    torch.set_num_threads(cfg.torch_threads)
+    teacher = load_teacher_net(teacher_path)
+    flyer = None if Path(policy) == Path(teacher_path) else load_batch_policy(policy)
+    ds = collect_plans(teacher, steps, horizon, cfg, SimConfig(difficulty=cfg.difficulty),
+                       flyer, latencies, every, progress)
+    ds.meta.update({"policy": str(policy), "teacher": str(teacher_path)})
+    save_dataset(ds, out)
+    write_json(Path(out).with_suffix(".json"), {"data": str(out), **ds.meta})
+    return ds
+
+
 def model_cost(net: torch.nn.Module, head: torch.nn.Module | None = None) -> dict[str, Any]:
     """Parameters and multiply-accumulates per decision, of the network and with its head."""
     macs = count_macs(net, net.arch["input_shape"])  # type: ignore[index]
@@ -68,10 +87,10 @@ def model_cost(net: torch.nn.Module, head: torch.nn.Module | None = None) -> dic
     return out
 
 
-def _episodes_policy(path: Path, head: bool | None, cfg: DistillConfig, sim: SimConfig
-                     ) -> dict[str, Any]:
+def _episodes_policy(path: Path, head: bool | None, cfg: DistillConfig, sim: SimConfig,
+                     latency: float = 0.0) -> dict[str, Any]:
     act, info = load_model_policy(path, head=head)
-    res = evaluate_policy(act, cfg.eval_episodes, cfg.seed, sim)
+    res = evaluate_policy(act, cfg.eval_episodes, cfg.seed, sim, latency=Latency(latency))
     return {**res, "action_from": info["action_from"]}
 
 
@@ -86,7 +105,8 @@ def figures_for(
     fig: dict[str, Any] = {"file": path.name, "kind": info["kind"], "arch": info["arch"],
                            "dtype": info["dtype"], "fingerprint": info["fingerprint"],
                            "file_bytes": path.stat().st_size, **model_cost(net, head)}
-    fig["holdout_vs_teacher"] = action_figures(hold.action, actions(net, hold.obs))
+    pred = actions(net, hold.obs)  # a one-action model is held against the plan's first step
+    fig["holdout_vs_teacher"] = action_figures(hold.action[:, :pred.shape[1]], pred)
     if head is not None:
         fig["head_file"] = hp.name
         fig["holdout_vs_teacher_with_head"] = action_figures(hold.action,
@@ -96,6 +116,9 @@ def figures_for(
         fig["closed_loop"] = _episodes_policy(path, True, cfg, sim)
         if head is not None and cfg.eval_library_action:
             fig["closed_loop_library_action"] = _episodes_policy(path, False, cfg, sim)
+        if cfg.eval_latency > 0:
+            fig["closed_loop_at_latency"] = _episodes_policy(path, True, cfg, sim,
+                                                             cfg.eval_latency)
         fig["closed_loop_seconds"] = round(time.perf_counter() - t, 1)
         console.print(f"{name}: success {fig['closed_loop']['success_rate']:.2f} "
                       f"({fig['closed_loop']['action_from']})")
@@ -182,10 +205,15 @@ def run_distill_fhe(
     from ciphernav.models.fhe_student import FHEStudent
 
     cfg = cfg or DistillConfig()
-    FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden)  # a bad shape: no files
+    FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden,
+               action_dim=2 * cfg.fhe_plan)  # a bad shape: no files
     out = Path(out)
     t0 = time.perf_counter()
     teacher, _, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress)
+    if train.action.shape[1] != 2 * cfg.fhe_plan:
+        raise ValueError(f"the data labels {train.action.shape[1] // 2}-command plans, the "
+                         f"student is to make {cfg.fhe_plan}: collect with --plan "
+                         f"{cfg.fhe_plan} (or train with --plan {train.action.shape[1] // 2})")
     result: dict[str, Any] = {"teacher_source": str(teacher_path),
                               "data": _data_record(paths, train, hold),
                               "config": to_dict(cfg)}

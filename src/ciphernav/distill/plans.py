@@ -39,7 +39,8 @@ from ciphernav.sim.evaluation import EVAL_SEED_BASE, BatchPolicy
 from ciphernav.sim.latency import Drone, Latency
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
-LABEL_BATCH = 64
+#: Worlds whose plans are labelled together (one teacher call per rollout step for all).
+LABEL_BATCH = 128
 
 
 @torch.no_grad()
@@ -48,13 +49,13 @@ def _teacher_actions(teacher: ConvPolicyNet, obs: np.ndarray) -> np.ndarray:
     return torch.clamp(teacher(x), -1.0, 1.0).numpy().astype(np.float64)
 
 
-def teacher_plans(teacher: ConvPolicyNet, envs: Sequence[ObstacleNavEnv], obs: np.ndarray,
+def teacher_plans(teacher: ConvPolicyNet, copies: Sequence[ObstacleNavEnv], obs: np.ndarray,
                   horizon: int) -> np.ndarray:
-    """(n, horizon, 2): the teacher's commands flying a copy of each world from its state
-    (`obs[i]` is what `envs[i]`'s camera holds now); the worlds themselves are not touched."""
+    """(n, horizon, 2): the teacher's commands flying each world in `copies` from its state
+    (`obs[i]` is what `copies[i]`'s camera holds now). The copies are flown: pass copies
+    (`copy.deepcopy`) of the worlds, not the worlds themselves."""
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
-    copies = [copy.deepcopy(e) for e in envs]
     cur = np.array(obs, copy=True)
     plans = np.zeros((len(copies), horizon, 2))
     alive = np.ones(len(copies), bool)
@@ -118,8 +119,15 @@ def collect_plans(
     for e in range(n_envs):
         start(e)
     keep_obs, keep_ep, keep_pert, keep_plan = [], [], [], []
-    queue: list[int] = []
+    waiting: list[ObstacleNavEnv] = []
     n = 0
+
+    def label() -> None:
+        start_at = sum(len(p) for p in keep_plan)
+        keep_plan.append(teacher_plans(teacher, waiting, np.stack(keep_obs[start_at:]),
+                                       horizon))
+        waiting.clear()
+
     with Progress(disable=not progress) as bar:
         task = bar.add_task("collect plans", total=steps)
         while n < steps:
@@ -130,15 +138,14 @@ def collect_plans(
                 answers = np.asarray(flyer(obs[ask]), np.float64)
                 for e, values in zip(ask, answers):
                     drones[e].ask(np.clip(values, -1, 1), latency[e].of(None))
-            queue = [e for e in range(n_envs) if drones[e].step % every == 0]
-            queue = queue[:steps - n]
-            if queue:
-                keep_plan.append(teacher_plans(teacher, [envs[e] for e in queue], obs[queue],
-                                               horizon))
-                keep_obs.append(obs[queue].copy())
-                keep_ep.append(ep_id[queue].copy())
-                keep_pert.append(np.array([shake.perturbed(e) for e in queue]))
-                n += len(queue)
+            for e in [e for e in range(n_envs) if drones[e].step % every == 0][:steps - n]:
+                waiting.append(copy.deepcopy(envs[e]))
+                keep_obs.append(obs[e].copy())
+                keep_ep.append(ep_id[e])
+                keep_pert.append(shake.perturbed(e))
+                n += 1
+            if len(waiting) >= LABEL_BATCH or (n >= steps and waiting):
+                label()
             for e in range(n_envs):
                 a = shake.apply(e, drones[e].command().value)
                 drones[e].advance()
@@ -147,8 +154,8 @@ def collect_plans(
                 if term or trunc:
                     start(e)
             bar.update(task, completed=n)
-    return _dataset(teacher, np.concatenate(keep_obs), np.concatenate(keep_plan),
-                    np.concatenate(keep_ep), np.concatenate(keep_pert), rng, cfg, sim,
+    return _dataset(teacher, np.stack(keep_obs), np.concatenate(keep_plan),
+                    np.array(keep_ep), np.array(keep_pert, bool), rng, cfg, sim,
                     {"plan_steps": int(horizon), "latencies": [float(s) for s in latencies],
                      "every": int(every)})
 

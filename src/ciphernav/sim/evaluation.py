@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 
 from ciphernav.config import SimConfig
-from ciphernav.sim.latency import Drone, Latency, LatencyError
+from ciphernav.sim.latency import Drone, Latency, LatencyError, as_plan
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]
@@ -143,8 +143,8 @@ def record_frames(
     every: int = 1,
     config: SimConfig | None = None,
 ) -> np.ndarray:
-    """Observations (N, 1, 50, 150) uint8 that `policy` sees flying the worlds `seeds`,
-    keeping one step in `every`."""
+    """Observations (N, 1, 50, 150) uint8 that `policy` sees flying the worlds `seeds` in
+    lockstep (a plan's first command), keeping one step in `every`."""
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
     envs = [ObstacleNavEnv(config) for _ in seeds]
@@ -155,9 +155,9 @@ def record_frames(
         idx = np.flatnonzero(alive)
         if step % every == 0:
             frames.append(obs[idx].copy())
-        actions = np.asarray(policy(obs[idx]), dtype=np.float32)
-        for a, e in zip(actions, idx):
-            o, _, term, trunc, _ = envs[e].step(a)
+        plans = np.asarray(policy(obs[idx]), dtype=np.float32)
+        for a, e in zip(plans, idx):
+            o, _, term, trunc, _ = envs[e].step(as_plan(a)[0])  # lockstep: a plan's first
             obs[e] = o
             alive[e] = not (term or trunc)
         step += 1
