@@ -4,6 +4,7 @@ server that disappears mid-flight, and the `fly` / `demo` commands."""
 from __future__ import annotations
 
 import json
+import math
 import threading
 
 import httpx
@@ -19,6 +20,7 @@ from ciphernav.serve.demo import DemoError, best_model, run_demo
 from ciphernav.serve.envelope import Kind, seal
 from ciphernav.serve.flight import fly
 from ciphernav.serve.process import ServerProcess
+from ciphernav.sim.latency import Latency
 
 INSECURE = ["--allow-insecure-params"]
 
@@ -116,7 +118,7 @@ def test_four_drones_fly_at_once(live):
     assert NavClient(live.url).health()["sessions"] == before
 
 
-def test_a_vanished_server_makes_the_drone_hover_not_crash(models_dir, flight_sim):
+def test_a_vanished_server_leaves_the_drone_flying_its_last_command(models_dir, flight_sim):
     srv = ServerProcess(models_dir, extra_args=INSECURE, threads=1).start()
     try:
         session = DroneSession.open(NavClient(srv.url, timeout=10), "flight8")
@@ -125,15 +127,33 @@ def test_a_vanished_server_makes_the_drone_hover_not_crash(models_dir, flight_si
             if rec.step == 3:
                 srv.kill()
 
-        result = fly(session, 1, seed=0, sim=flight_sim, on_step=pull_the_plug)
+        result = fly(session, 1, seed=0, sim=flight_sim, on_step=pull_the_plug,
+                     latency=Latency(0.0))
     finally:
         srv.stop()
     steps = result["per_step"]
     assert all(s["fault"] is None for s in steps[:4])
     later = steps[4:]
     assert later and all(s["fault"] and "ServerUnavailable" in s["fault"] for s in later)
-    assert all(s["action"] == [0.0, 0.0] for s in later)
+    assert all(s["action"] == [] for s in later)
+    # lockstep: one attempt per step, and every step after the plug flies the held command
+    assert result["held_steps"] == len(later) == result["steps"] - 4
     assert result["faults"] == len(later) and "unreachable" in result["first_fault"]
+
+
+def test_a_measured_flight_advances_the_world_by_each_decisions_latency(live, flight_sim):
+    session = DroneSession.open(NavClient(live.url), "flight8")
+    result = fly(session, 1, seed=0, sim=flight_sim)
+    session.close()
+    dt = flight_sim.dt
+    decisions = result["per_step"]
+    assert result["latency"] == "measured" and result["faults"] == 0
+    for rec in decisions:
+        assert rec["arrive_step"] == rec["step"] + math.ceil(rec["latency_seconds"] / dt - 1e-9)
+        assert rec["latency_seconds"] == pytest.approx(rec["step_seconds"])
+    for a, b in zip(decisions, decisions[1:]):
+        assert b["step"] == a["arrive_step"]      # the next frame is sent when an answer lands
+    assert result["sim_seconds"] == pytest.approx(result["steps"] * dt)
 
 
 def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim):
@@ -166,8 +186,8 @@ def test_demo_flies_real_camera_frames_encrypted(frame_models_dir, tmp_path):
     result = run_demo(tmp_path / "demo", 0, console, frame_models_dir, threads=1,
                       budget_seconds=0, allow_insecure_params=True)
     text = console.export_text()
-    assert "making CKKS keys" in text and "uploading" in text and "step   0" in text
-    assert "encrypted flight" in text and "max |action - plaintext|" in text
+    assert "making CKKS keys" in text and "uploading" in text and "t   0.0 s  decision" in text
+    assert "encrypted flight (latency measured)" in text and "simulated time / wall" in text
     figures = json.loads((tmp_path / "demo" / "demo.json").read_text())
     assert figures["ckks"]["ring_dim"] == 16384 and figures["model"] == "frame"
     assert figures["faults"] == 0 and figures["max_action_diff"] < 1e-3

@@ -12,6 +12,9 @@ from rich.markup import escape
 
 from ciphernav.cli import serve_commands
 from ciphernav.config import DIFFICULTIES, AirSimConfig, PPOConfig, SimConfig
+from ciphernav.sim.latency import DEFAULT_LATENCIES, Latency, LatencyError
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
 if TYPE_CHECKING:
     from ciphernav.sim.airsim import AirSimError
@@ -92,6 +95,9 @@ def evaluate_cmd(
     airsim_port: int = AIRSIM_PORT,
     airsim_vehicle: str = AIRSIM_VEHICLE,
     airsim_camera: str = AIRSIM_CAMERA,
+    latency: str = typer.Option("0", "--latency", help="seconds each decision takes while "
+                                "the world moves on (0: lockstep); plan models fly their plans"),
+    in_flight: int = typer.Option(1, "--in-flight", min=1, help="decisions in flight at once"),
 ) -> None:
     """Fly a policy over evaluation worlds: success rate, collisions, return, steps."""
     from ciphernav.provenance import write_json
@@ -99,11 +105,12 @@ def evaluate_cmd(
     from ciphernav.sim.airsim import AirSimError
     from ciphernav.sim.evaluation import evaluate_policy
 
+    lat = _seconds(latency)
     world = _world(env, airsim_host, airsim_port, airsim_vehicle, airsim_camera)
     act = load_batch_policy(policy)
     try:
         result = evaluate_policy(act, episodes, seed, SimConfig(difficulty=difficulty),
-                                 world=world)
+                                 world=world, latency=lat, in_flight=in_flight)
     except AirSimError as exc:
         raise _unavailable(exc) from exc
     if json_out is not None:
@@ -112,7 +119,60 @@ def evaluate_cmd(
     console.print_json(data=result)
 
 
+def _seconds(text: str) -> Latency:
+    """A fixed latency (plaintext flights measure none)."""
+    try:
+        lat = Latency.parse(text)
+    except LatencyError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--latency") from None
+    if lat.measured:
+        raise typer.BadParameter("a plaintext flight measures no latency: give seconds "
+                                 "('measured' is for `ciphernav fly` and `demo`)",
+                                 param_hint="--latency")
+    return lat
+
+
+def latency_sweep_cmd(
+    policy: list[Path] = typer.Option(None, "--policy", help="model files to sweep (repeat); "
+                                      "default: the shipped teacher and FHE-aware student"),
+    latencies: str = typer.Option(",".join(f"{v:g}" for v in DEFAULT_LATENCIES),
+                                  help="seconds per decision, comma-separated"),
+    episodes: int = typer.Option(100, min=1),
+    seed: int = typer.Option(0, help="evaluation seed (worlds disjoint from training)"),
+    in_flight: int = typer.Option(1, "--in-flight", min=1, help="decisions in flight at once"),
+    json_out: Path = typer.Option(..., "--json", help="write the sweep here"),
+    png: Path = typer.Option(None, "--png", help="the figure (default: beside the JSON)"),
+) -> None:
+    """Success against latency: each policy on the same worlds at each latency (the world
+    keeps moving while a decision is computed); JSON and a PNG figure."""
+    from ciphernav.provenance import write_json
+    from ciphernav.report.figures import new_axes, plot_latency_curves, save
+    from ciphernav.rl.latency_sweep import STRAIGHT, curves, latency_sweep
+
+    values = [_seconds(v).of(None) for v in latencies.split(",")]
+    paths = policy or [ASSETS / "teacher.zip", ASSETS / "student_fhe.pt"]
+    names = {_policy_name(p, paths): p for p in paths}
+    result = latency_sweep(names, values, episodes, seed, in_flight=in_flight,
+                           on_point=lambda p: console.print(
+                               f"{p.policy} at {p.latency_seconds:g} s: success "
+                               f"{p.success_rate:.2f} ({p.decisions} decisions)"))
+    lines = curves(result)
+    floor = lines.pop(STRAIGHT)[1][0]
+    fig, (ax,) = new_axes()
+    plot_latency_curves(ax, lines, floor, f"{episodes} evaluation worlds (seed {seed})")
+    figure = save(fig, png or json_out.with_suffix(".png"))
+    write_json(json_out, {**result, "figure": str(figure)})
+    console.print(f"-> {json_out}, {figure}")
+
+
+def _policy_name(path: Path, paths: list[Path]) -> str:
+    """A policy's label: its file name, with its folder when two share one."""
+    same = [p for p in paths if p.name == path.name]
+    return path.name if len(same) == 1 else f"{path.parent.name}/{path.name}"
+
+
 def register(app: typer.Typer) -> None:
     app.command("train")(train_cmd)
     app.command("evaluate")(evaluate_cmd)
+    app.command("latency-sweep")(latency_sweep_cmd)
     app.command("demo")(serve_commands.demo_cmd)

@@ -9,8 +9,21 @@ import typer
 from rich.console import Console
 
 from ciphernav.config import ServerConfig
+from ciphernav.sim.latency import Latency, LatencyError
 
 console = Console()
+
+LATENCY = typer.Option("measured", "--latency", help="how the world moves while a decision is "
+                       "computed: 'measured' (by what each decision took end to end), a fixed "
+                       "number of seconds, or 0 (lockstep: the world waits)")
+
+
+def parse_latency(text: str) -> Latency:
+    """`--latency` as a Latency; a negative or non-numeric value is a usage error."""
+    try:
+        return Latency.parse(text)
+    except LatencyError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--latency") from None
 
 
 def _openmp(threads: int | None) -> None:
@@ -74,9 +87,12 @@ def fly_cmd(
     gif: Path = typer.Option(None, "--gif", help="GIF of the first episode"),
     secret_key: Path = typer.Option(None, help="also keep the secret key in this file (0600)"),
     ca_cert: Path = typer.Option(None, help="CA certificate to trust for an https:// server"),
+    latency: str = LATENCY,
 ) -> None:
-    """Fly the built-in world with every action computed encrypted on SERVER."""
+    """Fly the built-in world with every decision computed encrypted on SERVER, the world
+    moving on while each is computed."""
     _openmp(None)
+    lat = parse_latency(latency)
     from ciphernav.provenance import write_json
     from ciphernav.serve.client import DroneSession, NavClient
     from ciphernav.serve.errors import ServeError
@@ -94,22 +110,25 @@ def fly_cmd(
         console.print(f"episode {e['episode'] + 1}/{episodes}: "
                       f"{'success' if e['success'] else 'failed'} in {e['steps']} steps "
                       f"(plaintext: {'success' if e['plaintext_success'] else 'failed'}), "
-                      f"median {e['median_step_seconds'] or float('nan'):.2f} s per step, "
+                      f"{e['decisions']} decisions (median latency "
+                      f"{e['median_latency_seconds'] or float('nan'):.2f} s), "
                       f"{e['faults']} faults")
 
     try:
         with console.status("flying encrypted") as status:
             result = fly(session, episodes, seed, gif=gif, on_episode=episode_line,
-                         on_step=lambda r: status.update(
+                         latency=lat, on_step=lambda r: status.update(
                              f"episode {r.episode + 1}/{episodes}, step {r.step + 1}: "
-                             f"{r.step_seconds or float('nan'):.2f} s"))
+                             f"decision took {r.step_seconds or float('nan'):.2f} s"))
     finally:
         session.close()
         client.close()
     write_json(json_out, {**result, "server": server})
-    keys = ("success_rate", "plaintext_success_rate", "median_step_seconds",
-            "p95_step_seconds", "max_action_diff", "bytes_up_per_step", "bytes_down_per_step",
-            "key_upload_bytes", "key_upload_seconds", "faults")
+    keys = ("latency", "plan_steps", "success_rate", "plaintext_success_rate",
+            "plaintext_at_latency_success_rate", "median_latency_seconds",
+            "p95_latency_seconds", "median_server_seconds", "decisions", "dropped_plans",
+            "late_plans", "held_steps", "max_action_diff", "bytes_up_per_step",
+            "bytes_down_per_step", "key_upload_bytes", "key_upload_seconds", "faults")
     console.print_json(data={k: result[k] for k in keys})
 
 
@@ -120,13 +139,15 @@ def demo_cmd(
     threads: int = typer.Option(None, help="OpenMP threads for OpenFHE (server and drone)"),
     budget_seconds: float = typer.Option(540.0, help="stop the flight when the demo has run "
                                          "this long (0: fly the whole episode)"),
+    latency: str = LATENCY,
 ) -> None:
     """Encrypted flight end to end: loopback server, keys, one episode, GIF and JSON."""
     _openmp(threads)
+    lat = parse_latency(latency)
     from ciphernav.serve.demo import DemoError, NoShippedProgram, run_demo
 
     try:
-        run_demo(out, seed, console, models, threads, budget_seconds)
+        run_demo(out, seed, console, models, threads, budget_seconds, latency=lat)
     except NoShippedProgram as exc:
         from ciphernav.rl.demo import fly_plain_demo
 

@@ -127,3 +127,21 @@ def plot_closed_loop(ax: Axes, names: Sequence[str], plain: Sequence[float | Non
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     return ax.figure
+
+
+def plot_latency_curves(ax: Axes, curves: dict[str, tuple[Sequence[float], Sequence[float]]],
+                        floor: float | None = None, title: str = "") -> Figure:
+    """Closed-loop success against the latency of each decision, one line per policy; `floor`
+    (straight flight's success) as a dotted line."""
+    for name, (xs, ys) in curves.items():
+        ax.plot(xs, ys, "o-", label=name)
+    if floor is not None:
+        ax.axhline(floor, color=PAPER, linestyle=":", label="straight flight")
+    ax.set_xlabel("latency per decision (s); the world keeps moving")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(0, 1.02)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax.figure

@@ -18,12 +18,14 @@ from rich.console import Console
 from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
 from rich.table import Table
 
+from ciphernav.config import SimConfig
 from ciphernav.provenance import write_json
 from ciphernav.serve.client import DroneSession, IntegrityError, NavClient, ServerUnavailable
 from ciphernav.serve.errors import ServeError
 from ciphernav.serve.flight import StepRecord, fly
 from ciphernav.serve.models import shipped_models_dir
 from ciphernav.serve.process import ServerProcess
+from ciphernav.sim.latency import Latency
 
 #: A shipped Program folder may carry its closed-loop evaluation here; the demo flies the
 #: Program with the highest recorded success rate (folder name breaks ties).
@@ -57,41 +59,52 @@ def best_model(models_dir: Path) -> str:
     return max(folders, key=_success_rate).name
 
 
-def _step_line(console: Console, rec: StepRecord) -> None:
+def _step_line(console: Console, rec: StepRecord, dt: float) -> None:
+    at = f"t {rec.step * dt:5.1f} s  decision"
     if rec.fault is not None:
-        console.print(f"step {rec.step:3d}  [red]fault[/]: {rec.fault} -> hover")
+        console.print(f"{at} [red]fault[/] after {rec.latency_seconds:.2f} s: {rec.fault} "
+                      "-> flying on what it has")
         return
     a, p = rec.action, rec.plain_action
-    console.print(f"step {rec.step:3d}  action ({a[0]:+.3f}, {a[1]:+.3f})  plaintext "
-                  f"({p[0]:+.3f}, {p[1]:+.3f})  diff {rec.action_diff:.1e}  "
-                  f"{rec.step_seconds:.2f} s (server {rec.server_seconds:.2f} s)  "
+    plan = f" (+{len(a) // 2 - 1} more plan steps)" if len(a) > 2 else ""
+    console.print(f"{at}  command ({a[0]:+.3f}, {a[1]:+.3f}){plan}  plaintext "
+                  f"({p[0]:+.3f}, {p[1]:+.3f})  diff {rec.action_diff:.1e}  latency "
+                  f"{rec.latency_seconds:.2f} s (server {rec.server_seconds:.2f} s), applied "
+                  f"at t {(rec.arrive_step or 0) * dt:.1f} s  "
                   f"{rec.bytes_up / 2**20:.1f} MiB up / {rec.bytes_down / 2**20:.2f} MiB down")
+
+
+def _seconds(value: float | None) -> str:
+    return f"{value:.3f}" if value is not None else "-"
 
 
 def summary_table(result: dict[str, Any]) -> Table:
     """The demo's final table."""
-    table = Table(title="encrypted flight")
+    table = Table(title=f"encrypted flight (latency {result['latency']})")
     table.add_column("figure")
     table.add_column("value", justify="right")
     ep = result["per_episode"][0]
     rows = [
         ("model", result["model"]),
-        ("steps", str(result["steps"])),
+        ("plan length (commands per answer)", str(result["plan_steps"])),
+        ("steps / decisions", f"{result['steps']} / {result['decisions']}"),
         ("success", "stopped by the time budget" if ep["stopped_by_time_budget"]
          else "yes" if ep["success"] else "no"),
         ("distance (m)", f"{ep['distance']:.1f}"),
-        ("median step latency (s)", f"{result['median_step_seconds']:.3f}"
-         if result["median_step_seconds"] is not None else "-"),
-        ("p95 step latency (s)", f"{result['p95_step_seconds']:.3f}"
-         if result["p95_step_seconds"] is not None else "-"),
-        ("max |action - plaintext|", f"{result['max_action_diff']:.2e}"
+        ("simulated time / wall time (s)", f"{result['sim_seconds']:.1f} / "
+         f"{result['wall_seconds']:.1f}"),
+        ("median / p95 latency per decision (s)", f"{_seconds(result['median_latency_seconds'])}"
+         f" / {_seconds(result['p95_latency_seconds'])}"),
+        ("steps flown on a held command", str(result["held_steps"])),
+        ("plans dropped / late", f"{result['dropped_plans']} / {result['late_plans']}"),
+        ("max |plan - plaintext plan|", f"{result['max_action_diff']:.2e}"
          if result["max_action_diff"] is not None else "-"),
-        ("bytes up / down per step", f"{result['bytes_up_per_step'] / 2**20:.2f} / "
+        ("bytes up / down per decision", f"{result['bytes_up_per_step'] / 2**20:.2f} / "
          f"{result['bytes_down_per_step'] / 2**20:.2f} MiB"
          if result["bytes_up_per_step"] is not None else "-"),
         ("key upload", f"{result['key_upload_bytes'] / 2**20:.1f} MiB in "
          f"{result['key_upload_seconds']:.1f} s"),
-        ("faults (hovered)", str(result["faults"])),
+        ("faults", str(result["faults"])),
     ]
     for k, v in rows:
         table.add_row(k, v)
@@ -100,13 +113,15 @@ def summary_table(result: dict[str, Any]) -> Table:
 
 def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = None,
              threads: int | None = None, budget_seconds: float = 540.0,
-             allow_insecure_params: bool = False) -> dict[str, Any]:
+             allow_insecure_params: bool = False, latency: Latency | None = None
+             ) -> dict[str, Any]:
     """Serve, fly one encrypted episode, report; writes demo.gif and demo.json under `out`.
 
     The flight stops when `budget_seconds` of wall time (from the demo's start; 0: no limit)
     run out, so the demo ends in bounded time even where an encrypted step takes seconds;
     the summary then says the episode was stopped, not that it succeeded.
-    `allow_insecure_params` lets the server take test-ring Programs (tests only).
+    `allow_insecure_params` lets the server take test-ring Programs (tests only). `latency`
+    (default measured) is how the world moves while a decision is computed (`serve.flight`).
     """
     start = time.monotonic()
     folder = models_dir or shipped_models_dir()
@@ -139,8 +154,9 @@ def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = N
                       + (f" (time budget: {left:.0f} s more)" if left is not None else ""))
         try:
             result = fly(session, 1, seed, gif=out / "demo.gif",
-                         on_step=lambda r: _step_line(console, r),
-                         time_budget=max(left, 0.0) if left is not None else None)
+                         on_step=lambda r: _step_line(console, r, SimConfig().dt),
+                         time_budget=max(left, 0.0) if left is not None else None,
+                         latency=latency or Latency(None))
         finally:
             session.close()
             client.close()

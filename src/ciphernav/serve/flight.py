@@ -1,12 +1,20 @@
-"""Encrypted flights: the drone flies the built-in world with every action computed on the server.
+"""Encrypted flights: the drone flies the built-in world with every decision computed on the
+server, in a world that keeps moving while it waits (`sim.latency`).
 
-Per step it records the latency split (encrypt, network, server, decrypt), the bytes each way
-and how far the decrypted action is from the same Program's plaintext action (`fhe.plain`,
-computed here on the drone). Each world is also flown once with the plaintext Program alone,
-so the flight's success rate is compared with the same model's in plaintext on the same worlds.
-When a step fails (server gone, a response that fails its MAC, a refusal) the drone holds its
-last safe command, hover (zero lateral and vertical velocity), records the fault and tries
-again on the next step; it never crashes mid-air.
+With `latency` measured (the default) simulated time advances by what each decision measured
+end to end (encrypt, upload, server, download, decrypt): the drone sends the camera's frames at
+step s_k, keeps flying the commands it has, and applies the answer from step
+s_k + ceil(L_k / dt) on. A fixed latency (seconds) does the same with every L_k set to it; 0 is
+lockstep flight (the world waits). A model whose output is a plan of K commands flies it from
+the time of its frame; a one-action model holds its last command.
+
+Per decision it records the latency split, the bytes each way and how far the decrypted plan
+is from the same Program's plaintext plan (`fhe.plain`, computed here on the drone). Each
+world is also flown with the plaintext Program alone, in lockstep and at the episode's median
+latency, so the flight's success is compared with the same model's in plaintext on the same
+worlds. When a decision fails (server gone, a response that fails its MAC, a refusal) the
+drone keeps flying what it has (holding its last command past the plan's end), records the
+fault with the time the attempt took, and asks again; it never crashes mid-air.
 """
 
 from __future__ import annotations
@@ -30,16 +38,15 @@ from ciphernav.serve.client import (
     encode_observation,
 )
 from ciphernav.serve.errors import ServeError
-from ciphernav.sim.evaluation import evaluation_seed
+from ciphernav.sim.evaluation import evaluate_policy, evaluation_seed
+from ciphernav.sim.latency import COMMAND_SIZE, Command, Drone, Latency, as_plan
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
-
-HOVER = np.zeros(2)
-ACTION_SIZE = 2
+from ciphernav.sim.render import labelled
 
 
 @dataclass
 class StepRecord:
-    """One step of a flight: the command flown and what the encrypted decision cost."""
+    """One decision of a flight: the plan it answered with and what it cost."""
 
     episode: int
     step: int
@@ -54,6 +61,8 @@ class StepRecord:
     bytes_up: int
     bytes_down: int
     fault: str | None = None
+    latency_seconds: float | None = None
+    arrive_step: int | None = None
 
 
 def _median(xs: list[float]) -> float | None:
@@ -61,8 +70,8 @@ def _median(xs: list[float]) -> float | None:
 
 
 def plain_action(program: Any, obs: np.ndarray) -> np.ndarray:
-    """The plaintext Program's action on one observation (`fhe.plain`, range warnings muted:
-    a flight is not where calibration is judged)."""
+    """The plaintext Program's output (an action, or a plan of commands) on one observation
+    (`fhe.plain`, range warnings muted: a flight is not where calibration is judged)."""
     x = encode_observation(obs, program.input_shape)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -71,11 +80,13 @@ def plain_action(program: Any, obs: np.ndarray) -> np.ndarray:
 
 def _decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> StepRecord:
     reference = plain_action(session.program, obs)
+    t0 = time.perf_counter()
     try:
         r = session.act(obs)
     except (ServerUnavailable, IntegrityError, ServeError) as exc:
-        return StepRecord(episode, step, HOVER.tolist(), reference.tolist(), None, None, None,
-                          None, None, None, 0, 0, f"{type(exc).__name__}: {exc}")
+        return StepRecord(episode, step, [], reference.tolist(), None,
+                          time.perf_counter() - t0, None, None, None, None, 0, 0,
+                          f"{type(exc).__name__}: {exc}")
     action = r.action.reshape(-1)
     return StepRecord(episode, step, action.tolist(), reference.tolist(),
                       float(np.max(np.abs(action - reference))), r.step_seconds,
@@ -83,77 +94,146 @@ def _decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> 
                       r.bytes_up, r.bytes_down)
 
 
-def fly_plain(program: Any, world: int, sim: SimConfig | None = None) -> dict[str, Any]:
-    """One episode of world `world` with every action from the plaintext Program (`fhe.plain`)."""
-    env = ObstacleNavEnv(sim)
-    obs, info = env.reset(seed=world)
-    steps, done = 0, False
+def program_policy(program: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """The plaintext Program as a batch policy (plans clipped to the command bounds)."""
+    return lambda obs: np.stack([np.clip(plain_action(program, o), -1.0, 1.0) for o in obs])
+
+
+def fly_plain(program: Any, seed: int, episode: int, sim: SimConfig | None = None,
+              latency: float = 0.0) -> dict[str, Any]:
+    """Evaluation episode `episode` of seed `seed` with every decision from the plaintext
+    Program (`fhe.plain`), at a fixed `latency` (0: lockstep)."""
+    r = evaluate_policy(program_policy(program), 1, seed, sim, latency=Latency(latency),
+                        first_episode=episode)
+    return {"success": r["success_rate"] == 1.0, "steps": int(r["mean_steps"])}
+
+
+@dataclass
+class _Episode:
+    """The live state of one encrypted episode."""
+
+    env: ObstacleNavEnv
+    drone: Drone
+    records: list[StepRecord]
+    frames: list[np.ndarray] | None
+
+
+def _label(ep: _Episode, cmd: Command, plan_steps: int) -> list[str]:
+    dt = ep.env.cfg.dt
+    head = f"t = {ep.drone.step * dt:5.1f} s simulated"
+    if cmd.plan is None:
+        return [head, "no answer yet", "hovering"]
+    lat = f"decision {cmd.plan.decision + 1} (frame at {cmd.plan.frame_step * dt:.1f} s), " \
+          f"latency {cmd.plan.latency:.2f} s"
+    if cmd.plan_step is None:
+        src = "holding the last command (plan ran out)"
+    elif plan_steps > 1:
+        src = f"encrypted plan, step {cmd.plan_step + 1}/{plan_steps}"
+    else:
+        src = "encrypted action"
+    return [head, lat, src]
+
+
+def _ask(ep: _Episode, session: DroneSession, obs: np.ndarray, e: int, latency: Latency,
+         on_step: Callable[[StepRecord], None] | None) -> None:
+    rec = _decide(session, obs, e, ep.drone.step)
+    seconds = latency.of(rec.step_seconds)
+    if rec.fault is None:
+        plan = ep.drone.ask(np.clip(rec.action, -1.0, 1.0), seconds)
+        rec.arrive_step = plan.arrive_step
+    else:
+        ep.drone.wait(seconds)
+    rec.latency_seconds = seconds
+    ep.records.append(rec)
+    if on_step is not None:
+        on_step(rec)
+
+
+def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None,
+                 latency: Latency, record_gif: bool, deadline: float | None,
+                 on_step: Callable[[StepRecord], None] | None) -> tuple[_Episode, dict, bool]:
+    env = ObstacleNavEnv(sim, render_mode="rgb_array" if record_gif else None)
+    ep = _Episode(env, Drone(env.cfg.dt), [], [] if record_gif else None)
+    plan_steps = int(np.prod(session.program.shapes()[-1])) // COMMAND_SIZE
+    obs, info = env.reset(seed=evaluation_seed(seed, e))
+    total, done, stopped = 0.0, False, False
     while not done:
-        obs, _, term, trunc, info = env.step(np.clip(plain_action(program, obs), -1.0, 1.0))
-        steps += 1
+        if deadline is not None and time.monotonic() > deadline:
+            stopped = True
+            break
+        ep.drone.deliver()
+        if ep.drone.wants_decision:
+            _ask(ep, session, obs, e, latency, on_step)
+        cmd = ep.drone.command()
+        if ep.frames is not None:
+            ep.frames.append(labelled(env.render(env.predict_path(ep.drone.remaining())),
+                                      _label(ep, cmd, plan_steps)))
+        obs, reward, term, trunc, info = env.step(np.clip(cmd.value, -1.0, 1.0))
+        ep.drone.advance()
+        total += reward
         done = term or trunc
-    return {"success": bool(info["is_success"]), "steps": steps}
+    return ep, {**info, "return": total}, stopped
 
 
 def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | None = None,
         gif: Path | None = None, on_step: Callable[[StepRecord], None] | None = None,
         time_budget: float | None = None,
-        on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+        on_episode: Callable[[dict[str, Any]], None] | None = None,
+        latency: Latency | None = None) -> dict[str, Any]:
     """Fly `episodes` evaluation worlds encrypted; the figures (JSON-ready).
 
-    `gif` records the first episode (camera view beside the top-down map). With
-    `time_budget` (seconds of wall time for the whole flight) an episode still flying when it
-    runs out is stopped and marked `stopped_by_time_budget` (not a success).
+    `latency` defaults to measured. `gif` records the first episode (camera view beside the
+    top-down map with the plan's predicted path, each frame labelled). With `time_budget`
+    (seconds of wall time for the whole flight) an episode still flying when it runs out is
+    stopped and marked `stopped_by_time_budget` (not a success).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    latency = latency or Latency(None)
     out_shape = tuple(session.program.shapes()[-1])
-    if int(np.prod(out_shape)) != ACTION_SIZE:
-        raise ValueError(f"model output {out_shape} is not a {ACTION_SIZE}-value action")
+    as_plan(np.zeros(int(np.prod(out_shape))))  # a model output that is no plan: refused here
     start = time.monotonic()
+    deadline = start + time_budget if time_budget is not None else None
     records: list[StepRecord] = []
-    summaries = []
+    summaries: list[dict[str, Any]] = []
     frames: list[np.ndarray] = []
     for e in range(episodes):
-        record_gif = gif is not None and e == 0
-        env = ObstacleNavEnv(sim, render_mode="rgb_array" if record_gif else None)
-        world = evaluation_seed(seed, e)
-        obs, info = env.reset(seed=world)
-        if record_gif:
-            frames.append(env.render())
-        total, done, steps, stopped = 0.0, False, [], False
-        while not done:
-            if time_budget is not None and time.monotonic() - start > time_budget:
-                stopped = True
-                break
-            rec = _decide(session, obs, e, len(steps))
-            steps.append(rec)
-            if on_step is not None:
-                on_step(rec)
-            obs, reward, term, trunc, info = env.step(np.clip(rec.action, -1.0, 1.0))
-            total += reward
-            done = term or trunc
-            if record_gif:
-                frames.append(env.render())
-        records += steps
-        ok = [s for s in steps if s.fault is None]
-        reference = fly_plain(session.program, world, sim)
-        summaries.append({
-            "episode": e, "world_seed": world, "steps": len(steps),
-            "success": bool(info["is_success"]) and not stopped,
-            "stopped_by_time_budget": stopped, "collision": bool(info["collision"]),
-            "out_of_corridor": bool(info["out_of_corridor"]), "distance": info["distance"],
-            "return": total, "faults": len(steps) - len(ok),
-            "median_step_seconds": _median([s.step_seconds for s in ok]),
-            "max_action_diff": max((s.action_diff for s in ok), default=None),
-            "plaintext_success": reference["success"], "plaintext_steps": reference["steps"],
-        })
+        ep, info, stopped = _fly_episode(session, e, seed, sim, latency,
+                                         gif is not None and e == 0, deadline, on_step)
+        records += ep.records
+        frames += ep.frames or []
+        summaries.append(_episode_summary(session, ep, info, stopped, e, seed, sim))
         if on_episode is not None:
             on_episode(summaries[-1])
     if gif is not None:
         gif.parent.mkdir(parents=True, exist_ok=True)
         imageio.mimsave(gif, [np.asarray(f) for f in frames], duration=0.1, loop=0)
-    return summarise(session, summaries, records, seed)
+    result = summarise(session, summaries, records, seed)
+    return {**result, "latency": str(latency), "plan_steps": int(np.prod(out_shape)) //
+            COMMAND_SIZE, "wall_seconds": time.monotonic() - start}
+
+
+def _episode_summary(session: DroneSession, ep: _Episode, info: dict[str, Any], stopped: bool,
+                     e: int, seed: int, sim: SimConfig | None) -> dict[str, Any]:
+    world = evaluation_seed(seed, e)
+    ok = [s for s in ep.records if s.fault is None]
+    median_latency = _median([s.latency_seconds for s in ok if s.latency_seconds is not None])
+    lockstep = fly_plain(session.program, seed, e, sim)
+    delayed = fly_plain(session.program, seed, e, sim, median_latency or 0.0)
+    return {
+        "episode": e, "world_seed": world, "steps": ep.drone.step,
+        "decisions": len(ep.records), "sim_seconds": ep.drone.step * ep.env.cfg.dt,
+        "success": bool(info["is_success"]) and not stopped,
+        "stopped_by_time_budget": stopped, "collision": bool(info["collision"]),
+        "out_of_corridor": bool(info["out_of_corridor"]), "distance": info["distance"],
+        "return": info["return"], "faults": len(ep.records) - len(ok),
+        "median_step_seconds": _median([s.step_seconds for s in ok]),
+        "median_latency_seconds": median_latency,
+        "max_action_diff": max((s.action_diff for s in ok), default=None),
+        **{k: v for k, v in ep.drone.figures().items() if k not in ("steps", "decisions")},
+        "plaintext_success": lockstep["success"], "plaintext_steps": lockstep["steps"],
+        "plaintext_at_latency_success": delayed["success"],
+    }
 
 
 def summarise(session: DroneSession, episodes: list[dict[str, Any]],
@@ -166,6 +246,7 @@ def summarise(session: DroneSession, episodes: list[dict[str, Any]],
     up = session.upload
     success = float(np.mean([e["success"] for e in episodes]))
     plain_success = float(np.mean([e["plaintext_success"] for e in episodes]))
+    held = sum(e["held_steps"] for e in episodes)
     return {
         "model": session.description["name"],
         "model_digest": session.description["digest"],
@@ -175,8 +256,19 @@ def summarise(session: DroneSession, episodes: list[dict[str, Any]],
         "success_rate": success,
         "plaintext_success_rate": plain_success,
         "success_gap_vs_plaintext": plain_success - success,
-        "steps": len(records),
-        "encrypted_steps": len(ok),
+        "steps": int(sum(e["steps"] for e in episodes)),
+        "sim_seconds": float(sum(e["sim_seconds"] for e in episodes)),
+        "decisions": len(records),
+        "encrypted_decisions": len(ok),
+        "dropped_plans": int(sum(e["dropped_plans"] for e in episodes)),
+        "late_plans": int(sum(e["late_plans"] for e in episodes)),
+        "held_steps": int(held),
+        "plaintext_at_latency_success_rate": float(np.mean(
+            [e["plaintext_at_latency_success"] for e in episodes])),
+        "median_latency_seconds": _median([r.latency_seconds for r in ok
+                                           if r.latency_seconds is not None]),
+        "p95_latency_seconds": float(np.percentile([r.latency_seconds for r in ok], 95))
+        if ok else None,
         "faults": len(faults),
         "first_fault": faults[0].fault if faults else None,
         "median_step_seconds": _median(lat),

@@ -65,6 +65,7 @@ def evaluate_policy(
     world: EnvFactory = BUILTIN,
     latency: Latency | None = None,
     in_flight: int = 1,
+    first_episode: int = 0,
 ) -> dict[str, float | int]:
     """Fly `episodes` evaluation worlds; success, collision rate, mean return and steps.
 
@@ -73,7 +74,8 @@ def evaluate_policy(
     moving while a decision is computed, as `sim.latency` states: the drone flies its plan in
     force and holds the last command past its end. The episodes fly in waves of at most
     `world.max_envs` (all at once in the built-in world), one policy call per step for every
-    drone that asks a decision at that step.
+    drone that asks a decision at that step. The worlds are evaluation episodes
+    `first_episode .. first_episode + episodes - 1` of evaluation seed `seed`.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -91,7 +93,7 @@ def evaluate_policy(
     try:
         for first in range(0, episodes, wave):
             episode = np.arange(first, min(first + wave, episodes))
-            obs = np.stack([envs[i].reset(seed=evaluation_seed(seed, int(e)))[0]
+            obs = np.stack([envs[i].reset(seed=evaluation_seed(seed, first_episode + int(e)))[0]
                             for i, e in enumerate(episode)])
             drones = [Drone(cfg.dt, in_flight) for _ in episode]
             alive = np.ones(episode.size, bool)

@@ -41,6 +41,8 @@ import numpy as np
 
 COMMAND_SIZE = 2
 HOVER = np.zeros(COMMAND_SIZE)
+#: The latencies a latency sweep flies by default (seconds per decision).
+DEFAULT_LATENCIES = (0.0, 0.25, 0.5, 1.0, 2.0, 3.0)
 #: Rounding guard: a latency of exactly k control periods arrives at step k, not k + 1.
 _EPS = 1e-9
 
@@ -144,6 +146,7 @@ class Drone:
     late: int = 0
     held_steps: int = 0
     _asked_at: int = -1
+    _busy_until: int = 0
 
     def __post_init__(self) -> None:
         if self.in_flight < 1:
@@ -154,7 +157,8 @@ class Drone:
     @property
     def wants_decision(self) -> bool:
         """Room for another decision in flight, and none asked at this step yet."""
-        return len(self.pending) < self.in_flight and self._asked_at != self.step
+        return (len(self.pending) < self.in_flight and self._asked_at != self.step
+                and self.step >= self._busy_until)
 
     def ask(self, values: np.ndarray, seconds: float) -> Plan:
         """Record the answer to this step's observation, arriving `seconds` later."""
@@ -165,6 +169,13 @@ class Drone:
         self.pending.append(plan)
         self.deliver()
         return plan
+
+    def wait(self, seconds: float) -> None:
+        """A decision asked at this step that brings no answer (it failed after `seconds`):
+        no new one is asked until then, and the plan in force flies on."""
+        self.decisions += 1
+        self._asked_at = self.step
+        self._busy_until = arrival_step(self.step, seconds, self.dt)
 
     def deliver(self) -> None:
         """Apply the answers that have arrived by this step, in order of arrival."""
