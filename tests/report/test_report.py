@@ -161,3 +161,17 @@ def test_sweep_table_quotes_encrypted_seconds_when_the_sweep_has_them(run_dir: P
     (run_dir / "sweep.json").write_text(json.dumps(sw))
     md = build_report(run_dir, tmp_path / "after").read_text()
     assert "| 12.5000 | " in md and "9,510.22" in md
+
+
+def test_latency_section_quotes_each_policy_at_each_latency(run_dir: Path,
+                                                            tmp_path: Path) -> None:
+    points = [{"policy": "straight flight", "latency_seconds": 0.0, "success_rate": 0.25},
+              {"policy": "teacher.zip", "latency_seconds": 0.0, "success_rate": 0.92},
+              {"policy": "teacher.zip", "latency_seconds": 2.0, "success_rate": 0.13}]
+    (run_dir / "latency_sweep.json").write_text(json.dumps(
+        {"episodes": 100, "seed": 0, "latencies": [0.0, 2.0], "points": points}))
+    text = build_report(run_dir, tmp_path / "out").read_text()
+    assert "| teacher.zip | 0.92 | 0.13 |" in text and "straight flight 0.25" in text
+    assert (tmp_path / "out" / "latency.png").stat().st_size > 0
+    empty = build_report(tmp_path / "none", tmp_path / "out2").read_text()
+    assert not_measured("latency_sweep.json") in empty

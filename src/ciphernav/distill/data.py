@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +51,13 @@ class Dataset:
     def split(self, holdout: bool) -> Dataset:
         idx = np.flatnonzero(self.holdout == holdout)
         return self.subset(idx)
+
+    def first_commands(self, k: int) -> Dataset:
+        """The same steps with each plan label cut to its first `k` commands (2 k values):
+        data labelled with long plans also trains shorter ones."""
+        if not 1 <= 2 * k <= self.action.shape[1]:
+            raise ValueError(f"the labels hold {self.action.shape[1] // 2} commands, not {k}")
+        return replace(self, action=self.action[:, :2 * k])
 
     def subset(self, idx: np.ndarray) -> Dataset:
         return Dataset(self.obs[idx], self.features[idx], self.latent[idx], self.action[idx],

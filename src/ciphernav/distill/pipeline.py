@@ -210,10 +210,12 @@ def run_distill_fhe(
     out = Path(out)
     t0 = time.perf_counter()
     teacher, _, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress)
-    if train.action.shape[1] != 2 * cfg.fhe_plan:
-        raise ValueError(f"the data labels {train.action.shape[1] // 2}-command plans, the "
-                         f"student is to make {cfg.fhe_plan}: collect with --plan "
-                         f"{cfg.fhe_plan} (or train with --plan {train.action.shape[1] // 2})")
+    labelled = train.action.shape[1] // 2
+    if labelled < cfg.fhe_plan:
+        raise ValueError(f"the data labels {labelled}-command plans, the student is to make "
+                         f"{cfg.fhe_plan}: collect with --plan {cfg.fhe_plan} or more (or "
+                         f"train with --plan {labelled} or less)")
+    train, hold = (ds.first_commands(cfg.fhe_plan) for ds in (train, hold))
     result: dict[str, Any] = {"teacher_source": str(teacher_path),
                               "data": _data_record(paths, train, hold),
                               "config": to_dict(cfg)}

@@ -13,6 +13,7 @@ Run-folder convention (file names the report looks for, all directly in runs/NAM
 | `fhe_eval_<model>.json` | `ciphernav fhe-eval --json` | Tables 2 and 3, R2, action errors |
 | `evaluate_<model>.json` | `ciphernav evaluate --json` | plaintext closed loop (preferred) |
 | `fly_<model>.json` (or `fly.json` naming the model) | `ciphernav fly` | encrypted closed loop |
+| `latency_sweep.json` | `ciphernav latency-sweep --json` | success against decision latency |
 | `bench.json` | `ciphernav bench` / `bench/bench.py` | latency, keys, memory, peers |
 
 `<model>` is one of teacher, student1, student2, fhe_student. A missing file gives a cell or a

@@ -24,6 +24,9 @@ from ciphernav.report.artifacts import (
 from ciphernav.report.metrics import BLOCK_RULE, block_figures, relative_errors, tanh_relative_error
 
 
+LATENCY_SWEEP = "latency_sweep.json"
+
+
 def fmt(v: Any, spec: str = ".4f") -> str:
     if v is None:
         return "–"
@@ -359,6 +362,30 @@ class Report:
                                 peer_rows))
         self.add(text)
 
+    def latency(self) -> None:
+        """Success against decision latency (`latency_sweep.json`, `ciphernav latency-sweep`)."""
+        sweep = self.run.get(LATENCY_SWEEP)
+        if sweep is None:
+            self.add("## Success against latency\n\n" + not_measured(LATENCY_SWEEP))
+            return
+        curves: dict[str, tuple[list[float], list[float]]] = {}
+        for p in sweep["points"]:
+            xs, ys = curves.setdefault(p["policy"], ([], []))
+            xs.append(p["latency_seconds"])
+            ys.append(p["success_rate"])
+        floor = curves.pop("straight flight", ([], [None]))[1][0]
+        lats = sweep["latencies"]
+        rows = [[name, *(fmt(dict(zip(xs, ys)).get(v), ".2f") for v in lats)]
+                for name, (xs, ys) in curves.items()]
+        self.add("## Success against latency (the world keeps moving)\n\n"
+                 + provenance_line(LATENCY_SWEEP, sweep)
+                 + f"\n\n{sweep['episodes']} evaluation worlds (seed {sweep['seed']}); straight "
+                 f"flight {fmt(floor, '.2f')}.\n\n"
+                 + md_table(["policy", *(f"{v:g} s" for v in lats)], rows))
+        fig, axes = F.new_axes()
+        F.plot_latency_curves(axes[0], curves, floor)
+        self.figure(fig, "latency.png", "Success against the latency of each decision")
+
     # ---- helpers --------------------------------------------------------------------------
 
     def _blocks(self, model: str) -> dict[str, dict[str, Any]] | None:
@@ -389,6 +416,7 @@ def build_report(runs: str | Path, out: str | Path) -> Path:
     rep.tanh()
     rep.action_errors()
     rep.closed_loop()
+    rep.latency()
     rep.bench()
     path = out / "report.md"
     path.write_text(rep.markdown())

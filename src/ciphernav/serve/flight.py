@@ -120,7 +120,7 @@ class _Episode:
 
 def _label(ep: _Episode, cmd: Command, plan_steps: int) -> list[str]:
     dt = ep.env.cfg.dt
-    head = f"t = {ep.drone.step * dt:5.1f} s simulated"
+    head = f"simulated time {ep.drone.step * dt:.1f} s"
     if cmd.plan is None:
         return [head, "no answer yet", "hovering"]
     lat = f"decision {cmd.plan.decision + 1} (frame at {cmd.plan.frame_step * dt:.1f} s), " \
