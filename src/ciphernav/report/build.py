@@ -23,7 +23,6 @@ from ciphernav.report.artifacts import (
 )
 from ciphernav.report.metrics import BLOCK_RULE, block_figures, relative_errors, tanh_relative_error
 
-
 LATENCY_SWEEP = "latency_sweep.json"
 
 
