@@ -11,10 +11,11 @@ from ciphernav.config import DistillConfig
 from ciphernav.distill.data import teacher_labels
 from ciphernav.distill.fhe import initial_student, train_fhe_student
 from ciphernav.distill.metrics import normalized_mse
-from ciphernav.distill.plans import collect_plans, teacher_plans
+from ciphernav.distill.plans import collect_plans, queued_commands, teacher_plans
 from ciphernav.models.files import save_model
 from ciphernav.models.student import ConvPolicyNet
 from ciphernav.rl.policies import model_batch_policy
+from ciphernav.sim.latency import Drone
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
 CFG = DistillConfig(batch_size=32, learning_rate=3e-3, fhe_epochs=4, fhe_filters=2,
@@ -99,3 +100,23 @@ def test_a_student_grown_from_a_one_action_model_starts_by_holding_its_action(te
             np.testing.assert_allclose(out[:, k], student(x), atol=1e-6)
     with pytest.raises(ValueError, match="cannot start from it"):
         initial_student(dataclasses.replace(CFG, fhe_init=str(path)), 5)
+
+
+def test_queued_commands_are_the_rest_of_the_plan_then_its_last_held():
+    d = Drone(0.1)
+    assert queued_commands(d, 2).tolist() == [[0.0, 0.0], [0.0, 0.0]]      # hover first
+    d.ask(np.array([[0.1, 0.0], [0.2, 0.0], [0.3, 0.0]]), 0.0)
+    d.advance()
+    assert queued_commands(d, 4)[:, 0].tolist() == [0.2, 0.3, 0.3, 0.3]
+
+
+def test_arrival_labels_start_with_what_the_drone_flies_until_the_answer_lands(teacher):
+    ds = collect_plans(teacher, 30, 8, CFG, latencies=(0.3,), progress=False,
+                       from_arrival=True)
+    plans = ds.action.reshape(30, 8, 2)
+    # the teacher flies one-command plans: until an answer asked now lands (3 steps at 0.3 s)
+    # the drone holds one command, and only then do the teacher's own commands follow
+    np.testing.assert_allclose(plans[:, 1], plans[:, 0])
+    np.testing.assert_allclose(plans[:, 2], plans[:, 0])
+    assert ds.meta["labels_from"] == "arrival"
+    assert np.abs(plans[:, 3:] - plans[:, :1]).max() > 0

@@ -35,6 +35,9 @@ def collect_cmd(
     latency: str = typer.Option("0", "--latency", help="seconds each decision of the flying "
                                 "policy takes, e.g. '2' or '0,1,2' (one drawn per episode)"),
     every: int = typer.Option(1, min=1, help="store every N-th step of each flight (--plan)"),
+    from_arrival: bool = typer.Option(False, "--from-arrival", help="label each plan from "
+                                      "where the drone is when an answer asked now lands "
+                                      "(--plan)"),
     threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
 ) -> None:
     """Fly the teacher (or a student, DAgger) on training worlds; store frames and the
@@ -47,14 +50,15 @@ def collect_cmd(
     except LatencyError as e:
         raise typer.BadParameter(str(e), param_hint="--latency") from None
     cfg = _cfg(collect_seed=seed, holdout_fraction=holdout, torch_threads=threads)
-    if plan == 0 and (teacher is not None or latencies != [0.0] or every != 1):
+    if plan == 0 and (teacher is not None or latencies != [0.0] or every != 1 or from_arrival):
         raise typer.BadParameter("--teacher, --latency and --every label plans: give --plan K")
     if plan == 0:
         ds = run_collect(policy, steps, out, cfg, progress=sys.stderr.isatty())
     else:
         try:
             ds = run_collect_plans(teacher or policy, policy, plan, latencies, every, steps,
-                                   out, cfg, progress=sys.stderr.isatty())
+                                   out, cfg, progress=sys.stderr.isatty(),
+                                   from_arrival=from_arrival)
         except ValueError as e:
             raise typer.BadParameter(str(e)) from None
     m = ds.meta

@@ -59,7 +59,8 @@ def run_collect(policy: str | Path, steps: int, out: str | Path,
 
 def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int,
                       latencies: Sequence[float], every: int, steps: int, out: str | Path,
-                      cfg: DistillConfig | None = None, progress: bool = True) -> Dataset:
+                      cfg: DistillConfig | None = None, progress: bool = True,
+                      from_arrival: bool = False) -> Dataset:
     """`collect_plans`: `policy` flies (the teacher itself, or a student: DAgger) under the
     latencies, the teacher at `teacher_path` labels plans of `horizon` commands."""
     cfg = cfg or DistillConfig()
@@ -67,7 +68,7 @@ def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int
     teacher = load_teacher_net(teacher_path)
     flyer = None if Path(policy) == Path(teacher_path) else load_batch_policy(policy)
     ds = collect_plans(teacher, steps, horizon, cfg, SimConfig(difficulty=cfg.difficulty),
-                       flyer, latencies, every, progress)
+                       flyer, latencies, every, progress, from_arrival)
     ds.meta.update({"policy": str(policy), "teacher": str(teacher_path)})
     save_dataset(ds, out)
     write_json(Path(out).with_suffix(".json"), {"data": str(out), **ds.meta})

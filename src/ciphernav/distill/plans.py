@@ -11,7 +11,12 @@ collision) before the horizon holds its last command.
 Reduction of Imitation Learning and Structured Prediction to No-Regret Online Learning") on
 training worlds under a latency drawn per episode from `latencies`, with the same perturbations
 as `distill.data.collect` (a noise level per episode, random bursts), and stores every
-`every`-th observation with the teacher's labels there: its features, latent and plan. The
+`every`-th observation with the teacher's labels there: its features, latent and plan. With
+`from_arrival` a plan label is instead what the drone will fly anyway until an answer asked now
+lands (`queued_commands`: the rest of its plan in force, then held), followed by the teacher's
+plan from where that leaves the drone (`arrival_states`): the commands that matter are those
+flown after the answer lands, and they start from where the drone will be, not from where the
+teacher would have flown it. The
 plan lands in `Dataset.action` as (N, 2 horizon) values, command after command (its first two
 are the teacher's action at the observation), with `meta["plan_steps"] = horizon`.
 """
@@ -36,7 +41,7 @@ from ciphernav.distill.data import (
 )
 from ciphernav.models.student import ConvPolicyNet
 from ciphernav.sim.evaluation import EVAL_SEED_BASE, BatchPolicy
-from ciphernav.sim.latency import Drone, Latency
+from ciphernav.sim.latency import Drone, Latency, arrival_step
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
 #: Worlds whose plans are labelled together (one teacher call per rollout step for all).
@@ -74,6 +79,29 @@ def teacher_plans(teacher: ConvPolicyNet, copies: Sequence[ObstacleNavEnv], obs:
     return plans
 
 
+def queued_commands(drone: Drone, count: int) -> np.ndarray:
+    """(count, 2): what `drone` flies over its next `count` steps if no answer lands: the rest
+    of its plan in force, then its last command held (hover before any plan)."""
+    rest = drone.remaining()
+    last = drone.command_after_plan()
+    pad = np.repeat(last[None], max(0, count - len(rest)), axis=0)
+    return np.concatenate([rest[:count], pad]).reshape(count, 2)
+
+
+def arrival_states(copies: Sequence[ObstacleNavEnv], obs: np.ndarray,
+                   queued: Sequence[np.ndarray]) -> np.ndarray:
+    """Fly each copy through its queued commands (where the drone is when an answer asked now
+    lands); the observations there. A copy that ends on the way stays where it ended."""
+    out = np.array(obs, copy=True)
+    for i, (env, cmds) in enumerate(zip(copies, queued)):
+        for a in cmds:
+            o, _, term, trunc, _ = env.step(np.clip(a, -1.0, 1.0))
+            out[i] = o
+            if term or trunc:
+                break
+    return out
+
+
 def teacher_as_plan_policy(teacher: ConvPolicyNet) -> BatchPolicy:
     """The teacher as a policy of one-command plans."""
     return lambda obs: _teacher_actions(teacher, obs).astype(np.float32)
@@ -83,6 +111,7 @@ def collect_plans(
     teacher: ConvPolicyNet, steps: int, horizon: int, cfg: DistillConfig | None = None,
     sim: SimConfig | None = None, flyer: BatchPolicy | None = None,
     latencies: Sequence[float] = (0.0,), every: int = 1, progress: bool = True,
+    from_arrival: bool = False,
 ) -> Dataset:
     """Fly `flyer` (default: the teacher) until `steps` observations are stored; see the module
     docstring."""
@@ -120,13 +149,21 @@ def collect_plans(
         start(e)
     keep_obs, keep_ep, keep_pert, keep_plan = [], [], [], []
     waiting: list[ObstacleNavEnv] = []
+    queue: list[np.ndarray] = []
     n = 0
 
     def label() -> None:
         start_at = sum(len(p) for p in keep_plan)
-        keep_plan.append(teacher_plans(teacher, waiting, np.stack(keep_obs[start_at:]),
-                                       horizon))
+        here = np.stack(keep_obs[start_at:])
+        if not from_arrival:
+            keep_plan.append(teacher_plans(teacher, waiting, here, horizon))
+        else:
+            ahead = arrival_states(waiting, here, queue)
+            plans = teacher_plans(teacher, waiting, ahead, horizon)
+            keep_plan.append(np.stack([np.concatenate([q, p[:horizon - len(q)]])[:horizon]
+                                       for q, p in zip(queue, plans)]))
         waiting.clear()
+        queue.clear()
 
     with Progress(disable=not progress) as bar:
         task = bar.add_task("collect plans", total=steps)
@@ -140,6 +177,9 @@ def collect_plans(
                     drones[e].ask(np.clip(values, -1, 1), latency[e].of(None))
             for e in [e for e in range(n_envs) if drones[e].step % every == 0][:steps - n]:
                 waiting.append(copy.deepcopy(envs[e]))
+                if from_arrival:
+                    steps_away = arrival_step(0, latency[e].of(None), sim.dt)
+                    queue.append(queued_commands(drones[e], min(steps_away, horizon)))
                 keep_obs.append(obs[e].copy())
                 keep_ep.append(ep_id[e])
                 keep_pert.append(shake.perturbed(e))
@@ -157,7 +197,8 @@ def collect_plans(
     return _dataset(teacher, np.stack(keep_obs), np.concatenate(keep_plan),
                     np.array(keep_ep), np.array(keep_pert, bool), rng, cfg, sim,
                     {"plan_steps": int(horizon), "latencies": [float(s) for s in latencies],
-                     "every": int(every)})
+                     "every": int(every), "labels_from": "arrival" if from_arrival
+                     else "frame"})
 
 
 def _dataset(teacher: ConvPolicyNet, obs: np.ndarray, plans: np.ndarray, episode: np.ndarray,

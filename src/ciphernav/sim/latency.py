@@ -204,6 +204,10 @@ class Drone:
     def advance(self) -> None:
         self.step += 1
 
+    def command_after_plan(self) -> np.ndarray:
+        """The command held once the plan in force runs out (`initial` before any plan)."""
+        return (self.initial if self.current is None else self.current.commands[-1]).copy()
+
     def remaining(self) -> np.ndarray:
         """The commands of the plan in force from this step on ((0, 2) when none)."""
         if self.current is None:
