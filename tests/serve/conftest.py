@@ -16,8 +16,8 @@ from fastapi.testclient import TestClient
 from ciphernav.config import ServerConfig, SimConfig
 from ciphernav.fhe import compile as fcompile
 from ciphernav.fhe import program as P
-from ciphernav.serve.app import create_app
-from ciphernav.serve.client import NavClient
+from ciphernav.serve.drone.client import NavClient
+from ciphernav.serve.server.app import create_app
 
 
 @pytest.fixture(scope="session")

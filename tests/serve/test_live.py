@@ -15,11 +15,11 @@ from typer.testing import CliRunner
 
 from ciphernav.cli.main import app
 from ciphernav.fhe import plain
-from ciphernav.serve.client import DroneSession, NavClient, encode_observation
-from ciphernav.serve.demo import DemoError, best_model, run_demo
-from ciphernav.serve.envelope import Kind, seal
-from ciphernav.serve.flight import fly
-from ciphernav.serve.process import ServerProcess
+from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation
+from ciphernav.serve.drone.demo import DemoError, best_model, run_demo
+from ciphernav.serve.drone.flight import fly
+from ciphernav.serve.server.process import ServerProcess
+from ciphernav.serve.wire.envelope import Kind, seal
 from ciphernav.sim.latency import Latency
 
 INSECURE = ["--allow-insecure-params"]
@@ -157,7 +157,7 @@ def test_a_measured_flight_advances_the_world_by_each_decisions_latency(live, fl
 
 
 def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim):
-    import ciphernav.serve.flight as flight
+    import ciphernav.serve.drone.flight as flight
 
     real = flight.fly
     monkeypatch.setattr(flight, "fly", lambda s, n, seed, **kw: real(

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from ciphernav.fhe import backend, execute, plain
-from ciphernav.serve.client import DroneSession, IntegrityError, encode_observation
-from ciphernav.serve.envelope import Kind, open_, seal
-from ciphernav.serve.errors import ServeError
-from ciphernav.serve.flight import _decide
-from ciphernav.serve.sessions import UPLOAD_PARTS
+from ciphernav.serve.drone.client import DroneSession, IntegrityError, encode_observation
+from ciphernav.serve.drone.flight import _decide
+from ciphernav.serve.server.sessions import UPLOAD_PARTS
+from ciphernav.serve.wire.envelope import Kind, open_, seal
+from ciphernav.serve.wire.errors import ServeError
 
 RNG = np.random.default_rng(5)
 
@@ -238,7 +238,7 @@ def test_idle_sessions_expire_with_410_and_lose_their_keys(make_server):
     assert_correct(fresh, 1)
 
 
-def test_a_tampered_action_is_rejected_and_the_drone_hovers(server):
+def test_a_tampered_action_is_rejected_and_brings_the_drone_no_command(server):
     tc, client = server
     s = DroneSession.open(client, "tiny")
     real_post = s.post_observation
@@ -252,7 +252,7 @@ def test_a_tampered_action_is_rejected_and_the_drone_hovers(server):
     with pytest.raises(IntegrityError, match="authentication failed"):
         s.act(obs_for(s))
     rec = _decide(s, obs_for(s), 0, 0)
-    assert rec.action == [0.0, 0.0] and "IntegrityError" in rec.fault
+    assert rec.action == [] and "IntegrityError" in rec.fault   # the drone flies on what it has
     s.post_observation = real_post
     assert_correct(s)
 

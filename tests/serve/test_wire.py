@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ciphernav.serve import auth, shapes
-from ciphernav.serve.envelope import EnvelopeError, Kind, open_, peek, seal
-from ciphernav.serve.shapes import ByteShape, ShapeError
+from ciphernav.serve.wire import auth, shapes
+from ciphernav.serve.wire.envelope import EnvelopeError, Kind, open_, peek, seal
+from ciphernav.serve.wire.shapes import ByteShape, ShapeError
 
 KEY = b"k" * 32
 

@@ -57,8 +57,8 @@ def serve_cmd(
         raise typer.BadParameter("give both --tls-key and --tls-cert, or neither")
     import uvicorn
 
-    from ciphernav.serve.app import create_app
-    from ciphernav.serve.models import ModelError
+    from ciphernav.serve.server.app import create_app
+    from ciphernav.serve.server.models import ModelError
 
     cfg = ServerConfig(host=host, port=port, models_dir=str(models or ""),
                        max_sessions=max_sessions, session_idle_seconds=idle_seconds,
@@ -94,9 +94,9 @@ def fly_cmd(
     _openmp(None)
     lat = parse_latency(latency)
     from ciphernav.provenance import write_json
-    from ciphernav.serve.client import DroneSession, NavClient
-    from ciphernav.serve.errors import ServeError
-    from ciphernav.serve.flight import fly
+    from ciphernav.serve.drone.client import DroneSession, NavClient
+    from ciphernav.serve.drone.flight import fly
+    from ciphernav.serve.wire.errors import ServeError
 
     client = NavClient(server, ca_cert=ca_cert)
     try:
@@ -144,7 +144,7 @@ def demo_cmd(
     """Encrypted flight end to end: loopback server, keys, one episode, GIF and JSON."""
     _openmp(threads)
     lat = parse_latency(latency)
-    from ciphernav.serve.demo import DemoError, NoShippedProgram, run_demo
+    from ciphernav.serve.drone.demo import DemoError, NoShippedProgram, run_demo
 
     try:
         run_demo(out, seed, console, models, threads, budget_seconds, latency=lat)

@@ -29,9 +29,9 @@ from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ciphernav.config import CKKSConfig, ServerConfig
-from ciphernav.serve.errors import ServeError
-from ciphernav.serve.models import Model, load_models, shipped_models_dir
-from ciphernav.serve.sessions import SessionStore
+from ciphernav.serve.server.models import Model, load_models, shipped_models_dir
+from ciphernav.serve.server.sessions import SessionStore
+from ciphernav.serve.wire.errors import ServeError
 
 BINARY = "application/octet-stream"
 

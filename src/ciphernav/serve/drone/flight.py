@@ -31,13 +31,13 @@ import numpy as np
 
 from ciphernav.config import SimConfig
 from ciphernav.fhe import plain
-from ciphernav.serve.client import (
+from ciphernav.serve.drone.client import (
     DroneSession,
     IntegrityError,
     ServerUnavailable,
     encode_observation,
 )
-from ciphernav.serve.errors import ServeError
+from ciphernav.serve.wire.errors import ServeError
 from ciphernav.sim.evaluation import evaluate_policy, evaluation_seed
 from ciphernav.sim.latency import COMMAND_SIZE, Command, Drone, Latency, as_plan
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv

@@ -21,8 +21,8 @@ from ciphernav.config import CKKSConfig
 from ciphernav.fhe import backend, execute
 from ciphernav.fhe import program as fprogram
 from ciphernav.fhe.compile import Plan, compile
-from ciphernav.serve.envelope import Kind, open_, seal
-from ciphernav.serve.shapes import SAMPLES, ByteShape
+from ciphernav.serve.wire.bundle import program_bundle
+from ciphernav.serve.wire.shapes import SAMPLES, ByteShape
 
 #: Security levels OpenFHE calls standard; anything else is a test-only ring.
 SECURE_LEVELS = ("HEStd_128_classic", "HEStd_192_classic", "HEStd_256_classic",
@@ -78,12 +78,6 @@ class Model:
 def shipped_models_dir() -> Path:
     """The Programs shipped inside the package."""
     return Path(str(resources.files("ciphernav") / "assets" / "programs"))
-
-
-def program_bundle(folder: Path) -> bytes:
-    """A Program folder's two files as one PROGRAM envelope."""
-    return seal(Kind.PROGRAM, [(folder / "program.json").read_bytes(),
-                               (folder / "weights.npz").read_bytes()])
 
 
 def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool,
@@ -169,14 +163,3 @@ def load_models(folder: Path, ckks: CKKSConfig | None = None, allow_insecure: bo
                          "export and ship a model first (no model is invented)")
     cfg = ckks or CKKSConfig()
     return {p.name: load_model(p, cfg, allow_insecure, plaintext_cache_bytes) for p in subdirs}
-
-
-def program_from_bundle(bundle: bytes) -> fprogram.Program:
-    """The drone's side of `program_bundle`: the Program the server advertised."""
-    parts = open_(bundle, Kind.PROGRAM, max_parts=2).parts
-    if len(parts) != 2:
-        raise ModelError(f"a Program bundle has 2 parts, got {len(parts)}")
-    with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / "program.json").write_bytes(parts[0])
-        (Path(tmp) / "weights.npz").write_bytes(parts[1])
-        return fprogram.load(tmp)

@@ -28,12 +28,12 @@ from typing import Any
 
 from ciphernav.config import ServerConfig
 from ciphernav.fhe import backend, execute
-from ciphernav.serve import auth
-from ciphernav.serve.envelope import EnvelopeError, Kind, open_, seal
-from ciphernav.serve.errors import ServeError
-from ciphernav.serve.keycache import KeyCache, KeyTagInUse, KeyUploadError
-from ciphernav.serve.models import Model
-from ciphernav.serve.shapes import ShapeError
+from ciphernav.serve.server.keycache import KeyCache, KeyTagInUse, KeyUploadError
+from ciphernav.serve.server.models import Model
+from ciphernav.serve.wire import auth
+from ciphernav.serve.wire.envelope import EnvelopeError, Kind, open_, seal
+from ciphernav.serve.wire.errors import ServeError
+from ciphernav.serve.wire.shapes import ShapeError
 
 UPLOAD_PARTS = ("header", "context", "public_key", "eval_mult_keys", "rotation_keys")
 _TOMBSTONES = 4096

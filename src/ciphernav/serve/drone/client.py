@@ -30,10 +30,10 @@ from ciphernav.config import CKKSConfig
 from ciphernav.fhe import backend, execute
 from ciphernav.fhe.compile import Plan, compile
 from ciphernav.fhe.program import Program
-from ciphernav.serve import auth
-from ciphernav.serve.envelope import EnvelopeError, Kind, open_, seal, seal_stream
-from ciphernav.serve.errors import ServeError
-from ciphernav.serve.models import program_from_bundle
+from ciphernav.serve.wire import auth
+from ciphernav.serve.wire.bundle import program_from_bundle
+from ciphernav.serve.wire.envelope import EnvelopeError, Kind, open_, seal, seal_stream
+from ciphernav.serve.wire.errors import ServeError
 
 #: OpenFHE writes new evaluation keys into process-global maps and serialises them from
 #: there; drones sharing one process make and serialise their keys one at a time.

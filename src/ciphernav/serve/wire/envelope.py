@@ -30,7 +30,7 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from ciphernav.serve import auth
+from ciphernav.serve.wire import auth
 
 MAGIC = b"CNAV"
 VERSION = 1

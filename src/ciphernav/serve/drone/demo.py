@@ -20,11 +20,11 @@ from rich.table import Table
 
 from ciphernav.config import SimConfig
 from ciphernav.provenance import write_json
-from ciphernav.serve.client import DroneSession, IntegrityError, NavClient, ServerUnavailable
-from ciphernav.serve.errors import ServeError
-from ciphernav.serve.flight import StepRecord, fly
-from ciphernav.serve.models import shipped_models_dir
-from ciphernav.serve.process import ServerProcess
+from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient, ServerUnavailable
+from ciphernav.serve.drone.flight import StepRecord, fly
+from ciphernav.serve.server.models import shipped_models_dir
+from ciphernav.serve.server.process import ServerProcess
+from ciphernav.serve.wire.errors import ServeError
 from ciphernav.sim.latency import Latency
 
 #: A shipped Program folder may carry its closed-loop evaluation here; the demo flies the
