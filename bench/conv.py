@@ -120,11 +120,6 @@ def _context(depth: int, cfg: CKKSConfig, min_ring: int) -> backend.Context:
     return backend.Context.create(params)
 
 
-def _depth(ct: Any) -> int:
-    """Levels consumed, a pending (lazy FLEXIBLEAUTO) rescale included."""
-    return int(ct.GetLevel()) + int(ct.GetNoiseScaleDeg()) - 1
-
-
 def _params(ctx: backend.Context) -> dict:
     p = ctx.params
     return {"ring_dim": p.ring_dim, "depth": p.depth, "scaling_bits": p.scaling_bits,
@@ -146,7 +141,7 @@ def _row_method(name: str, ctx: backend.Context, plan: Any, apply: Any, x: np.nd
     got = H.decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
     return {"method": name, "params": _params(ctx), **dict(cc.counts),
             "rotation_keys": len(plan.rotations()), "depth_planned": plan.depth,
-            "depth_used": max(_depth(c) for g in out for c in g),
+            "depth_used": max(ctx.levels_used(c) for g in out for c in g),
             "output_ciphertexts": sum(len(g) for g in out), "seconds": seconds,
             "cpu_seconds": cpu, "load_average": os.getloadavg(),
             "keygen_seconds": keygen, "max_abs_error": float(np.abs(got - ref).max())}
@@ -170,7 +165,7 @@ def _packed(ctx: backend.Context, x: np.ndarray, w: np.ndarray, b: np.ndarray, s
     got = unpack(plan.map.out, [ctx.decrypt(keys.secret, c) for c in out])
     return {"method": "packed", "params": _params(ctx), **dict(cc.counts),
             "plan_cost": plan.cost(), "rotation_keys": len(plan.rotations()),
-            "depth_planned": 1, "depth_used": max(_depth(c) for c in out),
+            "depth_planned": 1, "depth_used": max(ctx.levels_used(c) for c in out),
             "input_ciphertexts": len(cts), "output_ciphertexts": len(out), "seconds": seconds,
             "cpu_seconds": cpu, "load_average": os.getloadavg(),
             "planning_seconds": planning, "keygen_seconds": keygen,

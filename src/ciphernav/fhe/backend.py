@@ -404,6 +404,69 @@ class Context:
         """Levels consumed so far (0 = fresh at the top of the chain)."""
         return int(a.GetLevel())
 
+    def levels_used(self, a: Any) -> int:
+        """Levels consumed so far, counting the pending (lazy FLEXIBLEAUTO) rescale of a
+        ciphertext of scale degree > 1 as done."""
+        return int(a.GetLevel()) + int(a.GetNoiseScaleDeg()) - 1
+
+
+def is_ciphertext(obj: Any) -> bool:
+    """Whether `obj` is an OpenFHE ciphertext (anything with a level)."""
+    return obj is not None and hasattr(obj, "GetLevel")
+
+
+def ring_dim_of(ct: Any) -> int:
+    """The ring dimension of the context a ciphertext belongs to."""
+    return int(ct.GetCryptoContext().GetRingDimension())
+
+
+def key_tag_of(obj: Any) -> str:
+    """The key tag OpenFHE stamps on a public key, a ciphertext or an evaluation key."""
+    return str(obj.GetKeyTag())
+
+
+@dataclass(frozen=True, eq=False)
+class EvalKeySet:
+    """One key tag's relinearisation and rotation keys, held by reference outside OpenFHE's
+    process-global key maps (`take_eval_keys`, `restore_eval_keys`)."""
+
+    cc: Any
+    tag: str
+    mult: list[Any]
+    #: the tag's rotation-key map; None when it has no rotation key
+    rotations: Any | None
+
+
+def loaded_key_tags(cc: Any) -> tuple[set[str], set[str]]:
+    """The key tags in OpenFHE's maps: (relinearisation keys, rotation keys)."""
+    return set(cc.GetAllEvalMultKeys()), set(cc.GetAllEvalAutomorphismKeys())
+
+
+def take_eval_keys(cc: Any, tag: str) -> EvalKeySet:
+    """References to the keys of `tag` now in OpenFHE's maps (they outlive a clear)."""
+    rotations = tag in set(cc.GetAllEvalAutomorphismKeys())
+    return EvalKeySet(cc, tag, list(cc.GetEvalMultKeyVector(tag)),
+                      cc.GetEvalAutomorphismKeyMap(tag) if rotations else None)
+
+
+def missing_rotation_keys(keys: EvalKeySet, rotations: Sequence[int]) -> tuple[int, int]:
+    """(missing, needed): how many of the automorphisms `rotations` need have no key in
+    `keys`."""
+    cc = keys.cc
+    needed = set(cc.FindAutomorphismIndices(list(rotations))) if rotations else set()
+    have = (set(cc.GetExistingEvalAutomorphismKeyIndices(keys.tag))
+            if keys.rotations is not None else set())
+    return len(needed - have), len(needed)
+
+
+def restore_eval_keys(cc: Any, sets: Iterable[EvalKeySet]) -> None:
+    """Empty OpenFHE's key maps (`clear_eval_keys`), then put back exactly `sets`."""
+    clear_eval_keys(cc)
+    for keys in sets:
+        keys.cc.InsertEvalMultKey(keys.mult, keys.tag)
+        if keys.rotations is not None:
+            keys.cc.InsertEvalAutomorphismKey(keys.rotations, keys.tag)
+
 
 def clear_eval_keys(cc: Any) -> None:
     """Empty OpenFHE's relinearisation and rotation key maps, every key tag (`cc`: any

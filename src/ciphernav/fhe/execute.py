@@ -97,17 +97,19 @@ def check_inputs(ctx: backend.Context, plan: Plan, cts: list[Any], key_tag: str 
     if len(cts) != n:
         raise ExecutionError(f"the plan takes {n} input ciphertext(s), got {len(cts)}")
     for i, ct in enumerate(cts):
-        if ct is None or not hasattr(ct, "GetLevel"):
+        if not backend.is_ciphertext(ct):
             raise ExecutionError(f"input {i} is not a ciphertext")
-        ring = int(ct.GetCryptoContext().GetRingDimension())
+        ring = backend.ring_dim_of(ct)
         if ring != ctx.params.ring_dim:
             raise ExecutionError(f"input {i} belongs to a context of ring {ring}, "
                                  f"the plan uses {ctx.params.ring_dim}")
-        if key_tag is not None and str(ct.GetKeyTag()) != key_tag:
+        tag = backend.key_tag_of(ct)
+        if key_tag is not None and tag != key_tag:
             raise ExecutionError(f"input {i} was encrypted under another key "
-                                 f"({ct.GetKeyTag()}, expected {key_tag})")
-        if int(ct.GetLevel()) != plan.input_level:
-            raise ExecutionError(f"input {i} is at level {ct.GetLevel()}, the plan encrypts "
+                                 f"({tag}, expected {key_tag})")
+        level = ctx.level(ct)
+        if level != plan.input_level:
+            raise ExecutionError(f"input {i} is at level {level}, the plan encrypts "
                                  f"at level {plan.input_level}")
 
 

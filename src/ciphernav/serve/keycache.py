@@ -12,9 +12,6 @@ without it. Callers hold the server's FHE lock around every call and every evalu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
-
 from ciphernav.fhe import backend
 
 
@@ -26,18 +23,11 @@ class KeyTagInUse(KeyUploadError):
     """Keys whose tag already belongs to a live session."""
 
 
-@dataclass
-class _Entry:
-    cc: Any
-    mult: list[Any]
-    rotations: Any | None
-
-
 class KeyCache:
     """The evaluation keys of live sessions, by key tag."""
 
     def __init__(self) -> None:
-        self._entries: dict[str, _Entry] = {}
+        self._entries: dict[str, backend.EvalKeySet] = {}
 
     def __contains__(self, tag: str) -> bool:
         return tag in self._entries
@@ -59,21 +49,17 @@ class KeyCache:
                 backend.rotation_keys_from_bytes(rotation_bytes)
             except (backend.SerializationError, RuntimeError, MemoryError) as exc:
                 raise KeyUploadError(f"evaluation keys could not be read: {exc}") from exc
-            mult_tags = set(cc.GetAllEvalMultKeys())
-            rot_tags = set(cc.GetAllEvalAutomorphismKeys())
+            mult_tags, rot_tags = backend.loaded_key_tags(cc)
             if mult_tags != {tag} or not rot_tags <= {tag}:
                 raise KeyUploadError(
                     f"evaluation keys must belong to the session's public key {tag} only; "
                     f"found relinearisation keys for {sorted(mult_tags)} and rotation keys "
                     f"for {sorted(rot_tags)}")
-            entry = _Entry(cc, list(cc.GetEvalMultKeyVector(tag)),
-                           cc.GetEvalAutomorphismKeyMap(tag) if rot_tags else None)
-            needed = set(cc.FindAutomorphismIndices(list(rotations))) if rotations else set()
-            have = set(cc.GetExistingEvalAutomorphismKeyIndices(tag)) if rot_tags else set()
-            missing = needed - have
+            entry = backend.take_eval_keys(cc, tag)
+            missing, needed = backend.missing_rotation_keys(entry, rotations)
             if missing:
-                raise KeyUploadError(f"rotation keys for {len(missing)} of the model's "
-                                     f"{len(needed)} rotations are missing")
+                raise KeyUploadError(f"rotation keys for {missing} of the model's "
+                                     f"{needed} rotations are missing")
             self._entries[tag] = entry
         finally:
             self._rebuild(cc)
@@ -84,9 +70,5 @@ class KeyCache:
         if entry is not None:
             self._rebuild(entry.cc)
 
-    def _rebuild(self, cc: Any) -> None:
-        backend.clear_eval_keys(cc)
-        for tag, e in self._entries.items():
-            e.cc.InsertEvalMultKey(e.mult, tag)
-            if e.rotations is not None:
-                e.cc.InsertEvalAutomorphismKey(e.rotations, tag)
+    def _rebuild(self, cc: object) -> None:
+        backend.restore_eval_keys(cc, self._entries.values())

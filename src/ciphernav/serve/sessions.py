@@ -168,7 +168,7 @@ class SessionStore:
             public = backend.public_key_from_bytes(pk_raw)
         except (backend.SerializationError, RuntimeError, MemoryError) as exc:
             raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
-        tag = str(public.GetKeyTag())
+        tag = backend.key_tag_of(public)
         with self._fhe:
             try:
                 self._keys.install(model.context, tag, mult_raw, rot_raw, model.plan.rotations)

@@ -778,8 +778,7 @@ def run_first_conv(params: Any, weight: np.ndarray, bias: np.ndarray, stride: tu
         t0 = time.perf_counter()
         out = apply_hft_conv(ctx, plan, rows)
         seconds.append(time.perf_counter() - t0)
-        used = max(used, max(int(c.GetLevel()) + int(c.GetNoiseScaleDeg()) - 1
-                             for g in out for c in g))
+        used = max(used, max(ctx.levels_used(c) for g in out for c in g))
         got = decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
         err = np.abs(got - plain.conv2d(x, weight, bias, tuple(stride), tuple(padding)))
         mae.append(float(err.mean()))
