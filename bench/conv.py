@@ -18,7 +18,7 @@ Each method runs at the parameters its own depth needs (smallest 128-bit ring, a
 (the same context), since in a network the first layer runs at the ring the whole chain needs.
 Per method: rotations, plaintext/scalar products, depth used (levels consumed), wall time of
 the convolution alone, key generation time, max abs error against numpy's convolution
-(`fhe.plain.conv2d`, same padding and stride) on a random frame in [0, 1]. Also one measured
+(`fhe.ops.conv2d.correlate`, same padding and stride) on a random frame in [0, 1]. Also one measured
 transpose of the 64 x 256 row grid (the paper's step (ii)). Writes conv.json (with provenance)
 and conv.md (the comparison next to the paper's Table 1).
 """
@@ -39,11 +39,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from ciphernav.config import CKKSConfig, DistillConfig  # noqa: E402
-from ciphernav.fhe import backend, plain  # noqa: E402
+from ciphernav.fhe import backend  # noqa: E402
 from ciphernav.fhe.compile import choose_params  # noqa: E402
 from ciphernav.fhe.kernels import conv_hft as H  # noqa: E402
 from ciphernav.fhe.kernels import linear  # noqa: E402
 from ciphernav.fhe.kernels.conv import plan_conv  # noqa: E402
+from ciphernav.fhe.ops.conv2d import correlate  # noqa: E402
 from ciphernav.fhe.packing import input_layout, next_pow2, pack, unpack  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
 
@@ -198,7 +199,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
     x = rng.random((1, *shape))
     w = rng.normal(0.0, np.sqrt(2.0 / kernel**2), (filters, 1, kernel, kernel))
     b = rng.normal(0.0, 0.05, filters)
-    ref = plain.conv2d(x, w, b, (stride, stride), (0, 0))
+    ref = correlate(x, w, b, (stride, stride), (0, 0))
     n = next_pow2(shape[1])
     min_ring = 2 * next_pow2(shape[0] * shape[1])  # packed: one frame per ciphertext
     out: dict = {"layer": label, "filters": filters, "input": [1, *shape], "kernel": kernel,

@@ -3,7 +3,7 @@ import torch
 from torch import nn
 
 from ciphernav.export.fold import fold_batchnorm
-from ciphernav.fhe.plain import conv2d
+from ciphernav.fhe.ops.conv2d import correlate
 
 
 def _trained_bn(n: int, seed: int) -> nn.Module:
@@ -21,7 +21,7 @@ def test_conv_batchnorm_folding_matches_torch():
     conv, bn = nn.Conv2d(2, 4, 3, 2), _trained_bn(4, 2)
     x = torch.rand(1, 2, 9, 11)
     w, b = fold_batchnorm(conv, bn)
-    got = conv2d(x[0].double().numpy(), w, b, (2, 2), (0, 0))
+    got = correlate(x[0].double().numpy(), w, b, (2, 2), (0, 0))
     np.testing.assert_allclose(got, bn(conv(x))[0].detach().numpy(), atol=1e-5)
 
 

@@ -5,6 +5,7 @@ from ciphernav.config import CKKSConfig
 from ciphernav.fhe import backend, polys
 from ciphernav.fhe import compile as C
 from ciphernav.fhe import program as P
+from ciphernav.fhe.ops.linear import LinearStep
 
 
 def fhe_aware(width: int = 64) -> P.Program:
@@ -84,7 +85,7 @@ def test_rotation_keys_are_exactly_those_of_the_layers(insecure_ckks):
                                                            security_level="HEStd_NotSet"))
     need = set()
     for s in plan.steps:
-        if s.linear is not None:
+        if isinstance(s, LinearStep):
             need |= s.linear.rotations()
     assert set(plan.rotations) == need and 0 not in need
 
@@ -136,7 +137,7 @@ def test_dense_forms_are_chosen_for_the_chain_not_layer_by_layer(insecure_ckks):
            for i, (n, o) in enumerate(zip(dims[:-1], dims[1:]))]
     prog = P.Program((64,), ops + [P.output()])
     plan = C.compile(prog, insecure_ckks)
-    chosen = sum(linear_cost(s.linear) for s in plan.steps if s.linear is not None)
+    chosen = sum(linear_cost(s.linear) for s in plan.steps if isinstance(s, LinearStep))
     layout, greedy = plan.input_layout, 0.0
     for op in ops:
         lp = plan_dense(layout, op.arrays["weight"], op.arrays["bias"])

@@ -1,8 +1,9 @@
 import numpy as np
 
-from ciphernav.fhe import packing, plain
+from ciphernav.fhe import packing
 from ciphernav.fhe.kernels import linear
 from ciphernav.fhe.kernels.conv import plan_conv
+from ciphernav.fhe.ops.conv2d import correlate
 
 
 def test_encrypted_strided_conv_matches_plain(tiny_context):
@@ -16,4 +17,4 @@ def test_encrypted_strided_conv_matches_plain(tiny_context):
     cts = [ctx.encrypt(keys.public, v) for v in packing.pack(lay, x)]
     out = linear.apply(ctx, plan, cts)
     got = packing.unpack(plan.map.out, [ctx.decrypt(keys.secret, c) for c in out])
-    assert np.abs(got - plain.conv2d(x, w, b, (2, 2), (1, 1))).max() < 1e-5
+    assert np.abs(got - correlate(x, w, b, (2, 2), (1, 1))).max() < 1e-5

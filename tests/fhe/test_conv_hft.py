@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from ciphernav.fhe import backend, plain
+from ciphernav.fhe import backend
 from ciphernav.fhe.kernels import conv_hft as H
+from ciphernav.fhe.ops.conv2d import correlate
 
 
 @pytest.fixture(scope="module")
@@ -130,7 +131,7 @@ def test_hft_convolution_matches_numpy(hft_ctx, shape, k, s, p, fold):
     out = H.apply_hft_conv(ctx, plan, rows)
     assert ctx.level(out[0][0]) <= plan.depth
     got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
-    want = plain.conv2d(x, w, b, (s, s), (p, p))
+    want = correlate(x, w, b, (s, s), (p, p))
     assert got.shape == want.shape
     assert np.abs(got - want).max() <= 1e-3
 
@@ -146,7 +147,7 @@ def test_spatial_baseline_matches_numpy(hft_ctx, k, s, p):
     rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
     out = H.apply_spatial_conv(ctx, plan, rows)
     got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
-    assert np.abs(got - plain.conv2d(x, w, b, (s, s), (p, p))).max() < 1e-5
+    assert np.abs(got - correlate(x, w, b, (s, s), (p, p))).max() < 1e-5
 
 
 def test_run_first_conv_figures(insecure_ckks):
@@ -181,7 +182,7 @@ def test_rowwise_layouts_feed_the_packed_kernels(simulate):
     wc, bc = rng.normal(size=(2, 6, 2, 2)), rng.normal(size=2)
     cplan = prepare(packing.conv_map(out, wc, bc, (1, 1), (0, 0)))
     got = packing.unpack(cplan.map.out, simulate(cplan, vecs))
-    assert np.allclose(got, plain.conv2d(y, wc, bc, (1, 1), (0, 0)))
+    assert np.allclose(got, correlate(y, wc, bc, (1, 1), (0, 0)))
 
 
 def test_paper_literal_transpose_path(hft_ctx):
@@ -201,7 +202,7 @@ def test_paper_literal_transpose_path(hft_ctx):
     assert np.abs(got - want).max() < 1e-5
     out = [H.apply_filters(ctx, plan, spec, 0)]
     got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
-    assert np.abs(got - plain.conv2d(x, w, b, (1, 1), (0, 0))).max() <= 1e-3
+    assert np.abs(got - correlate(x, w, b, (1, 1), (0, 0))).max() <= 1e-3
 
 
 def test_fhe_eval_conv_hft_figures(insecure_ckks):

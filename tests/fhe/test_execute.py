@@ -5,6 +5,7 @@ from ciphernav.fhe import backend, plain, polys
 from ciphernav.fhe import compile as C
 from ciphernav.fhe import execute as E
 from ciphernav.fhe import program as P
+from ciphernav.fhe.ops.linear import LinearStep
 
 
 def tiny_network() -> P.Program:
@@ -105,7 +106,7 @@ def test_prepared_plaintexts_leave_nothing_to_encode_during_a_run(session):
     prog, plan, ctx, keys = session
     ctx.clear_plaintexts()
     n = E.prepare(ctx, plan)
-    assert n >= sum(s.linear.map.num_diagonals for s in plan.steps if s.linear is not None)
+    assert n >= sum(s.linear.map.num_diagonals for s in plan.steps if isinstance(s, LinearStep))
     x = np.random.default_rng(7).random((1, 8, 24))
     res = E.run(ctx, plan, E.encrypt_input(ctx, plan, keys.public, x))
     # only the rescales' zero plaintexts may be new; no diagonal or bias is encoded again

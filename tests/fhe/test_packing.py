@@ -1,8 +1,9 @@
 import numpy as np
 
-from ciphernav.fhe import packing, plain
+from ciphernav.fhe import packing
 from ciphernav.fhe.kernels.conv import plan_conv
 from ciphernav.fhe.kernels.dense import plan_dense
+from ciphernav.fhe.ops.conv2d import correlate
 
 
 def test_pack_unpack_round_trip_with_replicas():
@@ -30,7 +31,7 @@ def test_strided_conv_interleaves_channels_in_stride_holes_and_matches_plain(sim
     assert plan.map.num_diagonals == 121  # (8 + 3) * (8 + 3) offsets
     assert len(plan.rotations()) <= 26
     y = packing.unpack(plan.map.out, simulate(plan, packing.pack(lay, x)))
-    assert np.allclose(y, plain.conv2d(x, w, b, (4, 4), (0, 0)))
+    assert np.allclose(y, correlate(x, w, b, (4, 4), (0, 0)))
 
 
 def test_conv_with_padding_and_several_channels_matches_plain(simulate):
@@ -40,11 +41,11 @@ def test_conv_with_padding_and_several_channels_matches_plain(simulate):
     lay = packing.input_layout(x.shape, 512)
     plan = plan_conv(lay, w, b, (2, 2), (1, 1))
     y = packing.unpack(plan.map.out, simulate(plan, packing.pack(lay, x)))
-    assert np.allclose(y, plain.conv2d(x, w, b, (2, 2), (1, 1)))
+    assert np.allclose(y, correlate(x, w, b, (2, 2), (1, 1)))
     w2, b2 = rng.normal(size=(4, 5, 2, 2)), rng.normal(size=4)
     plan2 = plan_conv(plan.map.out, w2, b2, (1, 1), (0, 0))
     z = packing.unpack(plan2.map.out, simulate(plan2, simulate(plan, packing.pack(lay, x))))
-    ref = plain.conv2d(plain.conv2d(x, w, b, (2, 2), (1, 1)), w2, b2, (1, 1), (0, 0))
+    ref = correlate(correlate(x, w, b, (2, 2), (1, 1)), w2, b2, (1, 1), (0, 0))
     assert np.allclose(z, ref)
 
 

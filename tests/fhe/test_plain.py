@@ -5,12 +5,14 @@ import pytest
 
 from ciphernav.fhe import plain, polys
 from ciphernav.fhe import program as P
+from ciphernav.fhe.ops import RULES
+from ciphernav.fhe.ops.conv2d import correlate
 
 
 def test_conv2d_matches_direct_sum():
     rng = np.random.default_rng(1)
     x, w, b = rng.normal(size=(2, 7, 9)), rng.normal(size=(3, 2, 3, 2)), rng.normal(size=3)
-    y = plain.conv2d(x, w, b, (2, 1), (1, 0))
+    y = correlate(x, w, b, (2, 1), (1, 0))
     xp = np.pad(x, ((0, 0), (1, 1), (0, 0)))
     for o, i, j in [(0, 0, 0), (2, 3, 7), (1, 2, 4)]:
         ref = b[o] + np.sum(w[o] * xp[:, 2 * i: 2 * i + 3, j: j + 2])
@@ -20,10 +22,10 @@ def test_conv2d_matches_direct_sum():
 def test_poly_and_relu_use_the_stated_polynomials():
     x = np.linspace(-1.5, 1.5, 31)
     op = P.poly("t", list(polys.TANH_PAPER), (-2, 2))
-    y, out = plain.eval_poly_op(op, x)
+    y, out = RULES["poly"].plain(op, x)
     assert np.allclose(y, polys.eval_power(polys.TANH_PAPER, x)) and out == 0
     st = [list(polys.cheon_f(3))]
-    r, out = plain.eval_relu_op(P.relu_compare("r", 2.0, st), x)
+    r, out = RULES["relu_compare"].plain(P.relu_compare("r", 2.0, st), x)
     assert np.allclose(r, x * (1 + polys.compose_sign(st, x / 2)) / 2) and out == 0
 
 

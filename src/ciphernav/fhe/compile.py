@@ -4,8 +4,9 @@
    u = input_scale * x; relu_compare t = x / scale. That affine map is folded into the
    preceding conv/dense weights and bias (no level spent); the relu output ReLU(x) / scale is
    folded into the next linear layer's weights, or undone by the client when decoding.
-2. Depth per op: linear 1, quadratic poly 1 (completed square, its affine part folded into
-   the layer before), other poly ceil(log2(deg + 1)), relu_compare sum of stage depths + 1.
+2. Depth per op (each op's compile step, specified in its module of `fhe.ops`): linear 1,
+   quadratic poly 1 (completed square, its affine part folded into the layer before), other
+   poly ceil(log2(deg + 1)), relu_compare sum of stage depths + 1.
 3. Parameters: the smallest ring whose 128-bit modulus budget holds the chain (asked of
    OpenFHE itself), with the fewest key-switching digits that reach it (smaller, faster keys),
    then the largest scaling size that keeps that ring (precision for free). Where the key set
@@ -34,36 +35,21 @@ from typing import Any
 import numpy as np
 
 from ciphernav.config import CKKSConfig
-from ciphernav.fhe import backend, polys
-from ciphernav.fhe.kernels import activations
-from ciphernav.fhe.kernels.conv import plan_conv
-from ciphernav.fhe.kernels.dense import dense_forms, linear_cost
+from ciphernav.fhe import backend
+from ciphernav.fhe.kernels.dense import linear_cost
 from ciphernav.fhe.kernels.linear import LinearPlan
+from ciphernav.fhe.ops import rule_of
+from ciphernav.fhe.ops.base import Fold, Op, Step
+from ciphernav.fhe.ops.bootstrap import BootstrapStep
+from ciphernav.fhe.ops.linear import LinearStep
 from ciphernav.fhe.packing import Layout, input_layout, next_pow2
-from ciphernav.fhe.program import Op, Program, ProgramError
+from ciphernav.fhe.program import Program, ProgramError
 
 _DIGITS = (0, 2, 3, 4, 5, 6, 8, 10, 12)
 #: bootstrapping contexts: 50-bit scaling, first modulus within OpenFHE's correction factor (7)
 BOOT_SCALING_BITS = 50
 BOOT_FIRST_MOD_BITS = 56
 BOOT_LEVEL_BUDGET = (1, 1)  # key-switching digit counts tried (0: OpenFHE's)
-_ACTIVATIONS = ("poly", "relu_compare")
-
-
-@dataclass
-class Step:
-    """One encrypted step; `op` is the Program op whose output it completes (or None)."""
-
-    kind: str
-    op: int | None
-    depth: int
-    layout: Layout | None = None
-    linear: LinearPlan | None = None
-    coeffs: np.ndarray | None = None
-    stages: list[np.ndarray] | None = None
-    affine: tuple[float, float] | None = None
-    boot_slots: int = 0
-    weights: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass
@@ -89,13 +75,7 @@ class Plan:
         ops = []
         for s in self.steps:
             name = self.program.ops[s.op].name if s.op is not None else s.kind
-            row: dict[str, Any] = {"step": s.kind, "op": name, "depth": s.depth}
-            if s.linear is not None:
-                row.update(s.linear.cost())
-                row["out_ciphertexts"] = s.linear.map.out.num_cts
-            if s.kind == "bootstrap":
-                row["slots"] = s.boot_slots
-            ops.append(row)
+            ops.append({"step": s.kind, "op": name, "depth": s.depth, **s.summary()})
         return {"params": self.params.to_dict(), "slots": self.params.slots,
                 "input_level": self.input_level, "input_ciphertexts": self.input_layout.num_cts,
                 "rotation_keys": len(self.rotations),
@@ -104,89 +84,25 @@ class Plan:
                 "steps": ops}
 
 
-def _quadratic(op: Op) -> tuple[float, float, float] | None:
-    """(a, b, c) if op is a poly a u^2 + b u + c (power basis, a != 0), else None."""
-    if op.kind != "poly" or op.attrs["basis"] != "power":
-        return None
-    c = polys.trim(np.asarray(op.attrs["coeffs"], float))
-    if len(c) != 3 or c[2] == 0:
-        return None
-    return float(c[2]), float(c[1]), float(c[0])
-
-
-def _norm(op: Op) -> tuple[float, float]:
-    """(A, B) with t = A x + B the activation's input as the ciphertext should hold it.
-
-    relu_compare: t = x / scale. A quadratic a u^2 + b u + c (u = input_scale x) is completed
-    to sgn(a) t^2 + c - b^2 / 4a with t = sqrt|a| (u + b / 2a): one level. Any other poly:
-    t = (2u - lo - hi) / (hi - lo) in [-1, 1].
-    """
-    if op.kind == "relu_compare":
-        return 1.0 / op.attrs["scale"], 0.0
-    s = op.attrs["input_scale"]
-    quad = _quadratic(op)
-    if quad is not None:
-        a, b, _ = quad
-        r = np.sqrt(abs(a))
-        return r * s, r * b / (2 * a)
-    lo, hi = op.attrs["interval"]
-    return 2.0 * s / (hi - lo), -(lo + hi) / (hi - lo)
-
-
-def _unit_coeffs(op: Op) -> np.ndarray:
-    a, b = op.attrs["interval"]
-    c = np.asarray(op.attrs["coeffs"], float)
-    if op.attrs["basis"] == "chebyshev":
-        return polys.trim(c)
-    return polys.trim(polys.power_to_unit_chebyshev(c, a, b))
-
-
-def _next_activation(ops: list[Op], k: int) -> Op | None:
+def _next_norm(ops: list[Op], k: int) -> tuple[float, float] | None:
+    """The input normalisation of the activation after op k, reshapes looked through."""
     for op in ops[k + 1:]:
-        if op.kind in ("flatten", "reshape"):
-            continue
-        return op if op.kind in _ACTIVATIONS else None
+        rule = rule_of(op)
+        if not rule.reshapes:
+            return rule.norm(op)
     return None
 
 
-def _abstract_steps(program: Program) -> tuple[list[Step], dict[int, tuple[float, float]]]:
-    """Steps with folded weights and depths, before any layout; plus each op's decode affine."""
+def _abstract_steps(program: Program) -> tuple[list[Step], dict[int, Fold]]:
+    """Steps with folded weights and depths, before any layout; plus each op's Fold."""
     steps: list[Step] = []
-    decode: dict[int, tuple[float, float]] = {}
-    alpha, beta = 1.0, 0.0
-    ops = program.ops
+    decode: dict[int, Fold] = {}
+    fold = Fold()
+    ops, shapes = program.ops, program.shapes()
     for k, op in enumerate(ops):
-        if op.kind in ("conv2d", "dense"):
-            if beta != 0.0:
-                raise ProgramError(f"{op.name}: input carries an offset; cannot fold")
-            nxt = _next_activation(ops, k)
-            a, b = _norm(nxt) if nxt is not None else (1.0, 0.0)
-            w = op.arrays["weight"] * (a / alpha)
-            bias = op.arrays["bias"] * a + b
-            steps.append(Step("linear", k, 1, weights=(w, bias)))
-            alpha, beta = a, b
-        elif op.kind in _ACTIVATIONS:
-            a, b = _norm(op)
-            if not (np.isclose(alpha, a, rtol=1e-12) and np.isclose(beta, b, atol=1e-12)):
-                ra, rb = a / alpha, b - a * beta / alpha
-                steps.append(Step("affine", None, 0 if ra == 1.0 else 1, affine=(ra, rb)))
-            quad = _quadratic(op)
-            if quad is not None:
-                qa, qb, qc = quad
-                steps.append(Step("square", k, 1, affine=(np.sign(qa), qc - qb * qb / (4 * qa))))
-                alpha, beta = 1.0, 0.0
-            elif op.kind == "poly":
-                c = _unit_coeffs(op)
-                steps.append(Step("poly", k, activations.chebyshev_depth(c), coeffs=c))
-                alpha, beta = 1.0, 0.0
-            else:
-                st = activations.relu_stages_chebyshev(op.attrs["stages"])
-                steps.append(Step("relu", k, activations.relu_depth(op.attrs["stages"]),
-                                  stages=st))
-                alpha, beta = 1.0 / op.attrs["scale"], 0.0
-        elif op.kind in ("flatten", "reshape"):
-            steps.append(Step("reshape", k, 0))
-        decode[k] = (alpha, beta)
+        new, fold = rule_of(op).compile(op, k, shapes[k], fold, _next_norm(ops, k))
+        steps += new
+        decode[k] = fold
     return steps, decode
 
 
@@ -279,34 +195,27 @@ def _min_ring(program: Program) -> int:
     return 0
 
 
-def _choose_linear_forms(program: Program, steps: list[Step], first: Layout,
-                         generic_only: bool = False, max_keys: int = 0) -> list[LinearPlan]:
+def _choose_linear_forms(steps: list[Step], first: Layout, generic_only: bool = False,
+                         max_keys: int = 0) -> list[LinearPlan]:
     """Each linear step's form, chosen for the whole chain (shortest path over layouts).
 
     A dense layer's cheapest form depends on its input layout, and its form decides the next
     layer's input layout (the block form is cheap but leaves a strided output); the total
     `linear_cost` is minimised over all combinations, one state per distinct layout.
     """
-    shapes = program.shapes()
     # state: layout signature -> (cost, layout, plans so far)
     states: dict[bytes, tuple[float, Layout, list[LinearPlan]]] = {b"": (0.0, first, [])}
     for step in steps:
-        if step.kind not in ("linear", "reshape"):
-            continue
         nxt: dict[bytes, tuple[float, Layout, list[LinearPlan]]] = {}
         for cost, layout, chosen in states.values():
-            if step.kind == "reshape":
-                lay = layout.reshaped(shapes[step.op])
+            if not isinstance(step, LinearStep):
+                lay = step.relayout(layout)
+                if lay is layout:  # a step that moves no value keeps the states as they are
+                    nxt = states
+                    break
                 nxt[_signature(lay)] = (cost, lay, chosen)
                 continue
-            op = program.ops[step.op]
-            w, b = step.weights
-            if op.kind == "conv2d":
-                forms = [plan_conv(layout, w, b, tuple(op.attrs["stride"]),
-                                   tuple(op.attrs["padding"]), max_keys)]
-            else:
-                forms = dense_forms(layout, w, b, max_keys)[:1 if generic_only else None]
-            for form in forms:
+            for form in step.forms(layout, generic_only, max_keys):
                 total = cost + linear_cost(form)
                 key = _signature(form.map.out)
                 if key not in nxt or total < nxt[key][0]:
@@ -324,7 +233,7 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
     """Compile `program` into an encrypted plan (deterministic: client and server agree)."""
     cfg = config or CKKSConfig()
     program.validate()
-    steps, affine = _abstract_steps(program)
+    steps, folds = _abstract_steps(program)
     depth = sum(s.depth for s in steps)
     if program.ckks:
         params = backend.CKKSParams.from_dict(program.ckks)
@@ -332,15 +241,15 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
         params = choose_params(depth, cfg, _min_ring(program))
     if (params is None or params.bootstrap is not None
             or (not program.ckks and cfg.max_depth and depth > cfg.max_depth)):
-        return _compile_bootstrapped(program, cfg, steps, affine,
+        return _compile_bootstrapped(program, cfg, steps, folds,
                                      params if program.ckks else None)
     if params.depth < depth:
         raise ProgramError(f"the Program's CKKS parameters hold depth {params.depth}, "
                            f"it needs {depth}")
     slots = params.slots
     first = input_layout(tuple(program.input_shape), slots)
-    plans = _choose_linear_forms(program, steps, first, max_keys=cfg.max_layer_keys)
-    rotations, decode = _lay_out(program, steps, plans, first, affine)
+    plans = _choose_linear_forms(steps, first, max_keys=cfg.max_layer_keys)
+    steps, rotations, decode = _lay_out(program, steps, plans, first, folds)
     if not program.ckks:
         params = fit_key_budget(params, len(rotations) + 1, cfg)
     program.ckks = params.to_dict()
@@ -348,31 +257,24 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
 
 
 def _lay_out(program: Program, steps: list[Step], plans: list[LinearPlan], first: Layout,
-             affine: dict[int, tuple[float, float]]
-             ) -> tuple[set[int], dict[int, tuple[float, float, Layout]]]:
-    """Attach the chosen linear plans and every step's layout; the rotations and decoders."""
+             folds: dict[int, Fold]
+             ) -> tuple[list[Step], set[int], dict[int, tuple[float, float, Layout]]]:
+    """The steps with the chosen linear plans attached (bootstraps at their slot counts); the
+    rotations and decoders."""
     layout = first
     rotations: set[int] = set()
     decode: dict[int, tuple[float, float, Layout]] = {}
-    shapes = program.shapes()
+    placed: list[Step] = []
     linear_steps = iter(plans)
     for step in steps:
-        if step.kind == "linear":
-            step.linear = next(linear_steps)
-            step.weights = None
-            layout = step.linear.map.out
-            rotations |= step.linear.rotations()
-        elif step.kind == "reshape":
-            layout = layout.reshaped(shapes[step.op])
-        elif step.kind == "bootstrap":
-            one = layout.num_cts == 1 and layout.period < layout.slots
-            step.boot_slots = layout.period if one else layout.slots
-        step.layout = layout
+        step, layout = step.lay_out(layout, linear_steps)
+        rotations |= step.rotations()
+        placed.append(step)
         if step.op is not None:
-            decode[step.op] = (*affine[step.op], layout)
+            decode[step.op] = (folds[step.op].scale, folds[step.op].shift, layout)
     out_idx = len(program.ops) - 1
-    decode[out_idx] = (*affine[out_idx], layout)
-    return rotations, decode
+    decode[out_idx] = (folds[out_idx].scale, folds[out_idx].shift, layout)
+    return placed, rotations, decode
 
 
 def _boot_chain(cfg: CKKSConfig) -> backend.CKKSParams | None:
@@ -398,7 +300,7 @@ def _boot_chain(cfg: CKKSConfig) -> backend.CKKSParams | None:
 
 
 def _compile_bootstrapped(program: Program, cfg: CKKSConfig, steps: list[Step],
-                          affine: dict[int, tuple[float, float]],
+                          folds: dict[int, Fold],
                           given: backend.CKKSParams | None) -> Plan:
     """Bootstraps placed where the chain runs out (sparse at the live values' period)."""
     chain = given or _boot_chain(cfg)
@@ -419,7 +321,7 @@ def _compile_bootstrapped(program: Program, cfg: CKKSConfig, steps: list[Step],
                                    f"segment holds {seg}")
             if first_segment is None:
                 first_segment = top - 1 - left
-            placed.append(Step("bootstrap", None, 0))
+            placed.append(BootstrapStep())
             left = seg
         placed.append(step)
         left -= step.depth
@@ -428,9 +330,9 @@ def _compile_bootstrapped(program: Program, cfg: CKKSConfig, steps: list[Step],
     slots = chain.slots
     first = input_layout(tuple(program.input_shape), slots)
     # generic dense forms only: they leave periodic layouts, which sparse bootstrapping needs
-    plans = _choose_linear_forms(program, placed, first, generic_only=True)
-    rotations, decode = _lay_out(program, placed, plans, first, affine)
-    counts = tuple(sorted({s.boot_slots for s in placed if s.kind == "bootstrap"}))
+    plans = _choose_linear_forms(placed, first, generic_only=True)
+    placed, rotations, decode = _lay_out(program, placed, plans, first, folds)
+    counts = tuple(sorted({s.boot_slots for s in placed if isinstance(s, BootstrapStep)}))
     params = backend.CKKSParams(chain.ring_dim, chain.depth, chain.scaling_bits,
                                 chain.first_mod_bits, chain.security_level,
                                 chain.num_large_digits,

@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from ciphernav.fhe import backend
-from ciphernav.fhe.compile import Plan, Step
-from ciphernav.fhe.kernels import activations, linear
+from ciphernav.fhe.compile import Plan
+from ciphernav.fhe.ops.base import Step
+from ciphernav.fhe.ops.bootstrap import BootstrapStep
 from ciphernav.fhe.packing import pack, unpack
 
 
@@ -61,10 +62,9 @@ def prepare(ctx: backend.Context, plan: Plan, max_bytes: int | None = None) -> i
     level = plan.input_level
     n = 0
     for step in plan.steps:
-        if step.kind == "bootstrap":
+        if isinstance(step, BootstrapStep):
             break  # levels after a bootstrap are OpenFHE's; later layers are cached lazily
-        if step.kind == "linear":
-            n += linear.prepare_plaintexts(ctx, step.linear, level)
+        n += step.prepare(ctx, level)
         level += step.depth
     return n
 
@@ -113,25 +113,6 @@ def check_inputs(ctx: backend.Context, plan: Plan, cts: list[Any], key_tag: str 
                                  f"at level {plan.input_level}")
 
 
-def _step(ctx: backend.Context, step: Step, cts: list[Any], cache: bool) -> list[Any]:
-    if step.kind == "linear":
-        return linear.apply(ctx, step.linear, cts, cache)
-    if step.kind == "poly":
-        return [activations.eval_chebyshev(ctx, c, step.coeffs) for c in cts]
-    if step.kind == "relu":
-        return [activations.eval_relu(ctx, c, step.stages) for c in cts]
-    if step.kind == "square":
-        sign, const = step.affine
-        sq = [ctx.square(c) for c in cts]
-        return [ctx.add_scalar(c if sign > 0 else ctx.negate(c), const) for c in sq]
-    if step.kind == "affine":
-        a, b = step.affine
-        return [ctx.add_scalar(ctx.mult_scalar(c, a) if a != 1.0 else c, b) for c in cts]
-    if step.kind == "bootstrap":
-        return [ctx.bootstrap(ctx.rescale(c), step.boot_slots) for c in cts]
-    return cts
-
-
 def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None = None,
         secret_key: Any = None, cache_plaintexts: bool = True, zero: Any = None,
         before_step: Callable[[int, Step], None] | None = None) -> RunResult:
@@ -154,7 +135,7 @@ def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None
         t0 = time.perf_counter()
         if before_step is not None:
             before_step(i, step)
-        cts = _step(ctx, step, cts, cache_plaintexts)
+        cts = step.apply(ctx, cts, cache_plaintexts)
         name = names[step.op] if step.op is not None else step.kind
         result.times[name] = result.times.get(name, 0.0) + time.perf_counter() - t0
         if secret_key is not None and step.op is not None:

@@ -17,7 +17,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ciphernav.fhe import backend
-from ciphernav.fhe.compile import Plan, Step
+from ciphernav.fhe.compile import Plan
+from ciphernav.fhe.ops.base import Step
+from ciphernav.fhe.ops.bootstrap import BootstrapStep
+from ciphernav.fhe.ops.linear import LinearStep
 
 
 @dataclass
@@ -43,7 +46,7 @@ class LayerKeys:
 
     def before_step(self, index: int, step: Step) -> None:
         """Make exactly step `index`'s rotation keys resident (a `run(before_step=...)` hook)."""
-        if step.kind != "linear" or index == self.loaded:
+        if not isinstance(step, LinearStep) or index == self.loaded:
             return
         backend.clear_rotation_keys(self.cc)
         self.loaded = None
@@ -59,12 +62,12 @@ def write_layer_keys(ctx: backend.Context, keys: backend.Keys, plan: Plan, folde
                      ) -> LayerKeys:
     """Client: every rotation key of the plan into `folder/rot<r>.keys`, one key in memory at a
     time. Leaves no rotation key resident."""
-    if any(s.kind == "bootstrap" for s in plan.steps):
+    if any(isinstance(s, BootstrapStep) for s in plan.steps):
         raise ValueError("per-layer rotation keys are not supported for bootstrapped plans")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    used = {k: step.linear.rotations() for k, step in enumerate(plan.steps)
-            if step.kind == "linear"}
+    used = {k: step.rotations() for k, step in enumerate(plan.steps)
+            if isinstance(step, LinearStep)}
     layers = {k: tuple(sorted(rots)) for k, rots in used.items() if rots}
     files, sizes = {}, {}
     for r in sorted({r for rots in layers.values() for r in rots}):

@@ -1,12 +1,13 @@
 """The oracle: evaluate a Program in numpy with the same polynomials the encrypted run uses.
 
-Every encrypted layer is checked against this. Activation inputs outside their polynomial's
-interval (poly: u = input_scale * x outside [a, b]; relu_compare: |x / scale| > 1) are counted
-per op. Where the op approximates another function (a comparator for ReLU, a fit of tanh),
-they are reported with a RuntimeWarning, since there the approximation (and the encrypted
-run) is no longer trustworthy; a trained polynomial activation (max_error 0) is the function
-itself, so its interval is only the range it was trained on. `interval_report` gives those
-rates over many frames.
+Every encrypted layer is checked against this; each op's numpy form is its rule's `plain`
+(`fhe.ops`). Activation inputs outside their polynomial's interval (poly: u = input_scale * x
+outside [a, b]; relu_compare: |x / scale| > 1) are counted per op. Where the op approximates
+another function (a comparator for ReLU, a fit of tanh), they are reported with a
+RuntimeWarning, since there the approximation (and the encrypted run) is no longer
+trustworthy; a trained polynomial activation (max_error 0) is the function itself, so its
+interval is only the range it was trained on. `interval_report` gives those rates over many
+frames.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ciphernav.fhe import polys
+from ciphernav.fhe.ops import rule_of
 from ciphernav.fhe.program import Op, Program
 
 
@@ -32,64 +33,9 @@ class PlainResult:
     inputs: dict[str, int] = field(default_factory=dict)
 
 
-def conv2d(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, stride: tuple[int, int],
-           padding: tuple[int, int]) -> np.ndarray:
-    """Cross-correlation, as torch.
-
-    y[o,i,j] = b[o] + sum_{c,di,dj} w[o,c,di,dj] x[c, i*sh+di-ph, j*sw+dj-pw] (zero padding).
-    """
-    (sh, sw), (ph, pw) = stride, padding
-    xp = np.pad(x, ((0, 0), (ph, ph), (pw, pw)))
-    cout, cin, kh, kw = weight.shape
-    ho = (xp.shape[1] - kh) // sh + 1
-    wo = (xp.shape[2] - kw) // sw + 1
-    y = np.zeros((cout, ho, wo))
-    for di in range(kh):
-        for dj in range(kw):
-            patch = xp[:, di: di + sh * (ho - 1) + 1: sh, dj: dj + sw * (wo - 1) + 1: sw]
-            y += np.einsum("oc,chw->ohw", weight[:, :, di, dj], patch)
-    return y + bias[:, None, None]
-
-
-def eval_poly_op(op: Op, x: np.ndarray) -> tuple[np.ndarray, int]:
-    """A poly op on x; also the count of inputs outside its interval."""
-    a, b = op.attrs["interval"]
-    u = op.attrs["input_scale"] * x
-    outside = int(np.count_nonzero((u < a) | (u > b)))
-    coeffs = np.asarray(op.attrs["coeffs"], float)
-    if op.attrs["basis"] == "power":
-        return polys.eval_power(coeffs, u), outside
-    return np.polynomial.chebyshev.chebval((2 * u - a - b) / (b - a), coeffs), outside
-
-
-def eval_relu_op(op: Op, x: np.ndarray) -> tuple[np.ndarray, int]:
-    """A relu_compare op on x; also the count of |x / scale| > 1."""
-    s = op.attrs["scale"]
-    outside = int(np.count_nonzero(np.abs(x) > s))
-    return polys.relu_by_comparator(x, s, op.attrs["stages"]), outside
-
-
-def apply_op(op: Op, x: np.ndarray) -> tuple[np.ndarray, int]:
-    """One op on one sample; returns its output and its out-of-interval count."""
-    if op.kind == "conv2d":
-        return conv2d(x, op.arrays["weight"], op.arrays["bias"], tuple(op.attrs["stride"]),
-                      tuple(op.attrs["padding"])), 0
-    if op.kind == "dense":
-        return op.arrays["weight"] @ x + op.arrays["bias"], 0
-    if op.kind == "poly":
-        return eval_poly_op(op, x)
-    if op.kind == "relu_compare":
-        return eval_relu_op(op, x)
-    if op.kind == "flatten":
-        return x.reshape(-1), 0
-    if op.kind == "reshape":
-        return x.reshape(op.attrs["shape"]), 0
-    return x, 0
-
-
 def approximates(op: Op) -> bool:
     """Whether `op` stands in for another function only inside its interval."""
-    return op.kind == "relu_compare" or (op.kind == "poly" and op.attrs["max_error"] != 0.0)
+    return rule_of(op).approximates(op)
 
 
 def untrusted(program: Program, result: PlainResult) -> dict[str, int]:
@@ -108,8 +54,8 @@ def run(program: Program, x: np.ndarray, keep_layers: bool = False,
     result = PlainResult(output=x)
     for op in program.ops:
         size = x.size
-        x, outside = apply_op(op, x)
-        if op.kind in ("poly", "relu_compare"):
+        x, outside = rule_of(op).plain(op, x)  # outside: None unless an activation
+        if outside is not None:
             result.inputs[op.name] = size
             result.out_of_range[op.name] = outside
         if keep_layers:
@@ -149,14 +95,7 @@ def interval_report(program: Program, frames: np.ndarray) -> dict[str, Any]:
 
 def run_exact(program: Program, x: np.ndarray) -> np.ndarray:
     """The same network with exact activations (ReLU, or the function a poly `replaces`)."""
-    exact = {"relu": lambda v: np.maximum(v, 0.0), "tanh": np.tanh,
-             "sigmoid": lambda v: 1 / (1 + np.exp(-v)), "square": np.square}
     x = np.asarray(x, dtype=float)
     for op in program.ops:
-        if op.kind == "relu_compare":
-            x = np.maximum(x, 0.0)
-        elif op.kind == "poly" and op.attrs.get("replaces") in exact:
-            x = exact[op.attrs["replaces"]](x)
-        else:
-            x, _ = apply_op(op, x)
+        x = rule_of(op).exact(op, x)
     return x

@@ -755,11 +755,11 @@ def run_first_conv(params: Any, weight: np.ndarray, bias: np.ndarray, stride: tu
     This process plays client and server (it keys, encrypts and decrypts). `params` (a
     backend.CKKSParams) must hold `plan_hft_conv(...).depth` levels. Returns the figures:
     parameters, depth planned and used, rotation keys, per-frame seconds, key generation
-    seconds, MAE and max abs error against `plain.conv2d` (same stride and padding).
+    seconds, MAE and max abs error against `ops.conv2d.correlate` (same stride and padding).
     """
     import time
 
-    from ciphernav.fhe import plain
+    from ciphernav.fhe.ops.conv2d import correlate
 
     frames = np.asarray(frames, float)
     ctx = Context.create(params)
@@ -780,7 +780,7 @@ def run_first_conv(params: Any, weight: np.ndarray, bias: np.ndarray, stride: tu
         seconds.append(time.perf_counter() - t0)
         used = max(used, max(ctx.levels_used(c) for g in out for c in g))
         got = decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
-        err = np.abs(got - plain.conv2d(x, weight, bias, tuple(stride), tuple(padding)))
+        err = np.abs(got - correlate(x, weight, bias, tuple(stride), tuple(padding)))
         mae.append(float(err.mean()))
         worst = max(worst, float(err.max()))
     return {"ring_dim": params.ring_dim, "depth": params.depth,
