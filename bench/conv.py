@@ -6,7 +6,7 @@ For the teacher's first convolution (1 -> 32 filters, kernel 8, stride 4 on a 50
 and Student2's (the same shape with its filter count, `DistillConfig.filters`; measured once
 when the counts agree), at 128-bit security (HEStd_128_classic):
 
-- spatial: the direct per-tap method on the paper's row-wise layout (`conv_hft.plan_spatial_conv`:
+- spatial: the direct per-tap method on the paper's row-wise layout (`hft_plan.plan_spatial_conv`:
   one hoisted rotation and one plaintext product per kernel tap, output channels batched in the
   free slot blocks);
 - packed: the runtime's convolution (`kernels.conv.plan_conv` + `kernels.linear.apply` on the
@@ -42,6 +42,7 @@ from ciphernav.config import CKKSConfig, DistillConfig  # noqa: E402
 from ciphernav.fhe import backend  # noqa: E402
 from ciphernav.fhe.compile import choose_params  # noqa: E402
 from ciphernav.fhe.kernels import conv_hft as H  # noqa: E402
+from ciphernav.fhe.kernels import hft_plan as HP  # noqa: E402
 from ciphernav.fhe.kernels import linear  # noqa: E402
 from ciphernav.fhe.kernels.conv import plan_conv  # noqa: E402
 from ciphernav.fhe.ops.conv2d import correlate  # noqa: E402
@@ -134,12 +135,12 @@ def _row_method(name: str, ctx: backend.Context, plan: Any, apply: Any, x: np.nd
     keys = ctx.keygen()
     ctx.rotation_keygen(keys, plan.rotations())
     keygen = time.perf_counter() - t0
-    rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
+    rows = [ctx.encrypt(keys.public, v) for v in HP.encode_rows(x, plan.n, ctx.slots)]
     cc = Counting(ctx)
     t0, c0 = time.perf_counter(), time.process_time()
     out = apply(cc, plan, rows)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    got = H.decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
+    got = HP.decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
     return {"method": name, "params": _params(ctx), **dict(cc.counts),
             "rotation_keys": len(plan.rotations()), "depth_planned": plan.depth,
             "depth_used": max(ctx.levels_used(c) for g in out for c in g),
@@ -176,7 +177,7 @@ def _packed(ctx: backend.Context, x: np.ndarray, w: np.ndarray, b: np.ndarray, s
 def _transpose(ctx: backend.Context, rows: int, n: int) -> dict:
     keys = ctx.keygen()
     t0 = time.perf_counter()
-    ctx.rotation_keygen(keys, H.transpose_rotations(rows, n, ctx.slots))
+    ctx.rotation_keygen(keys, HP.transpose_rotations(rows, n, ctx.slots))
     keygen = time.perf_counter() - t0
     x = np.random.default_rng(9).random((rows, n))
     cts = [ctx.encrypt(keys.public, np.tile(r, ctx.slots // n)) for r in x]
@@ -214,10 +215,10 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
               file=sys.stderr, flush=True)
 
     # the HFT first: its depth decides the shared context
-    probe = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), 2 * n, n,
+    probe = HP.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), 2 * n, n,
                             row_levels, col_levels)
     ctx_h = _context(probe.depth, cfg, 2 * n)
-    hplan = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
+    hplan = HP.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
                             row_levels, col_levels, eager_rescale=eager_rescale)
     variants = {}
     for name, kw in {"unfolded product and extraction (fold=False)": {"fold": False},
@@ -225,7 +226,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
                          {"fold": False, "column": "transpose"},
                      "row_levels=3": {"row_levels": 3},
                      "no BSGS in the row stages": {}}.items():
-        vp = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
+        vp = HP.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
                              kw.get("row_levels", row_levels), col_levels,
                              fold=kw.get("fold", True), column=kw.get("column", "butterfly"))
         if name.startswith("no BSGS"):
@@ -239,7 +240,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
     r["channel_groups"] = len(hplan.groups)
     r.update(hplan.notes)
     log(r)
-    sp = H.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n)
+    sp = HP.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n)
     r = _row_method("spatial", ctx_h, sp, H.apply_spatial_conv, x, ref)
     r["context"] = "hft's"
     log(r)
@@ -247,7 +248,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
     r["context"] = "hft's"
     log(r)
     ctx1 = _context(1, cfg, 2 * n)
-    sp = H.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx1.slots, n)
+    sp = HP.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx1.slots, n)
     r = _row_method("spatial", ctx1, sp, H.apply_spatial_conv, x, ref)
     r["context"] = "own (depth 1)"
     log(r)

@@ -1,10 +1,14 @@
-"""The paper's Fourier-domain convolution (kernels.conv_hft) on a small insecure ring."""
+"""The paper's Fourier-domain convolution (kernels.fft, kernels.hft_plan, kernels.conv_hft)
+on a small insecure ring."""
 
 import numpy as np
 import pytest
 
+from ciphernav.bench.hft_conv import run_first_conv
 from ciphernav.fhe import backend
 from ciphernav.fhe.kernels import conv_hft as H
+from ciphernav.fhe.kernels import fft as F
+from ciphernav.fhe.kernels import hft_plan as HP
 from ciphernav.fhe.ops.conv2d import correlate
 
 
@@ -29,17 +33,17 @@ def test_cooley_tukey_factors_are_the_dft():
     for n in (2, 8, 64):
         x = np.random.default_rng(n).normal(size=n) + 1j
         y = x
-        for m in H.dif_stages(n):
-            assert len(H.diagonals(m)) <= 3
+        for m in F.dif_stages(n):
+            assert len(F.diagonals(m)) <= 3
             y = m @ y
-        assert np.allclose(y, np.fft.fft(x)[H.bitrev(n)])
+        assert np.allclose(y, np.fft.fft(x)[F.bitrev(n)])
         for levels in (1, 2, 3):
             f = x
-            for m in H.forward_factors(n, levels):
+            for m in F.forward_factors(n, levels):
                 f = m @ f
-            assert np.allclose(f, np.fft.fft(x)[H.bitrev(n)])
+            assert np.allclose(f, np.fft.fft(x)[F.bitrev(n)])
             back = f
-            for m in H.inverse_factors(n, levels):
+            for m in F.inverse_factors(n, levels):
                 back = m @ back
             assert np.allclose(back, x)
 
@@ -48,13 +52,13 @@ def test_encrypted_row_dft_and_inverse(hft_ctx):
     ctx, keys = hft_ctx
     n, slots = 16, ctx.slots
     x = np.random.default_rng(1).random(n)
-    fwd = [H.row_stage(m, slots, False) for m in H.forward_factors(n, 2)]
-    inv = [H.row_stage(m, slots, True) for m in H.inverse_factors(n, 2)]
+    fwd = [HP.row_stage(m, slots, False) for m in F.forward_factors(n, 2)]
+    inv = [HP.row_stage(m, slots, True) for m in F.inverse_factors(n, 2)]
     ctx.rotation_keygen(keys, set().union(*(s.rotations() for s in fwd + inv)))
     ct = ctx.encrypt(keys.public, np.tile(x, slots // n))
     spec = H.row_transform(ctx, (ct, None), fwd)
     got = _cdec(ctx, keys, spec)
-    want = np.fft.fft(x)[H.bitrev(n)]
+    want = np.fft.fft(x)[F.bitrev(n)]
     assert np.abs(got - np.tile(want, slots // n)).max() < 1e-5
     back = _cdec(ctx, keys, H.row_transform(ctx, spec, inv))
     assert np.abs(back - np.tile(x, slots // n)).max() < 1e-5
@@ -66,11 +70,11 @@ def test_inverse_on_blocks_that_differ(hft_ctx):
     n, slots = 16, ctx.slots
     z = np.random.default_rng(2).normal(size=(slots // n, n)) + 1j * np.random.default_rng(
         3).normal(size=(slots // n, n))
-    inv = [H.row_stage(m, slots, True) for m in H.inverse_factors(n, 2)]
+    inv = [HP.row_stage(m, slots, True) for m in F.inverse_factors(n, 2)]
     ctx.rotation_keygen(keys, set().union(*(s.rotations() for s in inv)))
     zc = (ctx.encrypt(keys.public, z.real.ravel()), ctx.encrypt(keys.public, z.imag.ravel()))
     got = _cdec(ctx, keys, H.row_transform(ctx, zc, inv)).reshape(z.shape)
-    want = np.fft.ifft(z[:, np.argsort(H.bitrev(n))], axis=1)
+    want = np.fft.ifft(z[:, np.argsort(F.bitrev(n))], axis=1)
     assert np.abs(got - want).max() < 1e-5
 
 
@@ -80,18 +84,18 @@ def test_encrypted_column_dft_across_ciphertexts(hft_ctx):
     x = np.random.default_rng(4).random((rows, n))
     cts = [(ctx.encrypt(keys.public, np.tile(r, ctx.slots // n)), None) for r in x]
     padded = cts + [None] * (n - rows)
-    out = H.column_transform(ctx, padded, H.forward_factors(n, 2))
+    out = H.column_transform(ctx, padded, F.forward_factors(n, 2))
     got = np.array([_cdec(ctx, keys, z)[:n] for z in out])
     xp = np.zeros((n, n))
     xp[:rows] = x
-    assert np.abs(got - np.fft.fft(xp, axis=0)[H.bitrev(n)]).max() < 1e-5
+    assert np.abs(got - np.fft.fft(xp, axis=0)[F.bitrev(n)]).max() < 1e-5
 
 
 def test_transpose_across_row_ciphertexts(hft_ctx):
     ctx, keys = hft_ctx
     rows, cols, period = 5, 8, 8
     x = np.random.default_rng(5).random((rows, cols))
-    ctx.rotation_keygen(keys, H.transpose_rotations(rows, cols, ctx.slots))
+    ctx.rotation_keygen(keys, HP.transpose_rotations(rows, cols, ctx.slots))
     cts = [ctx.encrypt(keys.public, np.tile(r, ctx.slots // period)) for r in x]
     out = H.transpose(ctx, cts, cols, period)
     got = np.array([_dec(ctx, keys, c)[:rows] for c in out])
@@ -125,12 +129,12 @@ def test_hft_convolution_matches_numpy(hft_ctx, shape, k, s, p, fold):
     rng = np.random.default_rng(k + s)
     x = rng.random((1, *shape))
     w, b = rng.normal(size=(3, 1, k, k)) / k, rng.normal(size=3)
-    plan = H.plan_hft_conv(shape, w, b, (s, s), (p, p), ctx.slots, fold=fold)
+    plan = HP.plan_hft_conv(shape, w, b, (s, s), (p, p), ctx.slots, fold=fold)
     ctx.rotation_keygen(keys, plan.rotations())
-    rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
+    rows = [ctx.encrypt(keys.public, v) for v in HP.encode_rows(x, plan.n, ctx.slots)]
     out = H.apply_hft_conv(ctx, plan, rows)
     assert ctx.level(out[0][0]) <= plan.depth
-    got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
+    got = HP.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
     want = correlate(x, w, b, (s, s), (p, p))
     assert got.shape == want.shape
     assert np.abs(got - want).max() <= 1e-3
@@ -142,11 +146,11 @@ def test_spatial_baseline_matches_numpy(hft_ctx, k, s, p):
     rng = np.random.default_rng(7)
     x = rng.random((1, 9, 13))
     w, b = rng.normal(size=(3, 1, k, k)), rng.normal(size=3)
-    plan = H.plan_spatial_conv((9, 13), w, b, (s, s), (p, p), ctx.slots)
+    plan = HP.plan_spatial_conv((9, 13), w, b, (s, s), (p, p), ctx.slots)
     ctx.rotation_keygen(keys, plan.rotations())
-    rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
+    rows = [ctx.encrypt(keys.public, v) for v in HP.encode_rows(x, plan.n, ctx.slots)]
     out = H.apply_spatial_conv(ctx, plan, rows)
-    got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
+    got = HP.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
     assert np.abs(got - correlate(x, w, b, (s, s), (p, p))).max() < 1e-5
 
 
@@ -155,7 +159,7 @@ def test_run_first_conv_figures(insecure_ckks):
     frames = rng.random((2, 1, 9, 12))
     w, b = rng.normal(size=(2, 1, 4, 4)), rng.normal(size=2)
     params = backend.CKKSParams(insecure_ckks.ring_dim, 8, 40, 52, insecure_ckks.security_level)
-    fig = H.run_first_conv(params, w, b, (2, 2), (0, 0), frames)
+    fig = run_first_conv(params, w, b, (2, 2), (0, 0), frames)
     assert fig["max_abs_vs_plain"] <= 1e-3
     assert fig["depth_used"] <= fig["depth_planned"] == 8
     assert len(fig["seconds"]["all"]) == 2
@@ -191,17 +195,17 @@ def test_paper_literal_transpose_path(hft_ctx):
     rng = np.random.default_rng(13)
     x = rng.random((1, 6, 10))
     w, b = rng.normal(size=(2, 1, 3, 3)), rng.normal(size=2)
-    plan = H.plan_hft_conv((6, 10), w, b, (1, 1), (0, 0), ctx.slots, column="transpose")
+    plan = HP.plan_hft_conv((6, 10), w, b, (1, 1), (0, 0), ctx.slots, column="transpose")
     assert plan.depth == 10
     ctx.rotation_keygen(keys, plan.rotations())
-    rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
+    rows = [ctx.encrypt(keys.public, v) for v in HP.encode_rows(x, plan.n, ctx.slots)]
     spec = H.spectrum(ctx, plan, rows)
     want = np.fft.fft2(np.pad(x[0], ((0, plan.nh - 6), (0, plan.n - 10))))
-    want = want[H.bitrev(plan.nh)][:, H.bitrev(plan.n)]
+    want = want[F.bitrev(plan.nh)][:, F.bitrev(plan.n)]
     got = np.array([_cdec(ctx, keys, z)[:plan.n] for z in spec])
     assert np.abs(got - want).max() < 1e-5
     out = [H.apply_filters(ctx, plan, spec, 0)]
-    got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
+    got = HP.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
     assert np.abs(got - correlate(x, w, b, (1, 1), (0, 0))).max() <= 1e-3
 
 

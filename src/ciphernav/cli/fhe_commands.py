@@ -240,9 +240,10 @@ def hft_first_conv(program: Any, frames: np.ndarray, figures: dict[str, Any],
                    config: Any = None) -> dict[str, Any]:
     """The Program's first conv2d by the paper's HFT kernel, in its own context (128-bit
     unless `config`, a CKKSConfig, says otherwise)."""
+    from ciphernav.bench.hft_conv import run_first_conv
     from ciphernav.config import CKKSConfig
     from ciphernav.fhe.compile import choose_params
-    from ciphernav.fhe.kernels import conv_hft
+    from ciphernav.fhe.kernels.hft_plan import plan_hft_conv
     from ciphernav.fhe.packing import next_pow2
 
     k, op = next(((k, op) for k, op in enumerate(program.ops) if op.kind == "conv2d"),
@@ -252,15 +253,15 @@ def hft_first_conv(program: Any, frames: np.ndarray, figures: dict[str, Any],
     w, b = op.arrays["weight"], op.arrays["bias"]
     stride, padding = tuple(op.attrs["stride"]), tuple(op.attrs["padding"])
     n = next_pow2(frames.shape[3] + padding[1])
-    depth = conv_hft.plan_hft_conv(frames.shape[2:], w, b, stride, padding, 2 * n).depth
+    depth = plan_hft_conv(frames.shape[2:], w, b, stride, padding, 2 * n).depth
     params = choose_params(depth, config or CKKSConfig(), 2 * n)
     if params is None:
         raise typer.BadParameter(f"no 128-bit ring holds the HFT convolution's depth {depth}")
     console.print(f"{op.name} by HFT on row-wise ciphertexts (ring {params.ring_dim})")
-    out = conv_hft.run_first_conv(params, w, b, stride, padding, frames)
+    out = run_first_conv(params, w, b, stride, padding, frames)
     packed = next((lay for lay in figures["layers"] if lay["name"] == op.name), {})
     return {"scope": "first conv2d layer only: the paper's HFT convolution on row-wise "
-                     "ciphertexts in its own context, against fhe.plain.conv2d; every other "
+                     "ciphertexts in its own context, against the plaintext oracle; every other "
                      "figure in this file (the whole network) comes from the packed kernels",
             "layer": op.name, **out, "packed_seconds": packed.get("seconds"),
             "packed_mae_vs_plain": packed.get("mae_vs_plain")}

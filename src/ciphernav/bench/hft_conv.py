@@ -1,0 +1,60 @@
+"""The paper's Fourier-domain first convolution measured alone: encrypt, convolve, decrypt.
+
+`run_first_conv` plays client and server in one process: it keys a context, encrypts each
+frame row-wise (`kernels.hft_plan.encode_rows`), runs `kernels.conv_hft.apply_hft_conv`, and
+compares the decrypted output with the plaintext oracle (`fhe.ops.conv2d.correlate`, same
+stride and padding). `ciphernav fhe-eval --conv hft` quotes its figures beside the packed
+kernels' for the same layer.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ciphernav.fhe.backend import CKKSParams, Context
+from ciphernav.fhe.kernels.conv_hft import apply_hft_conv
+from ciphernav.fhe.kernels.hft_plan import decode_output, encode_rows, plan_hft_conv
+from ciphernav.fhe.ops.conv2d import correlate
+
+
+def run_first_conv(params: CKKSParams, weight: np.ndarray, bias: np.ndarray,
+                   stride: tuple[int, int], padding: tuple[int, int], frames: np.ndarray,
+                   row_levels: int = 2, col_levels: int = 2) -> dict[str, Any]:
+    """Encrypt `frames` (N, 1, H, W) row-wise, convolve by HFT, decrypt, compare with numpy.
+
+    `params` must hold `plan_hft_conv(...).depth` levels. Returns the figures: parameters,
+    depth planned and used, rotation keys, per-frame seconds, key generation seconds, MAE and
+    max abs error against the oracle.
+    """
+    frames = np.asarray(frames, float)
+    ctx = Context.create(params)
+    plan = plan_hft_conv(frames.shape[2:], weight, bias, tuple(stride), tuple(padding),
+                         ctx.slots, None, row_levels, col_levels)
+    if plan.depth > params.depth:
+        raise ValueError(f"the HFT convolution needs depth {plan.depth}, params hold "
+                         f"{params.depth}")
+    t0 = time.perf_counter()
+    keys = ctx.keygen()
+    ctx.rotation_keygen(keys, plan.rotations())
+    keygen = time.perf_counter() - t0
+    seconds, mae, worst, used = [], [], 0.0, 0
+    for x in frames:
+        rows = [ctx.encrypt(keys.public, v) for v in encode_rows(x, plan.n, ctx.slots)]
+        t0 = time.perf_counter()
+        out = apply_hft_conv(ctx, plan, rows)
+        seconds.append(time.perf_counter() - t0)
+        used = max(used, max(ctx.levels_used(c) for g in out for c in g))
+        got = decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
+        err = np.abs(got - correlate(x, weight, bias, tuple(stride), tuple(padding)))
+        mae.append(float(err.mean()))
+        worst = max(worst, float(err.max()))
+    return {"ring_dim": params.ring_dim, "depth": params.depth,
+            "scaling_bits": params.scaling_bits, "security": params.security_level,
+            "row_pad": plan.n, "column_pad": plan.nh, "channel_groups": len(plan.groups),
+            "depth_planned": plan.depth, "depth_used": used,
+            "rotation_keys": len(plan.rotations()), "keygen_seconds": keygen,
+            "seconds": {"median": float(np.median(seconds)), "all": seconds},
+            "mae_vs_plain": float(np.mean(mae)), "max_abs_vs_plain": worst}
