@@ -1,7 +1,9 @@
 """A torch network, as its sequence of leaf layers, into a Program.
 
-Linear maps (Conv2d, Linear) absorb the BatchNorm that follows them. Activations become the
-polynomials the encrypted run evaluates, from the ranges seen on calibration data:
+Each torch layer type maps to its op through one table, `EXPORTERS` (type, op name prefix,
+exporter); identities and dropout are skipped. Linear maps (Conv2d, Linear) absorb the
+BatchNorm that follows them. Activations become the polynomials the encrypted run evaluates,
+from the ranges seen on calibration data:
 
 - ReLU: x (1 + S(x / s)) / 2 with S a composite sign polynomial (Cheon et al. 2019, the paper's
   CompG), s = the largest |x| on calibration data times `margin`;
@@ -16,7 +18,7 @@ polynomials the encrypted run evaluates, from the ranges seen on calibration dat
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -80,6 +82,112 @@ def _tanh_op(name: str, samples: np.ndarray, margin: float, tol: float,
     raise ExportError(f"{name}: no tanh polynomial below {tol} on [-{m:.3g}, {m:.3g}]")
 
 
+@dataclass(frozen=True)
+class ExportSettings:
+    """How activations are approximated (see `export_layers`)."""
+
+    margin: float = 1.1
+    tanh_tolerance: float = 1e-3
+    relu_target_mae: float = 0.005
+    max_relu_samples: int = 200_000
+    tanh_margin: float | None = None
+
+
+@dataclass
+class Layer:
+    """One torch layer as an exporter sees it: its position, its calibrated input, the
+    BatchNorm that follows it (folded by linear layers), the op name it gets."""
+
+    index: int
+    module: nn.Module
+    seen: np.ndarray
+    bn: nn.Module | None
+    name: str
+
+    @property
+    def input_range(self) -> tuple[float, float]:
+        return (float(self.seen.min()), float(self.seen.max()))
+
+
+#: an exporter: the layer's op and its row of the export report (None: nothing to report)
+Exporter = Callable[[Layer, ExportSettings, np.random.Generator],
+                    tuple[prog.Op, dict[str, Any] | None]]
+
+
+def _conv(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
+          ) -> tuple[prog.Op, dict[str, Any] | None]:
+    m, i = layer.module, layer.index
+    if m.groups != 1 or m.dilation != (1, 1) or m.padding_mode != "zeros":
+        raise ExportError(f"Conv2d {i}: only groups=1, dilation=1, zero padding")
+    if isinstance(m.padding, str):
+        raise ExportError(f"Conv2d {i}: string padding {m.padding!r} not supported")
+    w, b = fold_batchnorm(m, layer.bn)
+    return prog.conv2d(layer.name, w, b, m.stride, m.padding, layer.input_range), None
+
+
+def _dense(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
+           ) -> tuple[prog.Op, dict[str, Any] | None]:
+    w, b = fold_batchnorm(layer.module, layer.bn)
+    return prog.dense(layer.name, w, b, layer.input_range), None
+
+
+def _flatten(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
+             ) -> tuple[prog.Op, dict[str, Any] | None]:
+    return prog.flatten(layer.name), None
+
+
+def _relu(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
+          ) -> tuple[prog.Op, dict[str, Any] | None]:
+    seen, name, span = layer.seen, layer.name, layer.input_range
+    flat = seen.ravel()
+    if flat.size > cfg.max_relu_samples:
+        flat = rng.choice(flat, cfg.max_relu_samples, replace=False)
+    scale = float(np.abs(seen).max()) * cfg.margin or 1.0
+    choice = polys.choose_comparator(flat, scale, cfg.relu_target_mae)
+    return prog.relu_compare(name, scale, choice.stages, span), {
+        "op": name, "replaces": "relu", "input_range": span, "scale": scale,
+        "approximation": choice.name, "depth": choice.depth, "mae": choice.mae,
+        "max_error": choice.max_error}
+
+
+def _tanh(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
+          ) -> tuple[prog.Op, dict[str, Any] | None]:
+    span = layer.input_range
+    op, info = _tanh_op(layer.name, layer.seen, cfg.tanh_margin or cfg.margin,
+                        cfg.tanh_tolerance, span)
+    return op, {"op": layer.name, "replaces": "tanh", "input_range": span, **info}
+
+
+def _poly_activation(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
+                     ) -> tuple[prog.Op, dict[str, Any] | None]:
+    spec, seen, span = layer.module.spec(), layer.seen, layer.input_range
+    (a, b), coeffs = spec["interval"], spec["coeffs"]
+    op = prog.poly(layer.name, coeffs, (a, b), "power", 1.0, spec["kind"], 0.0, span)
+    inside = float(np.mean((seen >= a) & (seen <= b)))
+    return op, {"op": layer.name, "replaces": spec["kind"], "input_range": span,
+                "interval": [a, b], "degree": len(coeffs) - 1, "inside_fraction": inside}
+
+
+#: torch layer type -> (op name prefix, exporter); the first type the layer is an instance of
+EXPORTERS: tuple[tuple[type[nn.Module], str, Exporter], ...] = (
+    (nn.Conv2d, "conv", _conv),
+    (nn.Linear, "dense", _dense),
+    (nn.Flatten, "flatten", _flatten),
+    (nn.ReLU, "relu", _relu),
+    (nn.Tanh, "tanh", _tanh),
+    (PolyActivation, "poly", _poly_activation),
+)
+
+
+def _exporter(module: nn.Module, i: int) -> tuple[str, Exporter]:
+    if isinstance(module, _BN):
+        raise ExportError(f"layer {i}: BatchNorm must follow a Conv2d or Linear to be folded")
+    for kind, prefix, fn in EXPORTERS:
+        if isinstance(module, kind):
+            return prefix, fn
+    raise ExportError(f"layer {i} ({type(module).__name__}) has no Program form")
+
+
 def export_layers(
     layers: Sequence[nn.Module],
     input_shape: Sequence[int],
@@ -94,8 +202,9 @@ def export_layers(
 
     `calibration` is a batch (N, *input_shape) of inputs as the network sees them (pixels in
     [0, 1]); every activation's interval comes from it, widened by `margin` (tanh's by
-    `tanh_margin` when given).
+    `tanh_margin` when given). Each layer becomes an op through `EXPORTERS`.
     """
+    cfg = ExportSettings(margin, tanh_tolerance, relu_target_mae, max_relu_samples, tanh_margin)
     layers = [m for m in layers if not isinstance(m, _SKIP)]
     calibration = np.asarray(calibration, dtype=np.float64)
     if calibration.ndim != len(input_shape) + 1 or calibration.shape[1:] != tuple(input_shape):
@@ -105,59 +214,17 @@ def export_layers(
     ops: list[prog.Op] = []
     report = ExportReport()
     counts: dict[str, int] = {}
-    rng_gen = np.random.default_rng(0)
-
-    def fresh(kind: str) -> str:
-        counts[kind] = counts.get(kind, 0) + 1
-        return f"{kind}{counts[kind]}"
-
+    rng = np.random.default_rng(0)
     i = 0
     while i < len(layers):
-        layer, seen = layers[i], inputs[i]
-        rng = (float(seen.min()), float(seen.max()))
+        prefix, export = _exporter(layers[i], i)
+        counts[prefix] = counts.get(prefix, 0) + 1
         bn = layers[i + 1] if i + 1 < len(layers) and isinstance(layers[i + 1], _BN) else None
-        if isinstance(layer, nn.Conv2d):
-            if layer.groups != 1 or layer.dilation != (1, 1) or layer.padding_mode != "zeros":
-                raise ExportError(f"Conv2d {i}: only groups=1, dilation=1, zero padding")
-            if isinstance(layer.padding, str):
-                raise ExportError(f"Conv2d {i}: string padding {layer.padding!r} not supported")
-            w, b = fold_batchnorm(layer, bn)
-            ops.append(prog.conv2d(fresh("conv"), w, b, layer.stride, layer.padding, rng))
-        elif isinstance(layer, nn.Linear):
-            w, b = fold_batchnorm(layer, bn)
-            ops.append(prog.dense(fresh("dense"), w, b, rng))
-        elif isinstance(layer, _BN):
-            raise ExportError(f"layer {i}: BatchNorm must follow a Conv2d or Linear to be folded")
-        elif isinstance(layer, nn.Flatten):
-            ops.append(prog.flatten(fresh("flatten")))
-        elif isinstance(layer, nn.ReLU):
-            name = fresh("relu")
-            flat = seen.ravel()
-            if flat.size > max_relu_samples:
-                flat = rng_gen.choice(flat, max_relu_samples, replace=False)
-            scale = float(np.abs(seen).max()) * margin or 1.0
-            choice = polys.choose_comparator(flat, scale, relu_target_mae)
-            ops.append(prog.relu_compare(name, scale, choice.stages, rng))
-            report.layers.append({"op": name, "replaces": "relu", "input_range": rng,
-                                  "scale": scale, "approximation": choice.name,
-                                  "depth": choice.depth, "mae": choice.mae,
-                                  "max_error": choice.max_error})
-        elif isinstance(layer, nn.Tanh):
-            name = fresh("tanh")
-            op, info = _tanh_op(name, seen, tanh_margin or margin, tanh_tolerance, rng)
-            ops.append(op)
-            report.layers.append({"op": name, "replaces": "tanh", "input_range": rng, **info})
-        elif isinstance(layer, PolyActivation):
-            name = fresh("poly")
-            spec = layer.spec()
-            (a, b), coeffs = spec["interval"], spec["coeffs"]
-            ops.append(prog.poly(name, coeffs, (a, b), "power", 1.0, spec["kind"], 0.0, rng))
-            inside = float(np.mean((seen >= a) & (seen <= b)))
-            report.layers.append({"op": name, "replaces": spec["kind"],
-                                  "input_range": rng, "interval": [a, b],
-                                  "degree": len(coeffs) - 1, "inside_fraction": inside})
-        else:
-            raise ExportError(f"layer {i} ({type(layer).__name__}) has no Program form")
+        op, row = export(Layer(i, layers[i], inputs[i], bn, f"{prefix}{counts[prefix]}"), cfg,
+                         rng)
+        ops.append(op)
+        if row is not None:
+            report.layers.append(row)
         i += 2 if bn is not None else 1
     ops.append(prog.output())
     program = prog.Program(tuple(int(s) for s in input_shape), ops)
