@@ -275,10 +275,6 @@ class Context:
         """a + b (ciphertexts)."""
         return self.cc.EvalAdd(a, b)
 
-    def sub(self, a: Any, b: Any) -> Any:
-        """a - b (ciphertexts)."""
-        return self.cc.EvalSub(a, b)
-
     def add_inplace(self, a: Any, b: Any) -> None:
         """a += b (ciphertexts; `a` must not be shared)."""
         self.cc.EvalAddInPlace(a, b)
