@@ -32,6 +32,25 @@ def simulate_linear(plan, vecs):
     return outs
 
 
+def deep_chain_program(rng):
+    """Seven dense layers each followed by a cubic tanh: depth 21, more than a 20-level chain
+    holds (compiled with max_depth=20 it gets one bootstrap)."""
+    from ciphernav.fhe import program as P
+
+    cube = dict(coeffs=[0.0, 0.9, 0.0, -0.1], interval=(-2, 2), replaces="tanh")
+    ops = []
+    for i in range(7):
+        ops += [P.dense(f"d{i}", rng.normal(0, 0.4, (8, 8)), rng.normal(0, 0.1, 8)),
+                P.poly(f"c{i}", **cube)]
+    return P.Program((8,), ops + [P.output()])
+
+
+@pytest.fixture(scope="session")
+def deep_chain():
+    """`deep_chain_program`: a Program from a numpy Generator."""
+    return deep_chain_program
+
+
 @pytest.fixture
 def simulate():
     """The plain simulator of a linear plan (checks layouts and BSGS without encryption)."""

@@ -116,17 +116,13 @@ def test_prepared_plaintexts_leave_nothing_to_encode_during_a_run(session):
     assert np.abs(out - plain.run(prog, x).output).max() < 1e-4
 
 
-def test_a_program_deeper_than_the_chain_is_bootstrapped_and_matches_the_oracle(insecure_ckks):
+def test_a_program_deeper_than_the_chain_is_bootstrapped_and_matches_the_oracle(insecure_ckks,
+                                                                                 deep_chain):
     # ring 2^12, NO SECURITY (tests only): a chain of 20 levels, 16 of them per bootstrap
     from dataclasses import replace
 
     rng = np.random.default_rng(9)
-    cube = dict(coeffs=[0.0, 0.9, 0.0, -0.1], interval=(-2, 2), replaces="tanh")
-    ops = []
-    for i in range(7):
-        ops += [P.dense(f"d{i}", rng.normal(0, 0.4, (8, 8)), rng.normal(0, 0.1, 8)),
-                P.poly(f"c{i}", **cube)]
-    prog = P.Program((8,), ops + [P.output()])
+    prog = deep_chain(rng)
     cfg = replace(insecure_ckks, max_depth=20)
     plan = C.compile(prog, cfg)
     boots = [s for s in plan.steps if s.kind == "bootstrap"]

@@ -5,9 +5,9 @@
 FHE-aware student's Program (as loaded from the package, its parameters fixed in
 program.json), a small Program with every op kind (conv2d, relu_compare of two stages,
 flatten, dense, power and Chebyshev polys, a quadratic, reshapes) and a chain deep enough to
-be bootstrapped, both compiled on the insecure test ring. Floats are compared as their exact
-hex form, arrays as SHA-256 of their bytes: bit-identical outputs, weights, diagonals,
-layouts, levels and rotation keys.
+be bootstrapped (conftest's `deep_chain`), both compiled on the insecure test ring. Floats
+are compared as their exact hex form, arrays as SHA-256 of their bytes: bit-identical
+outputs, weights, diagonals, layouts, levels and rotation keys.
 """
 
 from __future__ import annotations
@@ -114,23 +114,13 @@ def _every_kind() -> P.Program:
     ])
 
 
-def _bootstrapped() -> P.Program:
-    rng = np.random.default_rng(9)
-    cube = dict(coeffs=[0.0, 0.9, 0.0, -0.1], interval=(-2, 2), replaces="tanh")
-    ops = []
-    for i in range(7):
-        ops += [P.dense(f"d{i}", rng.normal(0, 0.4, (8, 8)), rng.normal(0, 0.1, 8)),
-                P.poly(f"c{i}", **cube)]
-    return P.Program((8,), ops + [P.output()])
-
-
 def _shipped() -> P.Program:
     with resources.as_file(SHIPPED) as folder:
         return P.load(folder)
 
 
 @pytest.fixture(scope="module")
-def recorded(insecure_ckks) -> dict:
+def recorded(insecure_ckks, deep_chain) -> dict:
     return {
         "student_fhe": {"plain": _plain(_shipped(),
                                         np.random.default_rng(0).random((3, 1, 50, 150))),
@@ -138,8 +128,10 @@ def recorded(insecure_ckks) -> dict:
         "small": {"plain": _plain(_every_kind(),
                                   np.random.default_rng(1).normal(size=(2, 1, 6, 6))),
                   "plan": _plan(C.compile(_every_kind(), insecure_ckks))},
-        "boot": {"plain": _plain(_bootstrapped(), np.random.default_rng(2).random((2, 8))),
-                 "plan": _plan(C.compile(_bootstrapped(), replace(insecure_ckks, max_depth=20)))},
+        "boot": {"plain": _plain(deep_chain(np.random.default_rng(9)),
+                                 np.random.default_rng(2).random((2, 8))),
+                 "plan": _plan(C.compile(deep_chain(np.random.default_rng(9)),
+                                         replace(insecure_ckks, max_depth=20)))},
     }
 
 
