@@ -3,7 +3,9 @@
 `data/export_baseline.json` was written by this file's recorder on the tree of commit aaf5afc
 (one isinstance chain in `export_layers`): a conv network with BatchNorms, ReLUs, tanhs,
 dropout and identity layers at two margin settings, a tanh fitted by Chebyshev interpolation
-and a trained polynomial activation. Arrays are compared by SHA-256, ranges as exact hex.
+and a trained polynomial activation, with one torch thread (float32 sums, hence the
+calibrated ranges, depend on the thread count). Arrays are compared by SHA-256, ranges as
+exact hex.
 """
 
 from __future__ import annotations
@@ -68,6 +70,14 @@ def _export(case: str):
     return export_layers([act, nn.ReLU()], (1,), np.linspace(-2, 2, 41)[:, None])
 
 
+@pytest.fixture
+def one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize("case", sorted(BASELINE))
-def test_export_is_the_recorded_one(case):
+def test_export_is_the_recorded_one(case, one_torch_thread):
     assert _record(*_export(case)) == BASELINE[case]
