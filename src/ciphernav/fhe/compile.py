@@ -195,6 +195,10 @@ def _min_ring(program: Program) -> int:
     return 0
 
 
+#: shortest-path states: layout signature -> (cost, layout, linear plans so far)
+_States = dict[bytes, tuple[float, Layout, list[LinearPlan]]]
+
+
 def _choose_linear_forms(steps: list[Step], first: Layout, generic_only: bool = False,
                          max_keys: int = 0) -> list[LinearPlan]:
     """Each linear step's form, chosen for the whole chain (shortest path over layouts).
@@ -203,25 +207,36 @@ def _choose_linear_forms(steps: list[Step], first: Layout, generic_only: bool = 
     layer's input layout (the block form is cheap but leaves a strided output); the total
     `linear_cost` is minimised over all combinations, one state per distinct layout.
     """
-    # state: layout signature -> (cost, layout, plans so far)
-    states: dict[bytes, tuple[float, Layout, list[LinearPlan]]] = {b"": (0.0, first, [])}
+    states: _States = {b"": (0.0, first, [])}
     for step in steps:
-        nxt: dict[bytes, tuple[float, Layout, list[LinearPlan]]] = {}
-        for cost, layout, chosen in states.values():
-            if not isinstance(step, LinearStep):
-                lay = step.relayout(layout)
-                if lay is layout:  # a step that moves no value keeps the states as they are
-                    nxt = states
-                    break
-                nxt[_signature(lay)] = (cost, lay, chosen)
-                continue
-            for form in step.forms(layout, generic_only, max_keys):
-                total = cost + linear_cost(form)
-                key = _signature(form.map.out)
-                if key not in nxt or total < nxt[key][0]:
-                    nxt[key] = (total, form.map.out, chosen + [form])
-        states = nxt
+        if isinstance(step, LinearStep):
+            states = _extend(states, step, generic_only, max_keys)
+        else:
+            states = _relayout(states, step)
     return min(states.values(), key=lambda s: s[0])[2]
+
+
+def _extend(states: _States, step: LinearStep, generic_only: bool, max_keys: int) -> _States:
+    """Every form of `step` after every state; the cheapest path to each output layout."""
+    nxt: _States = {}
+    for cost, layout, chosen in states.values():
+        for form in step.forms(layout, generic_only, max_keys):
+            total = cost + linear_cost(form)
+            key = _signature(form.map.out)
+            if key not in nxt or total < nxt[key][0]:
+                nxt[key] = (total, form.map.out, chosen + [form])
+    return nxt
+
+
+def _relayout(states: _States, step: Step) -> _States:
+    """The states after a step that chooses no form (a reshape relabels the layout)."""
+    moved: _States = {}
+    for cost, layout, chosen in states.values():
+        lay = step.relayout(layout)
+        if lay is layout:  # the step moves nothing: the states stay as they are
+            return states
+        moved[_signature(lay)] = (cost, lay, chosen)
+    return moved
 
 
 def _signature(layout: Layout) -> bytes:
