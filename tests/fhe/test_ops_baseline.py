@@ -7,7 +7,8 @@ program.json), a small Program with every op kind (conv2d, relu_compare of two s
 flatten, dense, power and Chebyshev polys, a quadratic, reshapes) and a chain deep enough to
 be bootstrapped (conftest's `deep_chain`), both compiled on the insecure test ring. Floats
 are compared as their exact hex form, arrays as SHA-256 of their bytes: bit-identical
-outputs, weights, diagonals, layouts, levels and rotation keys.
+outputs, weights, diagonals, layouts, levels and rotation keys. The on-disk format is
+unchanged: the shipped program.json saves back to the same text.
 """
 
 from __future__ import annotations
@@ -144,3 +145,9 @@ def test_plain_outputs_are_bit_identical_to_the_recorded_ones(recorded, program)
 def test_the_compiled_plan_is_the_recorded_one(recorded, program):
     got = json.loads(json.dumps(recorded[program]["plan"], sort_keys=True))
     assert got == BASELINE[program]["plan"]
+
+
+def test_the_shipped_program_saves_back_to_the_same_json(tmp_path):
+    P.save(_shipped(), tmp_path)
+    with resources.as_file(SHIPPED) as folder:
+        assert (tmp_path / "program.json").read_text() == (folder / "program.json").read_text()
