@@ -4,9 +4,9 @@ Oracle: the matrix product in numpy.
 
 Encrypted (the paper's "Fully-Connected Layer", as a generalised matrix product): one
 `ops.linear.LinearStep` whose form `fhe.compile` picks for the whole chain among
-`kernels.dense.dense_forms` (hybrid diagonal, block, strided; the generic one alone before a
-sparse bootstrap, which needs periodic outputs). Flatten and every layout change are folded
-into the diagonals.
+`kernels.dense.dense_forms` (hybrid diagonal, block, strided; in a bootstrapped plan the
+generic one only: its periodic outputs are what sparse bootstrapping needs). Flatten and
+every layout change are folded into the diagonals.
 Depth 1. Rotations: ~2 sqrt(m) + log2(n / m) for the hybrid form (see kernels.dense).
 """
 
