@@ -6,7 +6,7 @@ For the teacher's first convolution (1 -> 32 filters, kernel 8, stride 4 on a 50
 and Student2's (the same shape with its filter count, `DistillConfig.filters`; measured once
 when the counts agree), at 128-bit security (HEStd_128_classic):
 
-- spatial: the direct per-tap method on the paper's row-wise layout (`conv_hft.plan_spatial_conv`:
+- spatial: the direct per-tap method on the paper's row-wise layout (`hft_plan.plan_spatial_conv`:
   one hoisted rotation and one plaintext product per kernel tap, output channels batched in the
   free slot blocks);
 - packed: the runtime's convolution (`kernels.conv.plan_conv` + `kernels.linear.apply` on the
@@ -18,7 +18,7 @@ Each method runs at the parameters its own depth needs (smallest 128-bit ring, a
 (the same context), since in a network the first layer runs at the ring the whole chain needs.
 Per method: rotations, plaintext/scalar products, depth used (levels consumed), wall time of
 the convolution alone, key generation time, max abs error against numpy's convolution
-(`fhe.plain.conv2d`, same padding and stride) on a random frame in [0, 1]. Also one measured
+(`fhe.ops.conv2d.correlate`, same padding and stride) on a random frame in [0, 1]. Also one measured
 transpose of the 64 x 256 row grid (the paper's step (ii)). Writes conv.json (with provenance)
 and conv.md (the comparison next to the paper's Table 1).
 """
@@ -39,11 +39,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from ciphernav.config import CKKSConfig, DistillConfig  # noqa: E402
-from ciphernav.fhe import backend, plain  # noqa: E402
+from ciphernav.fhe import backend  # noqa: E402
 from ciphernav.fhe.compile import choose_params  # noqa: E402
 from ciphernav.fhe.kernels import conv_hft as H  # noqa: E402
+from ciphernav.fhe.kernels import hft_plan as HP  # noqa: E402
 from ciphernav.fhe.kernels import linear  # noqa: E402
 from ciphernav.fhe.kernels.conv import plan_conv  # noqa: E402
+from ciphernav.fhe.ops.conv2d import correlate  # noqa: E402
 from ciphernav.fhe.packing import input_layout, next_pow2, pack, unpack  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
 
@@ -120,11 +122,6 @@ def _context(depth: int, cfg: CKKSConfig, min_ring: int) -> backend.Context:
     return backend.Context.create(params)
 
 
-def _depth(ct: Any) -> int:
-    """Levels consumed, a pending (lazy FLEXIBLEAUTO) rescale included."""
-    return int(ct.GetLevel()) + int(ct.GetNoiseScaleDeg()) - 1
-
-
 def _params(ctx: backend.Context) -> dict:
     p = ctx.params
     return {"ring_dim": p.ring_dim, "depth": p.depth, "scaling_bits": p.scaling_bits,
@@ -138,15 +135,15 @@ def _row_method(name: str, ctx: backend.Context, plan: Any, apply: Any, x: np.nd
     keys = ctx.keygen()
     ctx.rotation_keygen(keys, plan.rotations())
     keygen = time.perf_counter() - t0
-    rows = [ctx.encrypt(keys.public, v) for v in H.encode_rows(x, plan.n, ctx.slots)]
+    rows = [ctx.encrypt(keys.public, v) for v in HP.encode_rows(x, plan.n, ctx.slots)]
     cc = Counting(ctx)
     t0, c0 = time.perf_counter(), time.process_time()
     out = apply(cc, plan, rows)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    got = H.decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
+    got = HP.decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
     return {"method": name, "params": _params(ctx), **dict(cc.counts),
             "rotation_keys": len(plan.rotations()), "depth_planned": plan.depth,
-            "depth_used": max(_depth(c) for g in out for c in g),
+            "depth_used": max(ctx.levels_used(c) for g in out for c in g),
             "output_ciphertexts": sum(len(g) for g in out), "seconds": seconds,
             "cpu_seconds": cpu, "load_average": os.getloadavg(),
             "keygen_seconds": keygen, "max_abs_error": float(np.abs(got - ref).max())}
@@ -170,7 +167,7 @@ def _packed(ctx: backend.Context, x: np.ndarray, w: np.ndarray, b: np.ndarray, s
     got = unpack(plan.map.out, [ctx.decrypt(keys.secret, c) for c in out])
     return {"method": "packed", "params": _params(ctx), **dict(cc.counts),
             "plan_cost": plan.cost(), "rotation_keys": len(plan.rotations()),
-            "depth_planned": 1, "depth_used": max(_depth(c) for c in out),
+            "depth_planned": 1, "depth_used": max(ctx.levels_used(c) for c in out),
             "input_ciphertexts": len(cts), "output_ciphertexts": len(out), "seconds": seconds,
             "cpu_seconds": cpu, "load_average": os.getloadavg(),
             "planning_seconds": planning, "keygen_seconds": keygen,
@@ -180,7 +177,7 @@ def _packed(ctx: backend.Context, x: np.ndarray, w: np.ndarray, b: np.ndarray, s
 def _transpose(ctx: backend.Context, rows: int, n: int) -> dict:
     keys = ctx.keygen()
     t0 = time.perf_counter()
-    ctx.rotation_keygen(keys, H.transpose_rotations(rows, n, ctx.slots))
+    ctx.rotation_keygen(keys, HP.transpose_rotations(rows, n, ctx.slots))
     keygen = time.perf_counter() - t0
     x = np.random.default_rng(9).random((rows, n))
     cts = [ctx.encrypt(keys.public, np.tile(r, ctx.slots // n)) for r in x]
@@ -203,7 +200,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
     x = rng.random((1, *shape))
     w = rng.normal(0.0, np.sqrt(2.0 / kernel**2), (filters, 1, kernel, kernel))
     b = rng.normal(0.0, 0.05, filters)
-    ref = plain.conv2d(x, w, b, (stride, stride), (0, 0))
+    ref = correlate(x, w, b, (stride, stride), (0, 0))
     n = next_pow2(shape[1])
     min_ring = 2 * next_pow2(shape[0] * shape[1])  # packed: one frame per ciphertext
     out: dict = {"layer": label, "filters": filters, "input": [1, *shape], "kernel": kernel,
@@ -218,10 +215,10 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
               file=sys.stderr, flush=True)
 
     # the HFT first: its depth decides the shared context
-    probe = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), 2 * n, n,
+    probe = HP.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), 2 * n, n,
                             row_levels, col_levels)
     ctx_h = _context(probe.depth, cfg, 2 * n)
-    hplan = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
+    hplan = HP.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
                             row_levels, col_levels, eager_rescale=eager_rescale)
     variants = {}
     for name, kw in {"unfolded product and extraction (fold=False)": {"fold": False},
@@ -229,7 +226,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
                          {"fold": False, "column": "transpose"},
                      "row_levels=3": {"row_levels": 3},
                      "no BSGS in the row stages": {}}.items():
-        vp = H.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
+        vp = HP.plan_hft_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n,
                              kw.get("row_levels", row_levels), col_levels,
                              fold=kw.get("fold", True), column=kw.get("column", "butterfly"))
         if name.startswith("no BSGS"):
@@ -243,7 +240,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
     r["channel_groups"] = len(hplan.groups)
     r.update(hplan.notes)
     log(r)
-    sp = H.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n)
+    sp = HP.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx_h.slots, n)
     r = _row_method("spatial", ctx_h, sp, H.apply_spatial_conv, x, ref)
     r["context"] = "hft's"
     log(r)
@@ -251,7 +248,7 @@ def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int,
     r["context"] = "hft's"
     log(r)
     ctx1 = _context(1, cfg, 2 * n)
-    sp = H.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx1.slots, n)
+    sp = HP.plan_spatial_conv(shape, w, b, (stride, stride), (0, 0), ctx1.slots, n)
     r = _row_method("spatial", ctx1, sp, H.apply_spatial_conv, x, ref)
     r["context"] = "own (depth 1)"
     log(r)
