@@ -48,6 +48,7 @@ from ciphernav.fhe import backend, execute, plain, polys  # noqa: E402
 from ciphernav.fhe import compile as fcompile  # noqa: E402
 from ciphernav.fhe import program as P  # noqa: E402
 from ciphernav.fhe.program import ProgramError  # noqa: E402
+from ciphernav.metrics import r2  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
 
 INPUT = (1, 50, 150)
@@ -149,11 +150,6 @@ def build(network: str, width: int, seed: int, calib: int) -> P.Program:
             ops.append(_activation(act, f"act_dense{i + 1}", ops, frames))
     ops.append(P.output())
     return P.Program(INPUT, ops)
-
-
-def r2(y: np.ndarray, pred: np.ndarray) -> float:
-    ss_tot = float(np.sum((y - y.mean(axis=0)) ** 2))
-    return 1.0 - float(np.sum((y - pred) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
 
 
 def _load() -> dict:

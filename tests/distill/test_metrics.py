@@ -8,8 +8,8 @@ from ciphernav.distill.metrics import (
     count_params,
     mae,
     normalized_mse,
-    r2,
 )
+from ciphernav.metrics import r2
 from ciphernav.models.student import ConvPolicyNet, student1
 
 
@@ -21,13 +21,10 @@ def test_cosine_loss_on_known_vectors():
     assert float(cosine_loss(a[:1], b[:1])) == pytest.approx(0.0)
 
 
-def test_mae_and_r2_against_hand_computed_values():
+def test_mae_against_hand_computed_values():
     y = np.array([[1.0, 0.0], [2.0, 1.0], [3.0, 2.0]])
     p = np.array([[1.5, 0.0], [2.0, 0.0], [2.5, 2.0]])
     assert mae(y, p) == pytest.approx((0.5 + 0 + 0 + 1 + 0.5 + 0) / 6)
-    # column 0: ss_res 0.5, ss_tot 2 -> 0.75; column 1: ss_res 1, ss_tot 2 -> 0.5
-    assert r2(y, p) == pytest.approx((0.75 + 0.5) / 2)
-    assert r2(y, y) == 1.0
 
 
 def test_normalized_mse_is_the_mean_of_one_minus_r2_per_column():
@@ -43,12 +40,9 @@ def test_normalized_mse_is_the_mean_of_one_minus_r2_per_column():
     assert cols[1] > 10 * cols[0]
 
 
-def test_r2_of_a_constant_column():
-    y = np.array([[1.0], [1.0]])
-    assert r2(y, y) == 1.0
-    assert r2(y, np.array([[1.0], [0.0]])) == 0.0
+def test_mae_of_arrays_whose_shapes_differ_is_refused():
     with pytest.raises(ValueError, match="shapes differ"):
-        mae(y, np.zeros(3))
+        mae(np.array([[1.0], [1.0]]), np.zeros(3))
 
 
 def test_multiply_accumulates_of_student1():

@@ -4,13 +4,7 @@ import numpy as np
 import pytest
 
 from ciphernav.fhe import program as prog
-from ciphernav.fhe.evaluation import StepPeaks, evaluate_encrypted, r2_score
-
-
-def test_r2_score_against_hand_computed_values():
-    y = np.array([[1.0], [2.0], [3.0]])
-    assert r2_score(y, y) == 1.0
-    assert abs(r2_score(y, np.array([[1.0], [2.0], [4.0]])) - 0.5) < 1e-12
+from ciphernav.fhe.evaluation import StepPeaks, evaluate_encrypted
 
 
 def test_encrypted_evaluation_of_a_tiny_network_matches_the_oracle(insecure_ckks):

@@ -1,4 +1,5 @@
-"""Figures of merit: MAE, R2, cosine loss, parameter and multiply-accumulate counts."""
+"""Figures of merit: MAE, cosine loss, parameter and multiply-accumulate counts (R2 is
+`ciphernav.metrics.r2`)."""
 
 from __future__ import annotations
 
@@ -17,24 +18,6 @@ def mae(y_true: np.ndarray, y_pred: np.ndarray) -> float:
     return float(np.mean(np.abs(y_true - y_pred)))
 
 
-def r2(y_true: np.ndarray, y_pred: np.ndarray) -> float:
-    """Coefficient of determination, averaged uniformly over output columns (as scikit-learn).
-
-    Per column: 1 - sum (y - p)^2 / sum (y - mean y)^2. A constant column scores 1 when predicted
-    exactly, else 0.
-    """
-    y_true, y_pred = np.asarray(y_true, np.float64), np.asarray(y_pred, np.float64)
-    if y_true.shape != y_pred.shape:
-        raise ValueError(f"shapes differ: {y_true.shape} vs {y_pred.shape}")
-    if y_true.ndim == 1:
-        y_true, y_pred = y_true[:, None], y_pred[:, None]
-    ss_res = ((y_true - y_pred) ** 2).sum(axis=0)
-    ss_tot = ((y_true - y_true.mean(axis=0)) ** 2).sum(axis=0)
-    scores = np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0),
-                      np.where(ss_res == 0, 1.0, 0.0))
-    return float(scores.mean())
-
-
 def cosine_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     """Mean over the batch of 1 - cos(pred_i, target_i) (0 when aligned, 2 when opposite)."""
     return (1.0 - nn.functional.cosine_similarity(pred, target, dim=-1, eps=eps)).mean()
@@ -45,8 +28,8 @@ def normalized_mse(pred: torch.Tensor, target: torch.Tensor, variance: torch.Ten
     """Mean over components of MSE_j / variance_j: on a batch, the mean of (1 - R2_j).
 
     A plain MSE weighs each action component by its spread; the vertical command varies half as
-    much as the lateral one, so a plain MSE all but ignores it while R2 (`r2`, per column)
-    counts both equally.
+    much as the lateral one, so a plain MSE all but ignores it while R2
+    (`ciphernav.metrics.r2`, per column) counts both equally.
     """
     return (((pred - target) ** 2).mean(dim=0) / variance).mean()
 

@@ -29,14 +29,7 @@ from ciphernav.fhe.execute import (
 )
 from ciphernav.fhe.keystore import write_layer_keys
 from ciphernav.fhe.program import Program
-
-
-def r2_score(y_true: np.ndarray, y_pred: np.ndarray) -> float:
-    """Coefficient of determination over all entries: 1 - SS_res / SS_tot (per column mean)."""
-    y_true, y_pred = np.asarray(y_true, float), np.asarray(y_pred, float)
-    ss_res = float(np.sum((y_true - y_pred) ** 2))
-    ss_tot = float(np.sum((y_true - y_true.mean(axis=0)) ** 2))
-    return 1.0 - ss_res / ss_tot if ss_tot > 0 else float("nan")
+from ciphernav.metrics import r2
 
 
 def peak_rss_mb() -> float:
@@ -130,7 +123,8 @@ def evaluate_encrypted(
     """Run `frames` (N, *input_shape, values as the Program expects) encrypted.
 
     Returns the figures `ciphernav fhe-eval` writes: parameters, per-layer MAE against the
-    oracle and seconds, output MAE and R2 against the oracle (and `reference` when given),
+    oracle and seconds, output MAE and R2 (`ciphernav.metrics.r2`, the mean over output
+    components) against the oracle (and `reference` when given),
     seconds per inference, key generation time, peak memory and bytes each way. With
     `cache_plaintexts` every layer's diagonals are encoded once before the first frame
     (`execute.prepare`; its time and memory are reported) instead of in every frame, up to
@@ -220,7 +214,7 @@ def evaluate_encrypted(
                     "seconds": float(np.median(layer_time[n])),
                     "peak_rss_mb": memory.peaks.get(n)} for n in names],
         "mae_vs_plain": float(np.mean(np.abs(enc - ref_plain))),
-        "r2_vs_plain": r2_score(ref_plain, enc),
+        "r2_vs_plain": r2(ref_plain, enc),
         "max_abs_vs_plain": float(np.max(np.abs(enc - ref_plain))),
         "seconds_per_inference": {"median": float(np.median(seconds)),
                                   "min": float(np.min(seconds)), "max": float(np.max(seconds))},
@@ -246,7 +240,7 @@ def evaluate_encrypted(
     if reference is not None:
         ref = np.asarray(reference, dtype=float).reshape(enc.shape)
         out["mae_vs_torch"] = float(np.mean(np.abs(enc - ref)))
-        out["r2_vs_torch"] = r2_score(ref, enc)
-        out["plain_r2_vs_torch"] = r2_score(ref, ref_plain)
+        out["r2_vs_torch"] = r2(ref, enc)
+        out["plain_r2_vs_torch"] = r2(ref, ref_plain)
         out["torch_outputs"] = ref.tolist()
     return out

@@ -89,11 +89,3 @@ def tanh_relative_error(coeffs: Sequence[float], interval: tuple[float, float] =
     x = x[x != 0.0]
     f = np.polynomial.polynomial.polyval(x, np.asarray(coeffs, float))
     return x, np.abs(f - np.tanh(x)) / np.abs(np.tanh(x))
-
-
-def r2(y_true: np.ndarray, y_pred: np.ndarray) -> float:
-    """1 - SS_res / SS_tot over all entries, per-column means (as `fhe.evaluation.r2_score`)."""
-    y_true, y_pred = np.asarray(y_true, float), np.asarray(y_pred, float)
-    ss_res = float(np.sum((y_true - y_pred) ** 2))
-    ss_tot = float(np.sum((y_true - y_true.mean(axis=0)) ** 2))
-    return 1.0 - ss_res / ss_tot if ss_tot > 0 else float("nan")
