@@ -19,22 +19,27 @@ from pathlib import Path
 import numpy as np
 from torch import nn
 
+from ciphernav.bench.harness import ASSET_FILES, find_model
+from ciphernav.config import ExportConfig
+from ciphernav.export.fold import PASS_THROUGH, fold_batchnorm, following_batchnorm
+from ciphernav.export.to_program import calibrate
+from ciphernav.models.poly import PolyActivation
+from ciphernav.pipeline.export import server_network
+from ciphernav.pipeline.frames import HeldOut, calibration_frames, held_out_frames
 
-def export(model: Path, name: str, frames: int, seed: int, out: Path) -> Path:
-    from ciphernav.bench.harness import network_parts
-    from ciphernav.cli.fhe_commands import calibration_frames, held_out_frames
-    from ciphernav.export.fold import fold_batchnorm
-    from ciphernav.export.to_program import _BN, _SKIP, calibrate
-    from ciphernav.models.poly import PolyActivation
 
-    layers, info = network_parts(model)
-    layers = [m for m in layers if not isinstance(m, _SKIP)]
+def export(model: Path, name: str, frames: int, seed: int, out: Path,
+           config: ExportConfig = ExportConfig()) -> Path:
+    """Write the .npz of `model` to `out`: `frames` held-out frames of evaluation seed `seed`,
+    the calibration frames of `config`."""
+    layers, info = server_network(model)
+    layers = [m for m in layers if not isinstance(m, PASS_THROUGH)]
     arrays: dict[str, np.ndarray] = {}
     spec: list[dict] = []
     i = 0
     while i < len(layers):
         m = layers[i]
-        bn = layers[i + 1] if i + 1 < len(layers) and isinstance(layers[i + 1], _BN) else None
+        bn = following_batchnorm(layers, i)
         k = f"l{len(spec)}"
         if isinstance(m, (nn.Conv2d, nn.Linear)):
             w, b = fold_batchnorm(m, bn)
@@ -57,8 +62,8 @@ def export(model: Path, name: str, frames: int, seed: int, out: Path) -> Path:
         else:
             raise SystemExit(f"layer {i} ({type(m).__name__}) has no neutral form")
         i += 2 if bn is not None else 1
-    x = held_out_frames(model, frames, seed, None)
-    cal = calibration_frames(model)
+    x = held_out_frames(model, frames, HeldOut(seed))
+    cal = calibration_frames(model, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out, spec=json.dumps({"name": name, "kind": info["kind"], "file": str(model),
                                    "layers": spec}),
@@ -78,8 +83,6 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
     if a.model is None:
-        from ciphernav.bench.harness import ASSET_FILES, find_model
-
         if a.models_dir is None or a.name not in ASSET_FILES:
             ap.error("give --model, or --models-dir with --name one of " + ", ".join(ASSET_FILES))
         a.model = find_model(a.models_dir, a.name) or a.models_dir / ASSET_FILES[a.name][0]

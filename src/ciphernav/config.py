@@ -206,6 +206,39 @@ class CKKSConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class ExportConfig:
+    """How a trained network becomes a Program (`ciphernav.pipeline`, every command that exports).
+
+    Calibration flies the model on the first `calibration_episodes` training-side worlds
+    (seeds 100,000 on, never evaluated on) and keeps every `calibration_every`-th frame; the
+    activation intervals come from those frames. A ReLU becomes the shallowest comparator whose
+    mean error on them is at most `relu_target_mae` (larger: fewer levels, smaller keys, less
+    exact), its scale the largest |input| times `margin`. A tanh's calibrated range is widened
+    by `tanh_margin` before a polynomial is fitted to within `tanh_tolerance` (wider: deeper,
+    and more held-out inputs stay inside). The same settings rebuild the same Program.
+    """
+
+    relu_target_mae: float = 0.005
+    margin: float = 1.1
+    tanh_margin: float = 1.1
+    tanh_tolerance: float = 1e-3
+    calibration_episodes: int = 12
+    calibration_every: int = 3
+
+    def __post_init__(self) -> None:
+        for name in ("relu_target_mae", "tanh_tolerance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("margin", "tanh_margin"):
+            if not getattr(self, name) >= 1.0:
+                raise ValueError(f"{name} must be >= 1 (it widens a calibrated range), got "
+                                 f"{getattr(self, name)}")
+        for name in ("calibration_episodes", "calibration_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclasses.dataclass(frozen=True)
 class ServerConfig:
     """The encrypted navigation server (`ciphernav serve`).
 

@@ -7,7 +7,9 @@ import pytest
 import torch
 from torch import nn
 
-from ciphernav.bench.harness import MemorySettings, bench_network, merge_peer, plain_latency
+from ciphernav.bench.harness import bench_network, merge_peer, plain_latency
+from ciphernav.metrics import r2
+from ciphernav.pipeline.evaluation import MemorySettings
 
 SHAPE = (1, 4, 6)
 
@@ -68,6 +70,16 @@ def test_merge_peer_gives_ratio_per_network() -> None:
     assert bench["models"]["fhe_student"]["ours_over_orion"] == pytest.approx(0.5)
     assert "ours_over_orion" not in bench["models"]["student2"]
     assert bench["peers"]["orion"]["models"]["student2"]["seconds"]["median"] == 9.0
+
+
+def test_merge_peer_computes_the_peers_r2_from_its_outputs_as_ours() -> None:
+    torch_out = [[0.1, 0.0], [0.3, 0.01], [0.5, 0.02]]
+    outputs = [[0.1, 0.001], [0.3, 0.01], [0.5, 0.02]]
+    bench: dict = {"models": {}}
+    merge_peer(bench, {"peer": "orion", "models": {"fhe_student": {
+        "outputs": outputs, "torch_outputs": torch_out, "r2_vs_torch": 0.999999}}})
+    got = bench["peers"]["orion"]["models"]["fhe_student"]["r2_vs_torch"]
+    assert got == pytest.approx(r2(torch_out, outputs)) and got < 0.999
 
 
 def test_combine_rounds_takes_medians(tmp_path) -> None:

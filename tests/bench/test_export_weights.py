@@ -48,15 +48,15 @@ def _numpy_forward(spec: dict, arrays, x: np.ndarray) -> np.ndarray:
 
 
 def test_export_is_self_contained_and_reproduces_torch(tmp_path: Path, monkeypatch) -> None:
-    import ciphernav.cli.fhe_commands as fc
-
+    script = _load_script()
     rng = np.random.default_rng(0)
-    monkeypatch.setattr(fc, "calibration_frames", lambda model: rng.random((6, 1, 50, 150)))
-    monkeypatch.setattr(fc, "held_out_frames",
-                        lambda model, n, seed, data: rng.random((n, 1, 50, 150)))
+    monkeypatch.setattr(script, "calibration_frames",
+                        lambda model, config: rng.random((6, 1, 50, 150)))
+    monkeypatch.setattr(script, "held_out_frames",
+                        lambda model, n, source: rng.random((n, 1, 50, 150)))
     model = tmp_path / "student_fhe.pt"
     save_model(model, FHEStudent(), "fhe_student")
-    out = _load_script().export(model, "fhe_student", 2, 0, tmp_path / "fs.npz")
+    out = script.export(model, "fhe_student", 2, 0, tmp_path / "fs.npz")
     data = np.load(out)
     spec = json.loads(str(data["spec"]))
     assert [layer["op"] for layer in spec["layers"]] == [

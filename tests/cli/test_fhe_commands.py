@@ -1,7 +1,15 @@
+import json
+
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from ciphernav.cli import fhe_commands as fc
+from ciphernav.cli import report_commands as rc
 from ciphernav.cli.main import app
+from ciphernav.fhe import program as P
+from ciphernav.pipeline.export import ExportedModel
+from ciphernav.pipeline.intervals import INTERVAL_FRAMES
 
 runner = CliRunner()
 
@@ -16,46 +24,41 @@ def test_a_ring_limit_that_is_not_a_power_of_two_is_refused_before_any_work(tmp_
     assert not (tmp_path / "out").exists()
 
 
-def _square_program():
-    from ciphernav.fhe import program as P
-
-    return P.Program((1, 2, 2), [P.flatten("f"), P.poly("sq", [0, 0, 1], (-0.5, 0.5)), P.output()])
-
-
-def test_interval_check_warns_naming_the_layer_and_its_share(capsys):
-    import numpy as np
-
-    from ciphernav.cli import fhe_commands as fc
-
-    pool = np.zeros((4, 1, 2, 2), dtype=np.uint8)
-    pool[0, 0, 0, 0] = 255  # one input of 16 at 1.0, outside [-0.5, 0.5]
-    report = fc.interval_check(_square_program(), pool)
-    assert report["layers"]["sq"] == {"approximates": True, "outside": 1, "inputs": 16,
-                                      "fraction": 1 / 16}
-    out = " ".join(capsys.readouterr().out.split())
-    assert ("outside their calibrated interval in 1 of 4 held-out frames: sq 6.25e-02 (1 of 16)"
-            in out)
+def _square_program() -> P.Program:
+    return P.Program((1, 2, 2), [P.flatten("f"), P.poly("sq", [0, 0, 1], (-0.5, 0.5)),
+                                 P.output()])
 
 
 def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypatch):
-    import json
-
-    import numpy as np
-
-    from ciphernav.cli import fhe_commands as fc
-
     pool = np.full((600, 1, 2, 2), 100, dtype=np.uint8)
-    monkeypatch.setattr(fc, "export_model", lambda model, head, relu_mae, tanh_margin: (
-        _square_program(), None, None, {"kind": "tiny"}))
-    monkeypatch.setattr(fc, "held_out_pool", lambda model, worlds, seed, data: pool)
+    asked = {}
+
+    def export(model, config, head):
+        asked["config"] = config
+        return ExportedModel(_square_program(), None, [], {"kind": "tiny"})
+
+    monkeypatch.setattr(fc, "export_model", export)
+    monkeypatch.setattr(fc, "held_out_pool", lambda model, worlds, source: pool)
     out = tmp_path / "intervals.json"
     res = runner.invoke(app, ["check-intervals", "--model", str(tmp_path / "m.pt"),
                               "--json", str(out), "--worlds", "3", "--tanh-margin", "1.4"])
     assert res.exit_code == 0, res.output
     got = json.loads(out.read_text())
-    assert got["frames"] == fc.INTERVAL_FRAMES and got["pool_frames"] == 600
+    assert got["frames"] == INTERVAL_FRAMES and got["pool_frames"] == 600
     assert got["frames_outside"] == 0
     assert got["layers"] == {"sq": {"approximates": True, "outside": 0,
-                                    "inputs": 4 * fc.INTERVAL_FRAMES, "fraction": 0.0}}
+                                    "inputs": 4 * INTERVAL_FRAMES, "fraction": 0.0}}
     assert got["kind"] == "tiny" and got["worlds"] == 3 and got["tanh_margin"] == 1.4
+    assert asked["config"].tanh_margin == 1.4
     assert "provenance" in got
+
+
+def test_bench_exports_under_the_tanh_margin_it_is_given(tmp_path, monkeypatch):
+    asked = {}
+    monkeypatch.setattr(rc, "run_bench", lambda *a, **kw: asked.update(kw))
+    model = tmp_path / "student2.pt"
+    model.write_bytes(b"x")
+    res = runner.invoke(app, ["bench", "--model", f"student2={model}", "--tanh-margin", "1.4",
+                              "--relu-mae", "0.015", "--out", str(tmp_path / "b.json")])
+    assert res.exit_code == 0, res.output
+    assert asked["export"].tanh_margin == 1.4 and asked["export"].relu_target_mae == 0.015

@@ -202,18 +202,3 @@ def test_paper_literal_transpose_path(hft_ctx):
     out = [H.apply_filters(ctx, plan, spec, 0)]
     got = H.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
     assert np.abs(got - plain.conv2d(x, w, b, (1, 1), (0, 0))).max() <= 1e-3
-
-
-def test_fhe_eval_conv_hft_figures(insecure_ckks):
-    """`fhe-eval --conv hft`: the Program's first conv2d by HFT, against the oracle."""
-    from ciphernav.cli.fhe_commands import hft_first_conv
-    from ciphernav.fhe import program as P
-
-    rng = np.random.default_rng(14)
-    prog = P.Program((1, 8, 12), [P.conv2d("conv1", rng.normal(size=(2, 1, 4, 4)),
-                                           rng.normal(size=2), 2), P.output()])
-    fig = hft_first_conv(prog, rng.random((1, 1, 8, 12)),
-                         {"layers": [{"name": "conv1", "seconds": 0.5, "mae_vs_plain": 1e-6}]},
-                         insecure_ckks)
-    assert fig["layer"] == "conv1" and fig["packed_seconds"] == 0.5
-    assert fig["max_abs_vs_plain"] <= 1e-3 and "first conv2d layer only" in fig["scope"]

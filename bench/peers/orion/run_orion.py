@@ -11,7 +11,9 @@ Per network: scheme set-up and key generation, orion.fit on the calibration fram
 decrypt, decode; the first --warmup decisions are not counted, the median of the rest is quoted.
 Our polynomial activations are given to Orion as the same polynomials (on.Activation); ReLU is
 Orion's own composite sign ReLU, tanh an Orion Chebyshev fit (--tanh-degree) on its ranges.
-Error is against our torch network's outputs on the same frames. Each network runs in a process
+Error is against our torch network's outputs on the same frames; the outputs are written, and
+ciphernav's bench computes the R2 from them (`ciphernav.metrics.r2`, one statistic for ours and
+Orion's) when it merges this file. Each network runs in a process
 of its own; a watchdog ends it when its resident memory passes --max-rss-gb (this machine is
 shared), and a network that dies is written as "failed" (why, and the step it was in) while
 the next one runs.
@@ -154,12 +156,6 @@ def stats(v):
             "n": int(v.size)}
 
 
-def r2(y, p):
-    y, p = np.asarray(y, float), np.asarray(p, float)
-    ss_tot = float(np.sum((y - y.mean(axis=0)) ** 2))
-    return 1.0 - float(np.sum((y - p) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
-
-
 def run_one(npz: Path, args, phase: Path) -> tuple[str, dict]:
     data = np.load(npz)
     spec = json.loads(str(data["spec"]))
@@ -223,7 +219,7 @@ def run_one(npz: Path, args, phase: Path) -> tuple[str, dict]:
         "encrypt_seconds": stats(enc_s), "decrypt_seconds": stats(dec_s),
         "init_seconds": init_s, "fit_seconds": fit_s, "compile_seconds": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "mae_vs_torch": float(np.mean(np.abs(enc - ref))), "r2_vs_torch": r2(ref, enc),
+        "mae_vs_torch": float(np.mean(np.abs(enc - ref))),
         "max_abs_vs_torch": float(np.max(np.abs(enc - ref))),
         "mae_vs_orion_plain": float(np.mean(np.abs(enc - plain))),
         "plain_mae_vs_torch": float(np.mean(np.abs(plain - ref))),

@@ -11,11 +11,11 @@ Ratios (encrypted / plaintext; ours / a peer's) are taken inside one run on one 
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +23,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from ciphernav.config import CKKSConfig
+from ciphernav.config import CKKSConfig, ExportConfig, to_dict
+from ciphernav.export.to_program import calibrate
+from ciphernav.fhe.evaluation import evaluate_encrypted
 from ciphernav.fhe.program import Program
+from ciphernav.metrics import r2
+from ciphernav.models.teacher import INPUT_SHAPE
+from ciphernav.pipeline.evaluation import MemorySettings
+from ciphernav.pipeline.export import export_program, server_network
+from ciphernav.pipeline.frames import HeldOut, calibration_frames, held_out_frames
+from ciphernav.provenance import write_json
 
 #: A network's model file names in a folder, first found wins: a distillation run folder
 #: holds teacher.pt (its teacher export), the shipped assets teacher.zip (the SB3 policy).
@@ -63,20 +71,9 @@ def plain_latency(layers: Sequence[nn.Module], frame: np.ndarray, repeats: int =
     return stats([once() for _ in range(repeats)])
 
 
-@dataclass(frozen=True)
-class MemorySettings:
-    """How a large network is fitted into memory: the plaintext cache budget (None: every
-    diagonal cached) and a folder for rotation keys on disk (`fhe.keystore`; None: resident)."""
-
-    plaintext_cache_bytes: int | None = None
-    key_folder: Path | None = None
-
-
 def _encrypted(program: Program, frames: np.ndarray, reference: np.ndarray,
                config: CKKSConfig | None, warmup: int,
                memory: MemorySettings = MemorySettings()) -> dict[str, Any]:
-    from ciphernav.fhe.evaluation import evaluate_encrypted
-
     secs: list[float] = []
     figs = evaluate_encrypted(program, frames, reference, config, per_layer=False,
                               on_sample=lambda i, s: secs.append(s),
@@ -113,32 +110,22 @@ def encrypted_latency(program: Program, frames: np.ndarray, reference: np.ndarra
         return pool.apply(_encrypted, (program, frames, reference, config, warmup, memory))
 
 
-def network_parts(path: str | Path, head: bool = True) -> tuple[list[nn.Module], dict[str, Any]]:
-    """The torch layers the encrypted server computes for a model file, and its info."""
-    from ciphernav.export.networks import server_layers
-    from ciphernav.rl.networks import load_network
-
-    net, head_net, info = load_network(path, head)
-    return server_layers(net, head_net), info
-
-
 def bench_network(
     name: str, layers: Sequence[nn.Module], input_shape: Sequence[int],
     calibration: np.ndarray, frames: np.ndarray, encrypted: bool = True,
     config: CKKSConfig | None = None, repeats: int = 3, warmup: int = 1,
     plain_repeats: int = 50, isolate: bool = True,
     log: Callable[[str], None] = lambda s: None, memory: MemorySettings = MemorySettings(),
+    export: ExportConfig = ExportConfig(),
 ) -> dict[str, Any]:
     """All figures of one network. `frames` (N >= warmup + repeats, *input_shape) in [0, 1];
-    `calibration` the frames the exporter calibrates activation ranges on."""
-    from ciphernav.export.to_program import calibrate, export_layers
-
+    `calibration` the frames the exporter calibrates activation ranges on under `export`."""
     layers = list(layers)
     need = warmup + repeats
     if encrypted and len(frames) < need:
         raise ValueError(f"{name}: {need} frames needed (warm-up + repeats), {len(frames)} given")
     t = time.perf_counter()
-    program, _ = export_layers(layers, input_shape, calibration)
+    program, _ = export_program(layers, input_shape, calibration, export)
     out: dict[str, Any] = {"export_seconds": time.perf_counter() - t,
                            "parameters": int(sum(p.numel() for m in layers
                                                  for p in m.parameters())),
@@ -162,19 +149,17 @@ def run_bench(
     isolate: bool = True, config: CKKSConfig | None = None, peers: Sequence[Path] = (),
     log: Callable[[str], None] = print, torch_threads: int = 1,
     plaintext_cache_bytes: int | None = None, keys_on_disk: Path | None = None,
+    export: ExportConfig = ExportConfig(),
 ) -> dict[str, Any]:
     """Bench each model file (name -> path), encrypted for the names in `encrypted`; merge
     peer JSON files (`bench/peers/*`); write `out` (bench.json) with provenance. With
-    `keys_on_disk` each network's rotation keys go to its own subfolder there.
+    `keys_on_disk` each network's rotation keys go to its own subfolder there. Every network
+    is exported under `export` (recorded in the settings, so its Program can be rebuilt).
 
     Torch runs on `torch_threads` threads (1 by default: on a shared machine a second thread
     that is descheduled stalls every parallel op, which measures the load, not the network)."""
     torch.set_num_threads(torch_threads)
     ckks = config or CKKSConfig()
-    from ciphernav.cli.fhe_commands import calibration_frames, held_out_frames
-    from ciphernav.models.teacher import INPUT_SHAPE
-    from ciphernav.provenance import write_json
-
     result: dict[str, Any] = {
         "cpu_count": os.cpu_count(), "load_average_start": list(os.getloadavg()),
         "settings": {"repeats": repeats, "warmup": warmup, "plain_repeats": plain_repeats,
@@ -183,17 +168,18 @@ def run_bench(
                      "max_ring_dim": ckks.max_ring_dim,
                      "max_layer_keys": ckks.max_layer_keys,
                      "plaintext_cache_bytes": plaintext_cache_bytes,
-                     "keys_on_disk": None if keys_on_disk is None else str(keys_on_disk)},
+                     "keys_on_disk": None if keys_on_disk is None else str(keys_on_disk),
+                     "export": to_dict(export)},
         "models": {},
     }
     for name, path in models.items():
-        layers, info = network_parts(path)
-        cal = calibration_frames(Path(path))
-        frames = held_out_frames(Path(path), max(warmup + repeats, 1), seed, None)
+        layers, info = server_network(Path(path))
+        cal = calibration_frames(Path(path), export)
+        frames = held_out_frames(Path(path), max(warmup + repeats, 1), HeldOut(seed))
         memory = MemorySettings(plaintext_cache_bytes,
                                 None if keys_on_disk is None else Path(keys_on_disk) / name)
         fig = bench_network(name, layers, INPUT_SHAPE, cal, frames, name in encrypted, config,
-                            repeats, warmup, plain_repeats, isolate, log, memory)
+                            repeats, warmup, plain_repeats, isolate, log, memory, export)
         result["models"][name] = {"file": str(path), "kind": info["kind"],
                                   "fingerprint": info.get("fingerprint"), **fig}
     result["load_average_end"] = list(os.getloadavg())
@@ -204,16 +190,19 @@ def run_bench(
 
 
 def load_json(path: str | Path) -> dict[str, Any]:
-    import json
-
     return json.loads(Path(path).read_text())
 
 
 def merge_peer(bench: dict[str, Any], peer: dict[str, Any]) -> dict[str, Any]:
     """Put a peer's JSON (its "peer" name, per-network "models" with "seconds") under
-    bench["peers"] and add ours / peer's median latency per network measured by both."""
+    bench["peers"] and add ours / peer's median latency per network measured by both. A peer
+    network's R2 against torch is computed here from its "outputs" and "torch_outputs"
+    (`ciphernav.metrics.r2`), so that ours and the peer's are one statistic."""
     name = peer.get("peer", "peer")
     bench.setdefault("peers", {})[name] = peer
+    for fig in (peer.get("models") or {}).values():
+        if fig.get("outputs") is not None and fig.get("torch_outputs") is not None:
+            fig["r2_vs_torch"] = r2(fig["torch_outputs"], fig["outputs"])
     for net, ours in bench.get("models", {}).items():
         theirs = (peer.get("models") or {}).get(net) or {}
         mine = (ours.get("encrypted_seconds") or {}).get("median")
@@ -227,8 +216,6 @@ def combine_rounds(paths: Sequence[str | Path], out: str | Path) -> dict[str, An
     """Several bench.json rounds of the same networks (each measured ours and peers side by
     side) -> one bench.json: the first round's figures, every round's medians and ratios, and
     per network the median over rounds of encrypted seconds and of ours / peer."""
-    from ciphernav.provenance import write_json
-
     rounds = [load_json(p) for p in paths]
     if not rounds:
         raise ValueError("no rounds to combine")

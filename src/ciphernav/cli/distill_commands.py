@@ -10,7 +10,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ciphernav.config import DistillConfig
+from ciphernav.cli.output import LOG, evaluate_with_bar
+from ciphernav.config import CKKSConfig, DistillConfig, ExportConfig
+from ciphernav.pipeline.evaluation import MemorySettings
+from ciphernav.pipeline.export import compile_model
+from ciphernav.pipeline.frames import HeldOut
 
 console = Console()
 
@@ -103,9 +107,7 @@ def distill_fhe_cmd(
 def _compile_fhe_student(out: Path) -> None:
     """The FHE-aware student's Program beside it (OUT/program), as `ciphernav compile` writes
     it: one leveled Program, the action included."""
-    from ciphernav.cli.fhe_commands import compile_model
-
-    compile_model(out / "student_fhe.pt", out / "program")
+    compile_model(out / "student_fhe.pt", out / "program", ExportConfig(), CKKSConfig(), log=LOG)
 
 
 def _print_summary(result: dict, out: Path) -> None:
@@ -186,9 +188,8 @@ def _print_sweep(result: dict, out: Path) -> None:
 def encrypted_figures(model: Path, frames: int, data: Path, cache_gb: float) -> dict:
     """A sweep model run encrypted on `frames` held-out frames of `data` (fhe-eval's figures,
     condensed); its peak memory is that of the whole process so far."""
-    from ciphernav.cli.fhe_commands import RELU_TARGET_MAE, evaluate_model
-
-    _, _, fig = evaluate_model(model, frames, 0, data, False, RELU_TARGET_MAE, cache_gb)
+    fig = evaluate_with_bar(model, frames, HeldOut(0, data), ExportConfig(), CKKSConfig(),
+                            MemorySettings(int(cache_gb * 2**30)), head=False).figures
     console.print(f"{model.name}: encrypted median {fig['seconds_per_inference']['median']:.1f}"
                   f" s, R2 vs plain {fig['r2_vs_plain']:.5f}")
     return {"frames": frames, "seconds_median": fig["seconds_per_inference"]["median"],

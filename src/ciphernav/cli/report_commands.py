@@ -5,11 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.console import Console
 
+from ciphernav.bench.harness import ASSET_FILES, combine_rounds, find_model, run_bench
+from ciphernav.cli.options import RELU_MAE, TANH_MARGIN, ckks_config, export_config
+from ciphernav.cli.output import console
 from ciphernav.config import CKKSConfig
-
-console = Console()
+from ciphernav.report.build import build_report
 
 NAMES = ("teacher", "student1", "student2", "fhe_student")
 
@@ -19,16 +20,12 @@ def report_cmd(
     out: Path = typer.Option(Path("report"), "--out", help="where report.md and PNGs go"),
 ) -> None:
     """Paper-style tables and figures from the JSON files in RUNS (nothing is re-measured)."""
-    from ciphernav.report.build import build_report
-
     path = build_report(runs, out)
     console.print(f"-> {path}")
 
 
 def model_files(models: list[str], folder: Path | None) -> dict[str, Path]:
     """name -> model file: `name=path` pairs, else the files found in `folder` (or assets)."""
-    from ciphernav.bench.harness import ASSET_FILES, find_model
-
     if models:
         out = {}
         for item in models:
@@ -73,25 +70,22 @@ def bench_cmd(
                                       "one subfolder per network, loaded layer by layer"),
     combine: list[Path] = typer.Option([], "--combine", help="measure nothing: combine these "
                                        "bench.json rounds (medians over rounds) into OUT"),
+    relu_mae: float = RELU_MAE,
+    tanh_margin: float = TANH_MARGIN,
     out: Path = typer.Option(Path("runs/bench/bench.json"), "--out"),
 ) -> None:
     """Latency of every network, plaintext and encrypted, keys, memory, bytes -> bench.json."""
-    from ciphernav.bench.harness import combine_rounds, run_bench
-
     if combine:
         combine_rounds(combine, out)
         console.print(f"{len(combine)} rounds -> {out}")
         return
-
-    from ciphernav.cli.fhe_commands import ckks_config
-
+    ckks, export = ckks_config(max_ring, max_layer_keys), export_config(relu_mae, tanh_margin)
     files = model_files(model, models_dir)
     enc = [n.strip() for n in encrypted.split(",") if n.strip()]
     run_bench(files, enc, out, repeats, warmup, plain_repeats, seed, isolate,
-              config=ckks_config(max_ring, max_layer_keys), peers=peer, log=console.print,
-              torch_threads=torch_threads,
+              config=ckks, peers=peer, log=console.print, torch_threads=torch_threads,
               plaintext_cache_bytes=None if cache_gb is None else int(cache_gb * 2**30),
-              keys_on_disk=keys_on_disk)
+              keys_on_disk=keys_on_disk, export=export)
     console.print(f"-> {out}")
 
 

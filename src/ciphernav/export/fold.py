@@ -6,11 +6,25 @@ output channel: W' = k W and b' = k (b - mu) + beta (Ioffe and Szegedy 2015, in 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from torch import nn
 
+#: the normalisations folded into the Conv2d or Linear before them
+BATCHNORMS = (nn.BatchNorm1d, nn.BatchNorm2d)
+BatchNorm = nn.BatchNorm1d | nn.BatchNorm2d
+#: layers that compute nothing at inference (eval mode) and are dropped before export
+PASS_THROUGH = (nn.Identity, nn.Dropout)
 
-def _bn_scale_shift(bn: nn.modules.batchnorm._BatchNorm) -> tuple[np.ndarray, np.ndarray]:
+
+def following_batchnorm(layers: Sequence[nn.Module], i: int) -> BatchNorm | None:
+    """The BatchNorm right after `layers[i]`, to be folded into it, or None."""
+    nxt = layers[i + 1] if i + 1 < len(layers) else None
+    return nxt if isinstance(nxt, BATCHNORMS) else None
+
+
+def _bn_scale_shift(bn: BatchNorm) -> tuple[np.ndarray, np.ndarray]:
     var = bn.running_var.detach().double().numpy()
     mean = bn.running_mean.detach().double().numpy()
     gamma = bn.weight.detach().double().numpy() if bn.affine else np.ones_like(var)
@@ -27,7 +41,7 @@ def linear_weights(layer: nn.Conv2d | nn.Linear) -> tuple[np.ndarray, np.ndarray
 
 
 def fold_batchnorm(
-    layer: nn.Conv2d | nn.Linear, bn: nn.modules.batchnorm._BatchNorm | None
+    layer: nn.Conv2d | nn.Linear, bn: BatchNorm | None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(weight, bias) of `layer` followed by `bn` (its running statistics), as one layer."""
     w, b = linear_weights(layer)

@@ -24,13 +24,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from ciphernav.export.fold import fold_batchnorm
+from ciphernav.export.fold import BATCHNORMS, PASS_THROUGH, fold_batchnorm, following_batchnorm
 from ciphernav.fhe import polys
 from ciphernav.fhe import program as prog
 from ciphernav.models.poly import PolyActivation
-
-_BN = (nn.BatchNorm1d, nn.BatchNorm2d)
-_SKIP = (nn.Identity, nn.Dropout)
 
 
 class ExportError(ValueError):
@@ -96,7 +93,7 @@ def export_layers(
     [0, 1]); every activation's interval comes from it, widened by `margin` (tanh's by
     `tanh_margin` when given).
     """
-    layers = [m for m in layers if not isinstance(m, _SKIP)]
+    layers = [m for m in layers if not isinstance(m, PASS_THROUGH)]
     calibration = np.asarray(calibration, dtype=np.float64)
     if calibration.ndim != len(input_shape) + 1 or calibration.shape[1:] != tuple(input_shape):
         raise ExportError(f"calibration batch must have shape (N, *{tuple(input_shape)}), "
@@ -115,7 +112,7 @@ def export_layers(
     while i < len(layers):
         layer, seen = layers[i], inputs[i]
         rng = (float(seen.min()), float(seen.max()))
-        bn = layers[i + 1] if i + 1 < len(layers) and isinstance(layers[i + 1], _BN) else None
+        bn = following_batchnorm(layers, i)
         if isinstance(layer, nn.Conv2d):
             if layer.groups != 1 or layer.dilation != (1, 1) or layer.padding_mode != "zeros":
                 raise ExportError(f"Conv2d {i}: only groups=1, dilation=1, zero padding")
@@ -126,7 +123,7 @@ def export_layers(
         elif isinstance(layer, nn.Linear):
             w, b = fold_batchnorm(layer, bn)
             ops.append(prog.dense(fresh("dense"), w, b, rng))
-        elif isinstance(layer, _BN):
+        elif isinstance(layer, BATCHNORMS):
             raise ExportError(f"layer {i}: BatchNorm must follow a Conv2d or Linear to be folded")
         elif isinstance(layer, nn.Flatten):
             ops.append(prog.flatten(fresh("flatten")))
