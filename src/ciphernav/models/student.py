@@ -92,9 +92,6 @@ class ConvPolicyNet(nn.Module):
         f = self.extractor(x)
         return self.trunk(f), f
 
-    def action_mean(self, latent: torch.Tensor) -> torch.Tensor:
-        return self.action_net(latent)
-
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.clamp(self.action_net(self.latent(x)), -1.0, 1.0)
 

@@ -97,11 +97,6 @@ class ByteShape:
                 fixed.append((s, ref[s - off:e - off]))
         return ByteShape(self.kind, self.length, tuple(fixed))
 
-    @property
-    def fixed_bytes(self) -> int:
-        """How many bytes the shape pins."""
-        return sum(len(b) for _, b in self.fixed)
-
     def check(self, data: bytes) -> None:
         """Raise ShapeError unless `data` has this shape."""
         if len(data) != self.length:

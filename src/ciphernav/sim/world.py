@@ -89,11 +89,6 @@ def clearance(obs: Obstacles, pos: np.ndarray, reach: float) -> float:
     return float(min(d.min(), reach))
 
 
-def collides(obs: Obstacles, pos: np.ndarray, radius: float) -> bool:
-    """True when a sphere of `radius` at `pos` touches an obstacle."""
-    return clearance(obs, pos, radius) < radius
-
-
 class DepthCamera:
     """A forward pinhole depth camera: `size` x `size` pixels, square field of view.
 
