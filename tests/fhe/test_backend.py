@@ -67,9 +67,9 @@ def test_an_adopted_ciphertext_keeps_its_values_and_the_zero_is_exact(tiny_conte
     lambda b: b"garbage",
     lambda b: b[:-7],
     lambda b: b[:80] + bytes(len(b) - 80),
-    lambda b: backend._wrap("ciphertext", bytes(4000)),
-    lambda b: backend._wrap("ciphertext", np.random.default_rng(0).bytes(5000)),
-    lambda b: backend._wrap("public_key", b[60:]),
+    lambda b: backend.wrap_payload("ciphertext", bytes(4000)),
+    lambda b: backend.wrap_payload("ciphertext", np.random.default_rng(0).bytes(5000)),
+    lambda b: backend.wrap_payload("public_key", b[60:]),
 ])
 def test_malformed_ciphertext_bytes_are_rejected(tiny_context, mangle):
     ctx, keys = tiny_context

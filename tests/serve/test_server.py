@@ -179,7 +179,7 @@ def test_bad_key_uploads(make_server):
     # allocate gigabytes): refused by its byte shape before OpenFHE parses it
     raw = bytearray(backend.ofhe.Serialize(s.keys.public, backend.ofhe.BINARY))
     raw[60] ^= 0x40
-    crafted = backend._wrap("public_key", bytes(raw))
+    crafted = backend.wrap_payload("public_key", bytes(raw))
     status, code, message = post([parts[0], parts[1], crafted, *parts[3:]])
     assert (status, code) == (400, "bad_public_key") and "structure differs" in message
     other = DroneSession.open(client, "flight8")
@@ -194,7 +194,7 @@ def test_a_serialised_secret_key_is_refused_everywhere(server):
     secret = backend.ofhe.Serialize(s.keys.secret, backend.ofhe.BINARY)
     parts = upload_parts(s)
     assert tc.post("/v1/sessions", content=secret).status_code == 400
-    pk_is_secret = backend._wrap("public_key", secret)
+    pk_is_secret = backend.wrap_payload("public_key", secret)
     status, code, _ = error_of(tc.post("/v1/sessions", content=seal(
         Kind.KEYS, [parts[0], parts[1], pk_is_secret, *parts[3:]])))
     assert (status, code) == (400, "bad_public_key")
@@ -203,7 +203,7 @@ def test_a_serialised_secret_key_is_refused_everywhere(server):
         Kind.KEYS, [header, *parts[1:]])))
     assert (status, code) == (400, "bad_header") and "no field for a secret key" in message
     s.seq += 1
-    as_ct = seal(Kind.OBSERVATION, [backend._wrap("ciphertext", secret)], seq=s.seq,
+    as_ct = seal(Kind.OBSERVATION, [backend.wrap_payload("ciphertext", secret)], seq=s.seq,
                  key=s.mac_key, session_id=s.session_id)
     assert error_of(act_raw(tc, s, as_ct))[:2] == (400, "bad_ciphertext")
     assert len(UPLOAD_PARTS) == 5 and "secret" not in " ".join(UPLOAD_PARTS)

@@ -444,7 +444,9 @@ def _signed(k: int, slots: int) -> int:
 
 
 # -- serialisation ----------------------------------------------------------------------------
-def _wrap(kind: str, payload: bytes) -> bytes:
+def wrap_payload(kind: str, payload: bytes) -> bytes:
+    """`payload` (OpenFHE's serialisation of a `kind`) behind ciphernav's header: magic, kind,
+    length and SHA-256, which every reader checks before OpenFHE parses a byte."""
     head = _MAGIC + struct.pack("<BQ", _KINDS.index(kind), len(payload))
     return head + hashlib.sha256(payload).digest() + payload
 
@@ -481,7 +483,7 @@ def _parse(kind: str, fn: Any, payload: bytes) -> Any:
 
 def context_to_bytes(ctx: Context) -> bytes:
     """The crypto context (public parameters only)."""
-    return _wrap("context", ofhe.Serialize(ctx.cc, ofhe.BINARY))
+    return wrap_payload("context", ofhe.Serialize(ctx.cc, ofhe.BINARY))
 
 
 def context_from_bytes(data: bytes, params: CKKSParams) -> Context:
@@ -497,7 +499,7 @@ def context_from_bytes(data: bytes, params: CKKSParams) -> Context:
 
 def public_key_to_bytes(keys: Keys) -> bytes:
     """The public key."""
-    return _wrap("public_key", ofhe.Serialize(keys.public, ofhe.BINARY))
+    return wrap_payload("public_key", ofhe.Serialize(keys.public, ofhe.BINARY))
 
 
 def public_key_from_bytes(data: bytes) -> Any:
@@ -508,7 +510,7 @@ def public_key_from_bytes(data: bytes) -> Any:
 def eval_mult_keys_to_bytes(keys: Keys) -> bytes:
     """The relinearisation key(s) of this key pair."""
     tag = str(keys.public.GetKeyTag())
-    return _wrap("eval_mult_keys", ofhe.SerializeEvalMultKeyString(ofhe.BINARY, tag))
+    return wrap_payload("eval_mult_keys", ofhe.SerializeEvalMultKeyString(ofhe.BINARY, tag))
 
 
 def eval_mult_keys_from_bytes(data: bytes) -> None:
@@ -524,7 +526,7 @@ def eval_mult_keys_from_bytes(data: bytes) -> None:
 def rotation_keys_to_bytes(keys: Keys) -> bytes:
     """All rotation (automorphism) keys of this key pair, bootstrapping keys included."""
     tag = str(keys.public.GetKeyTag())
-    return _wrap("rotation_keys", ofhe.SerializeEvalAutomorphismKeyString(ofhe.BINARY, tag))
+    return wrap_payload("rotation_keys", ofhe.SerializeEvalAutomorphismKeyString(ofhe.BINARY, tag))
 
 
 def rotation_keys_nbytes(keys: Keys) -> int:
@@ -571,7 +573,7 @@ def rotation_keys_from_bytes(data: bytes) -> None:
 
 def ciphertext_to_bytes(ct: Any) -> bytes:
     """One ciphertext."""
-    return _wrap("ciphertext", ofhe.Serialize(ct, ofhe.BINARY))
+    return wrap_payload("ciphertext", ofhe.Serialize(ct, ofhe.BINARY))
 
 
 def ciphertext_from_bytes(data: bytes) -> Any:
