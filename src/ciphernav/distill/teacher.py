@@ -20,8 +20,10 @@ def load_teacher_net(path: str | Path, check: bool = True) -> ConvPolicyNet:
     """
     path = Path(path)
     if path.suffix != ".zip":
-        net, _ = load_model(path, kind="teacher-export")
-        return net  # type: ignore[return-value]
+        exported, _ = load_model(path, kind="teacher-export")
+        if not isinstance(exported, ConvPolicyNet):
+            raise TypeError(f"{path} holds a {type(exported).__name__}, not a ConvPolicyNet")
+        return exported
     model = load_teacher(path)
     net = teacher_export(*teacher_parts(model))
     if check:

@@ -88,11 +88,14 @@ def latents(net: ConvPolicyNet, obs: np.ndarray, batch: int = 512) -> np.ndarray
 def actions(net: nn.Module, obs: np.ndarray, head: nn.Module | None = None,
             batch: int = 512) -> np.ndarray:
     """Clipped actions of `net` (with `head` on its latent when given) on uint8 frames."""
+    if head is not None and not isinstance(net, ConvPolicyNet):
+        raise TypeError(f"an action head acts on a ConvPolicyNet's latent; a "
+                        f"{type(net).__name__} computes its action itself")
     net.eval()
     out = []
     for i in range(0, len(obs), batch):
         x = torch.as_tensor(obs[i:i + batch]).float() / 255.0
-        y = head(net.latent(x)) if head is not None else net(x)
+        y = head(net.latent(x)) if isinstance(net, ConvPolicyNet) and head is not None else net(x)
         out.append(torch.clamp(y, -1, 1).numpy())
     return np.concatenate(out)
 
@@ -121,6 +124,7 @@ def calibrate_feature_scale(net: ConvPolicyNet, ds: Dataset, batch: int = 512,
     s = num / den if den > 0 else 1.0
     if s > 0:
         bn = net.extractor.linear[1]
+        assert isinstance(bn, nn.BatchNorm1d)  # the linear block: Linear, BatchNorm1d, ReLU
         bn.weight.mul_(s)
         bn.bias.mul_(s)
     return s

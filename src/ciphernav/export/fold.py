@@ -25,10 +25,13 @@ def following_batchnorm(layers: Sequence[nn.Module], i: int) -> BatchNorm | None
 
 
 def _bn_scale_shift(bn: BatchNorm) -> tuple[np.ndarray, np.ndarray]:
+    if bn.running_var is None or bn.running_mean is None:
+        raise ValueError("a BatchNorm without running statistics (track_running_stats=False) "
+                         "normalises by each batch and has no fixed affine form to fold")
     var = bn.running_var.detach().double().numpy()
     mean = bn.running_mean.detach().double().numpy()
-    gamma = bn.weight.detach().double().numpy() if bn.affine else np.ones_like(var)
-    beta = bn.bias.detach().double().numpy() if bn.affine else np.zeros_like(var)
+    gamma = bn.weight.detach().double().numpy() if bn.weight is not None else np.ones_like(var)
+    beta = bn.bias.detach().double().numpy() if bn.bias is not None else np.zeros_like(var)
     k = gamma / np.sqrt(var + bn.eps)
     return k, beta - k * mean
 

@@ -11,11 +11,12 @@ from __future__ import annotations
 from torch import nn
 
 from ciphernav.export.to_program import leaf_layers
+from ciphernav.models.student import ConvPolicyNet
 
 
 def server_layers(net: nn.Module, head: nn.Module | None = None) -> list[nn.Module]:
     """Leaf layers of `net` (and `head`) in the order the encrypted server applies them."""
-    if hasattr(net, "extractor") and hasattr(net, "trunk") and hasattr(net, "action_net"):
+    if isinstance(net, ConvPolicyNet):
         tail = leaf_layers(head) if head is not None else [net.action_net]
         return leaf_layers(net.extractor) + leaf_layers(net.trunk) + tail
     if head is not None:

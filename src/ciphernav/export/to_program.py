@@ -119,7 +119,9 @@ def export_layers(
             if isinstance(layer.padding, str):
                 raise ExportError(f"Conv2d {i}: string padding {layer.padding!r} not supported")
             w, b = fold_batchnorm(layer, bn)
-            ops.append(prog.conv2d(fresh("conv"), w, b, layer.stride, layer.padding, rng))
+            stride, padding = layer.stride, layer.padding
+            ops.append(prog.conv2d(fresh("conv"), w, b, (stride[0], stride[1]),
+                                   (padding[0], padding[1]), rng))
         elif isinstance(layer, nn.Linear):
             w, b = fold_batchnorm(layer, bn)
             ops.append(prog.dense(fresh("dense"), w, b, rng))
@@ -129,7 +131,7 @@ def export_layers(
             ops.append(prog.flatten(fresh("flatten")))
         elif isinstance(layer, nn.ReLU):
             name = fresh("relu")
-            flat = seen.ravel()
+            flat: np.ndarray = seen.ravel()
             if flat.size > max_relu_samples:
                 flat = rng_gen.choice(flat, max_relu_samples, replace=False)
             scale = float(np.abs(seen).max()) * margin or 1.0
@@ -147,11 +149,11 @@ def export_layers(
         elif isinstance(layer, PolyActivation):
             name = fresh("poly")
             spec = layer.spec()
-            (a, b), coeffs = spec["interval"], spec["coeffs"]
-            ops.append(prog.poly(name, coeffs, (a, b), "power", 1.0, spec["kind"], 0.0, rng))
-            inside = float(np.mean((seen >= a) & (seen <= b)))
+            (lo, hi), coeffs = (float(v) for v in spec["interval"]), spec["coeffs"]
+            ops.append(prog.poly(name, coeffs, (lo, hi), "power", 1.0, spec["kind"], 0.0, rng))
+            inside = float(np.mean((seen >= lo) & (seen <= hi)))
             report.layers.append({"op": name, "replaces": spec["kind"],
-                                  "input_range": rng, "interval": [a, b],
+                                  "input_range": rng, "interval": [lo, hi],
                                   "degree": len(coeffs) - 1, "inside_fraction": inside})
         else:
             raise ExportError(f"layer {i} ({type(layer).__name__}) has no Program form")

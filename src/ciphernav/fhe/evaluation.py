@@ -171,7 +171,12 @@ def evaluate_encrypted(
     kinds = {op.name: op.kind for op in program.ops}
     layer_err: dict[str, list[float]] = {n: [] for n in names}
     layer_time: dict[str, list[float]] = {n: [] for n in names}
-    enc_out, plain_out, seconds, up, down, loads = [], [], [], [], [], []
+    enc_out: list[np.ndarray] = []
+    plain_out: list[np.ndarray] = []
+    seconds: list[float] = []
+    loads: list[float] = []
+    up: list[int] = []
+    down: list[int] = []
     try:
         for i, x in enumerate(frames):
             cts = encrypt_input(ctx, plan, keys.public, x)

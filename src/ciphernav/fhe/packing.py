@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import overload
 
 import numpy as np
 
@@ -194,6 +195,10 @@ class LinearMap:
         return sum(len(d) for d, _ in self.diags.values())
 
 
+@overload
+def signed(d: np.ndarray, slots: int) -> np.ndarray: ...
+@overload
+def signed(d: int, slots: int) -> int: ...
 def signed(d: np.ndarray | int, slots: int) -> np.ndarray | int:
     """Rotation amounts as representatives in (-slots/2, slots/2]."""
     d = np.mod(d, slots)

@@ -25,6 +25,9 @@ import numpy as np
 P = np.polynomial.polynomial
 C = np.polynomial.chebyshev
 
+#: a polynomial's coefficients, lowest degree first: a list or a 1-D array
+Coeffs = Sequence[float] | np.ndarray
+
 #: The paper's tanh approximation on [-2, 2], power basis, lowest degree first.
 TANH_PAPER: tuple[float, ...] = (
     0.0, 0.987653369, 0.0, -0.279044879, 0.0, 0.0605757714, 0.0, -0.00564857110,
@@ -60,12 +63,12 @@ def cheon_g(n: int) -> np.ndarray:
     return np.asarray(_G[n], dtype=float) / 1024.0
 
 
-def eval_power(coeffs: Sequence[float], x: np.ndarray) -> np.ndarray:
+def eval_power(coeffs: Coeffs, x: np.ndarray) -> np.ndarray:
     """Evaluate a power-basis polynomial (lowest degree first)."""
     return P.polyval(x, np.asarray(coeffs, dtype=float))
 
 
-def compose_sign(stages: Sequence[Sequence[float]], t: np.ndarray) -> np.ndarray:
+def compose_sign(stages: Sequence[Coeffs], t: np.ndarray) -> np.ndarray:
     """The composite sign approximation P_k(...P_1(t)) of power-basis stages."""
     y = np.asarray(t, dtype=float)
     for stage in stages:
@@ -74,13 +77,13 @@ def compose_sign(stages: Sequence[Sequence[float]], t: np.ndarray) -> np.ndarray
 
 
 def relu_by_comparator(x: np.ndarray, scale: float,
-                       stages: Sequence[Sequence[float]]) -> np.ndarray:
+                       stages: Sequence[Coeffs]) -> np.ndarray:
     """ReLU(x) ~ x (1 + sign(x / scale)) / 2 with the composite sign approximation."""
     x = np.asarray(x, dtype=float)
     return x * (1.0 + compose_sign(stages, x / scale)) / 2.0
 
 
-def stages_depth(stages: Sequence[Sequence[float]]) -> int:
+def stages_depth(stages: Sequence[Coeffs]) -> int:
     """Depth of the composite comparator (sum of the stages' depths)."""
     return sum(depth_of_degree(len(s) - 1) for s in stages)
 
@@ -153,13 +156,16 @@ def fit_chebyshev(fn: Callable[[np.ndarray], np.ndarray], a: float, b: float,
 
     Returns the coefficients and the max error on 4001 points of [a, b].
     """
-    coeffs = C.chebinterpolate(lambda t: fn((t * (b - a) + a + b) / 2.0), degree)
+    # numpy's stub types the function as scalar -> scalar; chebinterpolate calls it once on
+    # the array of Chebyshev nodes, as `fn` expects
+    coeffs = C.chebinterpolate(lambda t: fn((t * (b - a) + a + b) / 2.0),  # type: ignore[type-var]
+                               degree)
     x = np.linspace(a, b, 4001)
     err = float(np.abs(C.chebval((2 * x - a - b) / (b - a), coeffs) - fn(x)).max())
     return coeffs, err
 
 
-def power_to_unit_chebyshev(coeffs: Sequence[float], a: float, b: float) -> np.ndarray:
+def power_to_unit_chebyshev(coeffs: Coeffs, a: float, b: float) -> np.ndarray:
     """Chebyshev coefficients in t in [-1, 1] of p(u), u = ((b - a) t + a + b) / 2."""
     half, mid = (b - a) / 2.0, (a + b) / 2.0
     q = np.zeros(1)

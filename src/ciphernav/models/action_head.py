@@ -39,9 +39,9 @@ class ActionHead(nn.Module):
                      "action_dim": int(action_dim), "activation": activation}
         act = nn.Tanh if activation == "tanh" else nn.ReLU
         self.fc1 = nn.Linear(latent_dim, hidden)
-        self.act1 = act()
+        self.act1: nn.Module = act()
         self.fc2 = nn.Linear(hidden, hidden)
-        self.act2 = act()
+        self.act2: nn.Module = act()
         self.fc3 = nn.Linear(hidden, action_dim)
 
     def preactivations(self, latent: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:

@@ -47,6 +47,15 @@ def lstsq_poly(fn, degree: int, lo: float, hi: float, odd: bool = False,
 class PolyActivation(nn.Module):
     """p(x) = sum_i coeffs[i] x^i with a stated input interval; see the module docstring."""
 
+    # parameters and buffers, declared for the type checker (nn.Module's attribute lookup
+    # types them as Tensor | Module)
+    coeffs: torch.Tensor
+    interval: torch.Tensor
+    observed: torch.Tensor
+    outside_count: torch.Tensor
+    seen_count: torch.Tensor
+    odd_mask: torch.Tensor
+
     def __init__(
         self,
         coeffs: Sequence[float],

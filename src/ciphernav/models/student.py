@@ -18,6 +18,7 @@ intermediate outputs; `latent_and_features(x)` both at once.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -66,8 +67,8 @@ class ConvPolicyNet(nn.Module):
         action_dim: int = ACTION_DIM,
     ) -> None:
         super().__init__()
-        convs_t = tuple(tuple(int(v) for v in c) for c in convs)
-        self.arch = {
+        convs_t = tuple((int(f), int(k), int(s)) for f, k, s in convs)
+        self.arch: dict[str, Any] = {
             "convs": [list(c) for c in convs_t],
             "features_dim": int(features_dim),
             "trunk_dims": [int(d) for d in trunk_dims],

@@ -51,7 +51,7 @@ class ConvFeatureExtractor(nn.Module):
         input_shape: Sequence[int] = INPUT_SHAPE,
     ) -> None:
         super().__init__()
-        self.convs_spec = tuple(tuple(int(v) for v in c) for c in convs)
+        self.convs_spec = tuple((int(f), int(k), int(s)) for f, k, s in convs)
         self.input_shape = tuple(int(v) for v in input_shape)
         self.features_dim = int(features_dim)
         blocks, c_in = [], self.input_shape[0]

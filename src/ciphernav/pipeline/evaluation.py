@@ -96,7 +96,8 @@ def hft_first_conv(program: Program, frames: np.ndarray, figures: dict[str, Any]
         raise PipelineError(f"no 128-bit ring holds the HFT convolution's depth {depth}")
     log.info(f"{op.name} by HFT on row-wise ciphertexts (ring {params.ring_dim})")
     out = conv_hft.run_first_conv(params, w, b, stride, padding, frames)
-    packed = next((lay for lay in figures["layers"] if lay["name"] == op.name), {})
+    packed: dict[str, Any] = next(
+        (lay for lay in figures["layers"] if lay["name"] == op.name), {})
     return {"scope": "first conv2d layer only: the paper's HFT convolution on row-wise "
                      "ciphertexts in its own context, against fhe.plain.conv2d; every other "
                      "figure in this file (the whole network) comes from the packed kernels",

@@ -96,9 +96,10 @@ class Report:
             rows.append(row)
         ops = []
         for m in NETWORKS:
-            if blocks[m] is not None:
+            mb = blocks[m]
+            if mb is not None:
                 ops.append(f"- {TITLES[m]}: " + "; ".join(
-                    f"{b}: {', '.join(blocks[m][b]['ops']) or 'none'}" for b in paper.BLOCKS))
+                    f"{b}: {', '.join(mb[b]['ops']) or 'none'}" for b in paper.BLOCKS))
         self.add("## Layer-wise MAE, plaintext vs encrypted (paper Table 2)\n\n"
                  + md_table(header, rows) + "\n\n" + BLOCK_RULE + "\n\nOps per block:\n\n"
                  + ("\n".join(ops) or "- none measured"))

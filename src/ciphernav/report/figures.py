@@ -45,6 +45,14 @@ def _filters_axis(ax: Axes, filters: Sequence[int]) -> None:
     ax.grid(True, alpha=0.3)
 
 
+def _figure_of(ax: Axes) -> Figure:
+    """The figure `ax` is drawn in (ours are top-level figures, never subfigures)."""
+    fig = ax.figure
+    if not isinstance(fig, Figure):
+        raise TypeError(f"an axis of a {type(fig).__name__}, not of a top-level Figure")
+    return fig
+
+
 def plot_sweep_metric(ax: Axes, filters: Sequence[int], ours: Sequence[float] | None,
                       paper_filters: Sequence[int], paper_values: Sequence[float],
                       ylabel: str, ours_label: str = "ours") -> Figure:
@@ -55,7 +63,7 @@ def plot_sweep_metric(ax: Axes, filters: Sequence[int], ours: Sequence[float] | 
     _filters_axis(ax, list(filters) + list(paper_filters))
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=8)
-    return ax.figure
+    return _figure_of(ax)
 
 
 def plot_sweep_cost(ax: Axes, filters: Sequence[int], ours: Sequence[float] | None,
@@ -73,7 +81,7 @@ def plot_sweep_cost(ax: Axes, filters: Sequence[int], ours: Sequence[float] | No
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = twin.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
-    return ax.figure
+    return _figure_of(ax)
 
 
 def plot_tanh_relative_error(ax: Axes, x: np.ndarray, rel: np.ndarray,
@@ -84,7 +92,7 @@ def plot_tanh_relative_error(ax: Axes, x: np.ndarray, rel: np.ndarray,
     ax.set_ylabel("relative error")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8, loc="upper center")
-    return ax.figure
+    return _figure_of(ax)
 
 
 def plot_action_relative_error(ax: Axes, rel_percent: np.ndarray, title: str,
@@ -103,7 +111,7 @@ def plot_action_relative_error(ax: Axes, rel_percent: np.ndarray, title: str,
     ax.set_ylabel("samples")
     ax.set_title(title, fontsize=9)
     ax.grid(True, alpha=0.3)
-    return ax.figure
+    return _figure_of(ax)
 
 
 def plot_closed_loop(ax: Axes, names: Sequence[str], plain: Sequence[float | None],
@@ -126,4 +134,4 @@ def plot_closed_loop(ax: Axes, names: Sequence[str], plain: Sequence[float | Non
     ax.set_ylabel("success rate")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    return ax.figure
+    return _figure_of(ax)

@@ -25,7 +25,7 @@ def load_network(
 
     path = Path(path)
     if path.suffix == ".zip":
-        net = teacher_export(*teacher_parts(load_teacher(path)))
+        net: nn.Module = teacher_export(*teacher_parts(load_teacher(path)))
         info: dict[str, Any] = {"kind": "teacher-export", "arch": net.arch,
                                 "fingerprint": fingerprint(net.state_dict()), "meta": {}}
     else:
@@ -33,7 +33,7 @@ def load_network(
     if info["kind"] == "action_head":
         raise ModelFileError(f"{path} is an action head, not a network over frames")
     head_net = None
-    if info["kind"] != "fhe_student" and head not in (None, False):
+    if info["kind"] != "fhe_student" and head is not None and head is not False:
         hp = head_path_for(path) if head is True else Path(head)
         if hp.is_file() or head is not True:
             head_net, hinfo = load_model(hp, kind="action_head")

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ciphernav.models.student import ConvPolicyNet
 from ciphernav.rl.policy import load_teacher
 from ciphernav.sim.evaluation import BatchPolicy
 
@@ -35,6 +36,9 @@ def model_batch_policy(net: nn.Module, head: nn.Module | None = None) -> BatchPo
     With `head`, the action is head(net.latent(x)); without, `net(x)` (for the students the
     library's clip(action_net(latent)); for the FHE-aware student its own output).
     """
+    if head is not None and not isinstance(net, ConvPolicyNet):
+        raise TypeError(f"an action head acts on a ConvPolicyNet's latent; a "
+                        f"{type(net).__name__} computes its action itself")
     net.eval()
     if head is not None:
         head.eval()
@@ -42,7 +46,7 @@ def model_batch_policy(net: nn.Module, head: nn.Module | None = None) -> BatchPo
     @torch.no_grad()
     def act(obs: np.ndarray) -> np.ndarray:
         x = torch.as_tensor(np.asarray(obs)).float() / 255.0
-        y = head(net.latent(x)) if head is not None else net(x)
+        y = head(net.latent(x)) if isinstance(net, ConvPolicyNet) and head is not None else net(x)
         return torch.clamp(y, -1.0, 1.0).numpy().astype(np.float32)
 
     return act

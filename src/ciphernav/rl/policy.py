@@ -71,7 +71,9 @@ class TeacherPolicy(ActorCriticPolicy):
         super().__init__(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
-        self.mlp_extractor = SharedTrunkExtractor(self.features_dim)
+        # SB3 annotates mlp_extractor as its MlpExtractor but only calls forward_actor,
+        # forward_critic and reads latent_dim_pi/vf, which SharedTrunkExtractor provides
+        self.mlp_extractor = SharedTrunkExtractor(self.features_dim)  # type: ignore[assignment]
 
 
 class NotATeacherError(ValueError):
@@ -98,6 +100,11 @@ def load_teacher(path: str | Path, device: str = "cpu") -> PPO:
 
 def teacher_parts(model: PPO) -> tuple[ConvFeatureExtractor, SharedTrunk, nn.Linear]:
     """The torch modules of a loaded teacher: extractor, shared trunk and the action mean layer."""
-    policy: TeacherPolicy = model.policy  # type: ignore[assignment]
-    extractor = policy.features_extractor.net  # type: ignore[union-attr]
-    return extractor, policy.mlp_extractor.trunk, policy.action_net  # type: ignore[union-attr]
+    policy = model.policy
+    extractor, trunk = policy.features_extractor, policy.mlp_extractor
+    if not (isinstance(policy, TeacherPolicy) and isinstance(extractor, PaperExtractor)
+            and isinstance(trunk, SharedTrunkExtractor)
+            and isinstance(policy.action_net, nn.Linear)):
+        raise NotATeacherError(f"a {type(policy).__name__} with a {type(extractor).__name__} "
+                               f"is not a ciphernav teacher policy")
+    return extractor.net, trunk.trunk, policy.action_net

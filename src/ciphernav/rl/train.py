@@ -138,7 +138,8 @@ def train(
     model.learn(total_timesteps=cfg.timesteps,
                 callback=CallbackList([RichProgress(cfg.timesteps, progress), checkpoints]))
     wall = time.perf_counter() - start
-    model.env.close()
+    if model.env is not None:  # set by make_model; SB3 types it optional
+        model.env.close()
     model.save(out / "teacher_final.zip")
     save(cfg, out / "ppo_config.json")
     save(sim, out / "sim_config.json")

@@ -324,7 +324,7 @@ class AirSimNavEnv(gym.Env):
                 f"camera {self.airsim.camera!r} of vehicle {self.airsim.vehicle!r} returned no "
                 f"{self.airsim.depth_image} image in {IMAGE_ATTEMPTS} tries: check the names "
                 "in the simulator's settings.json")
-        depth = np.asarray(image.image_data_float, np.float32).reshape(h, w)
+        depth: np.ndarray = np.asarray(image.image_data_float, np.float32).reshape(h, w)
         far = self.cfg.max_depth
         depth = np.nan_to_num(depth, nan=far, posinf=far, neginf=far)
         return depth_to_uint8(resize_nearest(depth, self.cfg.frame_size), far)

@@ -25,12 +25,12 @@ from ciphernav.fhe.backend import Context
 Value = Any  # a ciphertext or a float constant
 
 
-def chebyshev_depth(coeffs: Sequence[float]) -> int:
+def chebyshev_depth(coeffs: polys.Coeffs) -> int:
     """Depth of `eval_chebyshev` for these coefficients."""
     return polys.depth_of_degree(len(polys.trim(np.asarray(coeffs, float))) - 1)
 
 
-def relu_stages_chebyshev(stages: Sequence[Sequence[float]]) -> list[np.ndarray]:
+def relu_stages_chebyshev(stages: Sequence[polys.Coeffs]) -> list[np.ndarray]:
     """Power-basis sign stages as Chebyshev stages, the last one mapped to (1 + S) / 2."""
     cheb = [np.polynomial.chebyshev.poly2cheb(np.asarray(s, float)) for s in stages]
     last = 0.5 * cheb[-1]
@@ -39,7 +39,7 @@ def relu_stages_chebyshev(stages: Sequence[Sequence[float]]) -> list[np.ndarray]
     return [polys.trim(c) for c in cheb]
 
 
-def relu_depth(stages: Sequence[Sequence[float]]) -> int:
+def relu_depth(stages: Sequence[polys.Coeffs]) -> int:
     """Depth of `eval_relu`: the stages plus the final product with t."""
     return sum(chebyshev_depth(c) for c in relu_stages_chebyshev(stages)) + 1
 
@@ -83,7 +83,7 @@ def _eval(ctx: Context, pw: _Powers, c: np.ndarray) -> Value:
     return ctx.add(prod, rv)
 
 
-def eval_chebyshev(ctx: Context, t: Any, coeffs: Sequence[float]) -> Any:
+def eval_chebyshev(ctx: Context, t: Any, coeffs: polys.Coeffs) -> Any:
     """p(t) = sum_k coeffs[k] T_k(t) for t in [-1, 1]; depth ceil(log2(deg + 1))."""
     out = _eval(ctx, _Powers(ctx, t), np.asarray(coeffs, float))
     if isinstance(out, float):
