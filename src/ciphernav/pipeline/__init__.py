@@ -9,6 +9,6 @@
   and the paper's Fourier-domain convolution of its first layer.
 
 Callers (the CLI, `ciphernav.bench`, the benchmark scripts) pass settings in and get results
-back; progress goes to a `Log`. Nothing here parses options or prints by itself, and no error
-is a CLI error: invalid requests raise `PipelineError`.
+back; progress goes to a `log.Log` they give. Nothing here parses options or prints by itself,
+and no error is a CLI error: a request that cannot be served raises `errors.PipelineError`.
 """
