@@ -5,7 +5,6 @@ import pytest
 from typer.testing import CliRunner
 
 from ciphernav.cli import fhe_commands as fc
-from ciphernav.cli import report_commands as rc
 from ciphernav.cli.main import app
 from ciphernav.fhe import program as P
 from ciphernav.pipeline.export import ExportedModel
@@ -51,14 +50,3 @@ def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypa
     assert got["kind"] == "tiny" and got["worlds"] == 3 and got["tanh_margin"] == 1.4
     assert asked["config"].tanh_margin == 1.4
     assert "provenance" in got
-
-
-def test_bench_exports_under_the_tanh_margin_it_is_given(tmp_path, monkeypatch):
-    asked = {}
-    monkeypatch.setattr(rc, "run_bench", lambda *a, **kw: asked.update(kw))
-    model = tmp_path / "student2.pt"
-    model.write_bytes(b"x")
-    res = runner.invoke(app, ["bench", "--model", f"student2={model}", "--tanh-margin", "1.4",
-                              "--relu-mae", "0.015", "--out", str(tmp_path / "b.json")])
-    assert res.exit_code == 0, res.output
-    assert asked["export"].tanh_margin == 1.4 and asked["export"].relu_target_mae == 0.015

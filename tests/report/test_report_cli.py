@@ -8,6 +8,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
+from ciphernav.cli import report_commands
 from ciphernav.cli.main import app
 from ciphernav.cli.report_commands import model_files
 
@@ -39,3 +40,14 @@ def test_bench_model_lookup_finds_the_shipped_teacher_zip_and_a_run_folders_teac
     (tmp_path / "teacher.zip").write_bytes(b"x")
     (tmp_path / "teacher.pt").write_bytes(b"x")
     assert model_files([], tmp_path) == {"teacher": tmp_path / "teacher.pt"}
+
+
+def test_bench_exports_under_the_tanh_margin_it_is_given(tmp_path, monkeypatch):
+    asked = {}
+    monkeypatch.setattr(report_commands, "run_bench", lambda *a, **kw: asked.update(kw))
+    model = tmp_path / "student2.pt"
+    model.write_bytes(b"x")
+    res = CliRunner().invoke(app, ["bench", "--model", f"student2={model}", "--tanh-margin",
+                                   "1.4", "--relu-mae", "0.015", "--out", str(tmp_path / "b.json")])
+    assert res.exit_code == 0, res.output
+    assert asked["export"].tanh_margin == 1.4 and asked["export"].relu_target_mae == 0.015
