@@ -1,4 +1,4 @@
-"""`ciphernav report` and the model-file lookup of `ciphernav bench`."""
+"""`ciphernav report`, and the model-file lookup and export options of `ciphernav bench`."""
 
 from __future__ import annotations
 
