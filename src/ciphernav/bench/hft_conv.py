@@ -30,9 +30,12 @@ def run_first_conv(params: CKKSParams, weight: np.ndarray, bias: np.ndarray,
     max abs error against the oracle.
     """
     frames = np.asarray(frames, float)
+    h, w = frames.shape[2:]
+    (sh, sw), (ph, pw) = stride, padding  # any pair, as tuples (callers may pass lists)
+    st, pad = (sh, sw), (ph, pw)
     ctx = Context.create(params)
-    plan = plan_hft_conv(frames.shape[2:], weight, bias, tuple(stride), tuple(padding),
-                         ctx.slots, None, row_levels, col_levels)
+    plan = plan_hft_conv((h, w), weight, bias, st, pad, ctx.slots, None, row_levels,
+                         col_levels)
     if plan.depth > params.depth:
         raise ValueError(f"the HFT convolution needs depth {plan.depth}, params hold "
                          f"{params.depth}")
@@ -48,7 +51,7 @@ def run_first_conv(params: CKKSParams, weight: np.ndarray, bias: np.ndarray,
         seconds.append(time.perf_counter() - t0)
         used = max(used, max(ctx.levels_used(c) for g in out for c in g))
         got = decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
-        err = np.abs(got - correlate(x, weight, bias, tuple(stride), tuple(padding)))
+        err = np.abs(got - correlate(x, weight, bias, st, pad))
         mae.append(float(err.mean()))
         worst = max(worst, float(err.max()))
     return {"ring_dim": params.ring_dim, "depth": params.depth,

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
-import typer
+import sys
 
-from ciphernav.cli import (
+from ciphernav.cli import openmp
+
+openmp.configure(sys.argv)  # before the command modules load OpenFHE (see cli.openmp)
+
+import typer  # noqa: E402
+
+from ciphernav.cli import (  # noqa: E402
     distill_commands,
     fhe_commands,
     report_commands,

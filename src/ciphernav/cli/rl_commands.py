@@ -135,7 +135,7 @@ def _seconds(text: str) -> Latency:
 def latency_sweep_cmd(
     policy: list[Path] = typer.Option(None, "--policy", help="model files to sweep (repeat); "
                                       "default: the shipped teacher and FHE-aware student"),
-    latencies: str = typer.Option(",".join(f"{v:g}" for v in DEFAULT_LATENCIES),
+    latencies: str = typer.Option(",".join(map(str, DEFAULT_LATENCIES)),
                                   help="seconds per decision, comma-separated"),
     episodes: int = typer.Option(100, min=1),
     seed: int = typer.Option(0, help="evaluation seed (worlds disjoint from training)"),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import typer
@@ -26,17 +25,6 @@ def parse_latency(text: str) -> Latency:
         raise typer.BadParameter(str(exc), param_hint="--latency") from None
 
 
-def _openmp(threads: int | None) -> None:
-    """OpenMP settings; OpenMP reads them once, when OpenFHE loads, so this runs first.
-
-    Passive waiting by default: measured here on 2 loaded cores, spinning OpenMP threads
-    made a ring-2^12 decision take 1.2-1.7 s instead of 10 ms.
-    """
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    if threads is not None:
-        os.environ["OMP_NUM_THREADS"] = str(threads)
-
-
 def serve_cmd(
     host: str = typer.Option(ServerConfig.host, help="address to listen on"),
     port: int = typer.Option(ServerConfig.port),
@@ -52,7 +40,6 @@ def serve_cmd(
                                                "128-bit security (tests only)"),
 ) -> None:
     """Serve compiled Programs: drones upload public keys, send ciphertexts, get ciphertexts."""
-    _openmp(threads)
     if (tls_key is None) != (tls_cert is None):
         raise typer.BadParameter("give both --tls-key and --tls-cert, or neither")
     import uvicorn
@@ -91,7 +78,6 @@ def fly_cmd(
 ) -> None:
     """Fly the built-in world with every decision computed encrypted on SERVER, the world
     moving on while each is computed."""
-    _openmp(None)
     lat = parse_latency(latency)
     from ciphernav.provenance import write_json
     from ciphernav.serve.drone.client import DroneSession, NavClient
@@ -142,7 +128,6 @@ def demo_cmd(
     latency: str = LATENCY,
 ) -> None:
     """Encrypted flight end to end: loopback server, keys, one episode, GIF and JSON."""
-    _openmp(threads)
     lat = parse_latency(latency)
     from ciphernav.serve.drone.demo import DemoError, NoShippedProgram, run_demo
 

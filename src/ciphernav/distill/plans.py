@@ -71,7 +71,7 @@ def teacher_plans(teacher: ConvPolicyNet, copies: Sequence[ObstacleNavEnv], obs:
             continue
         acts = _teacher_actions(teacher, cur[idx])
         plans[~alive, t] = plans[~alive, t - 1]
-        for a, i in zip(acts, idx):
+        for a, i in zip(acts, idx.tolist()):
             plans[i, t] = a
             o, _, term, trunc, _ = copies[i].step(a)
             cur[i] = o
@@ -126,7 +126,7 @@ def collect_plans(
     rng = np.random.default_rng(cfg.collect_seed)
     n_envs = max(1, min(cfg.collect_envs, steps))
     envs = [ObstacleNavEnv(sim) for _ in range(n_envs)]
-    obs = np.zeros((n_envs, *envs[0].observation_space.shape), np.uint8)
+    obs = np.zeros((n_envs, 1, sim.frame_size, sim.frame_size * sim.stack), np.uint8)
     drones: list[Drone] = [Drone(sim.dt) for _ in range(n_envs)]
     latency = [lat[0]] * n_envs
     shake = Perturbation(cfg, rng, n_envs)
@@ -147,7 +147,10 @@ def collect_plans(
 
     for e in range(n_envs):
         start(e)
-    keep_obs, keep_ep, keep_pert, keep_plan = [], [], [], []
+    keep_obs: list[np.ndarray] = []
+    keep_plan: list[np.ndarray] = []
+    keep_ep: list[int] = []
+    keep_pert: list[bool] = []
     waiting: list[ObstacleNavEnv] = []
     queue: list[np.ndarray] = []
     n = 0
@@ -172,7 +175,7 @@ def collect_plans(
                 d.deliver()
             ask = [e for e in range(n_envs) if drones[e].wants_decision]
             if ask:
-                answers = np.asarray(flyer(obs[ask]), np.float64)
+                answers: list[np.ndarray] = list(np.asarray(flyer(obs[ask]), np.float64))
                 for e, values in zip(ask, answers):
                     drones[e].ask(np.clip(values, -1, 1), latency[e].of(None))
             for e in [e for e in range(n_envs) if drones[e].step % every == 0][:steps - n]:
@@ -181,7 +184,7 @@ def collect_plans(
                     steps_away = arrival_step(0, latency[e].of(None), sim.dt)
                     queue.append(queued_commands(drones[e], min(steps_away, horizon)))
                 keep_obs.append(obs[e].copy())
-                keep_ep.append(ep_id[e])
+                keep_ep.append(int(ep_id[e]))
                 keep_pert.append(shake.perturbed(e))
                 n += 1
             if len(waiting) >= LABEL_BATCH or (n >= steps and waiting):

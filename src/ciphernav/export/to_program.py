@@ -26,13 +26,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from ciphernav.export.fold import fold_batchnorm
+from ciphernav.export.fold import (
+    BATCHNORMS,
+    PASS_THROUGH,
+    BatchNorm,
+    fold_batchnorm,
+    following_batchnorm,
+)
 from ciphernav.fhe import polys
 from ciphernav.fhe import program as prog
 from ciphernav.models.poly import PolyActivation
-
-_BN = (nn.BatchNorm1d, nn.BatchNorm2d)
-_SKIP = (nn.Identity, nn.Dropout)
 
 
 class ExportError(ValueError):
@@ -101,7 +104,7 @@ class Layer:
     index: int
     module: nn.Module
     seen: np.ndarray
-    bn: nn.Module | None
+    bn: BatchNorm | None
     name: str
 
     @property
@@ -117,17 +120,24 @@ Exporter = Callable[[Layer, ExportSettings, np.random.Generator],
 def _conv(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
           ) -> tuple[prog.Op, dict[str, Any] | None]:
     m, i = layer.module, layer.index
+    if not isinstance(m, nn.Conv2d):  # EXPORTERS sends only Conv2d here
+        raise ExportError(f"layer {i} ({type(m).__name__}) is not a Conv2d")
     if m.groups != 1 or m.dilation != (1, 1) or m.padding_mode != "zeros":
         raise ExportError(f"Conv2d {i}: only groups=1, dilation=1, zero padding")
     if isinstance(m.padding, str):
         raise ExportError(f"Conv2d {i}: string padding {m.padding!r} not supported")
     w, b = fold_batchnorm(m, layer.bn)
-    return prog.conv2d(layer.name, w, b, m.stride, m.padding, layer.input_range), None
+    stride, padding = m.stride, m.padding
+    return prog.conv2d(layer.name, w, b, (stride[0], stride[1]), (padding[0], padding[1]),
+                       layer.input_range), None
 
 
 def _dense(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
            ) -> tuple[prog.Op, dict[str, Any] | None]:
-    w, b = fold_batchnorm(layer.module, layer.bn)
+    m = layer.module
+    if not isinstance(m, nn.Linear):  # EXPORTERS sends only Linear here
+        raise ExportError(f"layer {layer.index} ({type(m).__name__}) is not a Linear")
+    w, b = fold_batchnorm(m, layer.bn)
     return prog.dense(layer.name, w, b, layer.input_range), None
 
 
@@ -139,7 +149,7 @@ def _flatten(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
 def _relu(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
           ) -> tuple[prog.Op, dict[str, Any] | None]:
     seen, name, span = layer.seen, layer.name, layer.input_range
-    flat = seen.ravel()
+    flat: np.ndarray = seen.ravel()
     if flat.size > cfg.max_relu_samples:
         flat = rng.choice(flat, cfg.max_relu_samples, replace=False)
     scale = float(np.abs(seen).max()) * cfg.margin or 1.0
@@ -160,8 +170,11 @@ def _tanh(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
 
 def _poly_activation(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
                      ) -> tuple[prog.Op, dict[str, Any] | None]:
-    spec, seen, span = layer.module.spec(), layer.seen, layer.input_range
-    (a, b), coeffs = spec["interval"], spec["coeffs"]
+    m = layer.module
+    if not isinstance(m, PolyActivation):  # EXPORTERS sends only PolyActivation here
+        raise ExportError(f"layer {layer.index} ({type(m).__name__}) is not a PolyActivation")
+    spec, seen, span = m.spec(), layer.seen, layer.input_range
+    (a, b), coeffs = (float(v) for v in spec["interval"]), spec["coeffs"]
     op = prog.poly(layer.name, coeffs, (a, b), "power", 1.0, spec["kind"], 0.0, span)
     inside = float(np.mean((seen >= a) & (seen <= b)))
     return op, {"op": layer.name, "replaces": spec["kind"], "input_range": span,
@@ -180,7 +193,7 @@ EXPORTERS: tuple[tuple[type[nn.Module], str, Exporter], ...] = (
 
 
 def _exporter(module: nn.Module, i: int) -> tuple[str, Exporter]:
-    if isinstance(module, _BN):
+    if isinstance(module, BATCHNORMS):
         raise ExportError(f"layer {i}: BatchNorm must follow a Conv2d or Linear to be folded")
     for kind, prefix, fn in EXPORTERS:
         if isinstance(module, kind):
@@ -205,7 +218,7 @@ def export_layers(
     `tanh_margin` when given). Each layer becomes an op through `EXPORTERS`.
     """
     cfg = ExportSettings(margin, tanh_tolerance, relu_target_mae, max_relu_samples, tanh_margin)
-    layers = [m for m in layers if not isinstance(m, _SKIP)]
+    layers = [m for m in layers if not isinstance(m, PASS_THROUGH)]
     calibration = np.asarray(calibration, dtype=np.float64)
     if calibration.ndim != len(input_shape) + 1 or calibration.shape[1:] != tuple(input_shape):
         raise ExportError(f"calibration batch must have shape (N, *{tuple(input_shape)}), "
@@ -219,7 +232,7 @@ def export_layers(
     while i < len(layers):
         prefix, export = _exporter(layers[i], i)
         counts[prefix] = counts.get(prefix, 0) + 1
-        bn = layers[i + 1] if i + 1 < len(layers) and isinstance(layers[i + 1], _BN) else None
+        bn = following_batchnorm(layers, i)
         op, row = export(Layer(i, layers[i], inputs[i], bn, f"{prefix}{counts[prefix]}"), cfg,
                          rng)
         ops.append(op)

@@ -260,7 +260,8 @@ def encode_rows(x: np.ndarray, n: int, slots: int) -> list[np.ndarray]:
         x = x[None]
     if x.shape[0] != 1:
         raise ValueError("one input channel expected")
-    return pack(rowwise_slots_layout(x.shape, slots, n), x)
+    c, h, w = x.shape
+    return pack(rowwise_slots_layout((c, h, w), slots, n), x)
 
 
 @dataclass

@@ -71,6 +71,8 @@ class ConvStep(LinearStep):
     padding: tuple[int, int]
 
     def forms(self, layout: Layout, generic_only: bool, max_keys: int) -> list[LinearPlan]:
+        if self.weights is None:
+            raise ProgramError("the linear step is laid out already: its weights are gone")
         w, b = self.weights
         return [plan_conv(layout, w, b, self.stride, self.padding, max_keys)]
 

@@ -38,6 +38,8 @@ class DenseStep(LinearStep):
     """A dense layer in one of `kernels.dense.dense_forms`."""
 
     def forms(self, layout: Layout, generic_only: bool, max_keys: int) -> list[LinearPlan]:
+        if self.weights is None:
+            raise ProgramError("the linear step is laid out already: its weights are gone")
         w, b = self.weights
         return dense_forms(layout, w, b, max_keys)[:1 if generic_only else None]
 

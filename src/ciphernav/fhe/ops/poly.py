@@ -19,6 +19,7 @@ Rotations: none.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -34,8 +35,9 @@ KIND = "poly"
 BASES = ("power", "chebyshev")
 
 #: the functions a poly may name in ``replaces``, exactly (`fhe.plain.run_exact`)
-EXACT = {"relu": lambda v: np.maximum(v, 0.0), "tanh": np.tanh,
-         "sigmoid": lambda v: 1 / (1 + np.exp(-v)), "square": np.square}
+EXACT: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "relu": lambda v: np.maximum(v, 0.0), "tanh": np.tanh,
+    "sigmoid": lambda v: 1 / (1 + np.exp(-v)), "square": np.square}
 
 
 def poly(name: str, coeffs: list[float], interval: tuple[float, float], basis: str = "power",
@@ -115,7 +117,7 @@ class PolyRule(OpRule):
         return np.polynomial.chebyshev.chebval((2 * u - a - b) / (b - a), coeffs), outside
 
     def exact(self, op: Op, x: np.ndarray) -> np.ndarray:
-        fn = EXACT.get(op.attrs.get("replaces"))
+        fn = EXACT.get(op.attrs.get("replaces", ""))
         return fn(x) if fn is not None else self.plain(op, x)[0]
 
     def approximates(self, op: Op) -> bool:

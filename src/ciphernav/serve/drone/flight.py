@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -65,8 +65,14 @@ class StepRecord:
     arrive_step: int | None = None
 
 
-def _median(xs: list[float]) -> float | None:
-    return float(np.median(xs)) if xs else None
+def _known(xs: Sequence[float | None]) -> list[float]:
+    """The values that were measured (a failed decision measures no split)."""
+    return [x for x in xs if x is not None]
+
+
+def _median(xs: Sequence[float | None]) -> float | None:
+    known = _known(xs)
+    return float(np.median(known)) if known else None
 
 
 def plain_action(program: Any, obs: np.ndarray) -> np.ndarray:
@@ -166,8 +172,9 @@ def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None
             _ask(ep, session, obs, e, latency, on_step)
         cmd = ep.drone.command()
         if ep.frames is not None:
-            ep.frames.append(labelled(env.render(env.predict_path(ep.drone.remaining())),
-                                      _label(ep, cmd, plan_steps)))
+            frame = env.render(env.predict_path(ep.drone.remaining()))
+            assert frame is not None  # the GIF's episode renders (render_mode rgb_array)
+            ep.frames.append(labelled(frame, _label(ep, cmd, plan_steps)))
         obs, reward, term, trunc, info = env.step(np.clip(cmd.value, -1.0, 1.0))
         ep.drone.advance()
         total += reward
@@ -217,7 +224,7 @@ def _episode_summary(session: DroneSession, ep: _Episode, info: dict[str, Any], 
                      e: int, seed: int, sim: SimConfig | None) -> dict[str, Any]:
     world = evaluation_seed(seed, e)
     ok = [s for s in ep.records if s.fault is None]
-    median_latency = _median([s.latency_seconds for s in ok if s.latency_seconds is not None])
+    median_latency = _median([s.latency_seconds for s in ok])
     lockstep = fly_plain(session.program, seed, e, sim)
     delayed = fly_plain(session.program, seed, e, sim, median_latency or 0.0)
     return {
@@ -229,7 +236,7 @@ def _episode_summary(session: DroneSession, ep: _Episode, info: dict[str, Any], 
         "return": info["return"], "faults": len(ep.records) - len(ok),
         "median_step_seconds": _median([s.step_seconds for s in ok]),
         "median_latency_seconds": median_latency,
-        "max_action_diff": max((s.action_diff for s in ok), default=None),
+        "max_action_diff": max(_known([s.action_diff for s in ok]), default=None),
         **{k: v for k, v in ep.drone.figures().items() if k not in ("steps", "decisions")},
         "plaintext_success": lockstep["success"], "plaintext_steps": lockstep["steps"],
         "plaintext_at_latency_success": delayed["success"],
@@ -241,8 +248,9 @@ def summarise(session: DroneSession, episodes: list[dict[str, Any]],
     """The flight's headline figures, per-episode summaries and every step."""
     ok = [r for r in records if r.fault is None]
     faults = [r for r in records if r.fault is not None]
-    lat = [r.step_seconds for r in ok]
-    diffs = [r.action_diff for r in ok]
+    lat = _known([r.step_seconds for r in ok])
+    diffs = _known([r.action_diff for r in ok])
+    latencies = _known([r.latency_seconds for r in ok])
     up = session.upload
     success = float(np.mean([e["success"] for e in episodes]))
     plain_success = float(np.mean([e["plaintext_success"] for e in episodes]))
@@ -265,10 +273,8 @@ def summarise(session: DroneSession, episodes: list[dict[str, Any]],
         "held_steps": int(held),
         "plaintext_at_latency_success_rate": float(np.mean(
             [e["plaintext_at_latency_success"] for e in episodes])),
-        "median_latency_seconds": _median([r.latency_seconds for r in ok
-                                           if r.latency_seconds is not None]),
-        "p95_latency_seconds": float(np.percentile([r.latency_seconds for r in ok], 95))
-        if ok else None,
+        "median_latency_seconds": _median([r.latency_seconds for r in ok]),
+        "p95_latency_seconds": float(np.percentile(latencies, 95)) if latencies else None,
         "faults": len(faults),
         "first_fault": faults[0].fault if faults else None,
         "median_step_seconds": _median(lat),
