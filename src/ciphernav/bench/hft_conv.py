@@ -3,8 +3,8 @@
 `run_first_conv` plays client and server in one process: it keys a context, encrypts each
 frame row-wise (`kernels.hft_plan.encode_rows`), runs `kernels.conv_hft.apply_hft_conv`, and
 compares the decrypted output with the plaintext oracle (`fhe.ops.conv2d.correlate`, same
-stride and padding). `ciphernav fhe-eval --conv hft` quotes its figures beside the packed
-kernels' for the same layer.
+stride and padding). `hft_first_conv` does so for a Program's first conv2d, the figures
+`ciphernav fhe-eval --conv hft` quotes beside the packed kernels' for the same layer.
 """
 
 from __future__ import annotations
@@ -14,10 +14,16 @@ from typing import Any
 
 import numpy as np
 
+from ciphernav.config import CKKSConfig
 from ciphernav.fhe.backend import CKKSParams, Context
+from ciphernav.fhe.compile import choose_params
 from ciphernav.fhe.kernels.conv_hft import apply_hft_conv
 from ciphernav.fhe.kernels.hft_plan import decode_output, encode_rows, plan_hft_conv
 from ciphernav.fhe.ops.conv2d import correlate
+from ciphernav.fhe.packing import next_pow2
+from ciphernav.fhe.program import Program
+from ciphernav.pipeline.errors import PipelineError
+from ciphernav.pipeline.log import SILENT, Log
 
 
 def run_first_conv(params: CKKSParams, weight: np.ndarray, bias: np.ndarray,
@@ -61,3 +67,30 @@ def run_first_conv(params: CKKSParams, weight: np.ndarray, bias: np.ndarray,
             "rotation_keys": len(plan.rotations()), "keygen_seconds": keygen,
             "seconds": {"median": float(np.median(seconds)), "all": seconds},
             "mae_vs_plain": float(np.mean(mae)), "max_abs_vs_plain": worst}
+
+
+def hft_first_conv(program: Program, frames: np.ndarray, figures: dict[str, Any],
+                   config: CKKSConfig | None = None, log: Log = SILENT) -> dict[str, Any]:
+    """The Program's first conv2d by the paper's HFT kernel on row-wise ciphertexts, in its
+    own context (128-bit unless `config` says otherwise), beside the packed kernel's figures
+    for that layer in `figures` (`evaluate_encrypted`'s)."""
+    op = program.ops[0] if program.ops else None
+    if op is None or op.kind != "conv2d" or op.arrays["weight"].shape[1] != 1:
+        raise PipelineError("the HFT convolution takes a Program starting with a 1-channel "
+                            "conv2d")
+    w, b = op.arrays["weight"], op.arrays["bias"]
+    stride, padding = tuple(op.attrs["stride"]), tuple(op.attrs["padding"])
+    n = next_pow2(frames.shape[3] + padding[1])
+    depth = plan_hft_conv(frames.shape[2:], w, b, stride, padding, 2 * n).depth
+    params = choose_params(depth, config or CKKSConfig(), 2 * n)
+    if params is None:
+        raise PipelineError(f"no 128-bit ring holds the HFT convolution's depth {depth}")
+    log.info(f"{op.name} by HFT on row-wise ciphertexts (ring {params.ring_dim})")
+    out = run_first_conv(params, w, b, stride, padding, frames)
+    packed: dict[str, Any] = next(
+        (lay for lay in figures["layers"] if lay["name"] == op.name), {})
+    return {"scope": "first conv2d layer only: the paper's HFT convolution on row-wise "
+                     "ciphertexts in its own context, against fhe.ops.conv2d; every other "
+                     "figure in this file (the whole network) comes from the packed kernels",
+            "layer": op.name, **out, "packed_seconds": packed.get("seconds"),
+            "packed_mae_vs_plain": packed.get("mae_vs_plain")}

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import typer
 
+from ciphernav.bench.hft_conv import hft_first_conv
 from ciphernav.cli.options import (
     MAX_LAYER_KEYS,
     MAX_RING,
@@ -22,7 +23,7 @@ from ciphernav.cli.options import (
 from ciphernav.cli.output import LOG, console, evaluate_with_bar
 from ciphernav.config import to_dict
 from ciphernav.pipeline.errors import PipelineError
-from ciphernav.pipeline.evaluation import MemorySettings, hft_first_conv
+from ciphernav.pipeline.evaluation import MemorySettings
 from ciphernav.pipeline.export import compile_model, export_model
 from ciphernav.pipeline.frames import HeldOut, held_out_pool
 from ciphernav.pipeline.intervals import interval_check, largest_share
