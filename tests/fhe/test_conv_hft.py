@@ -75,7 +75,9 @@ def test_inverse_on_blocks_that_differ(hft_ctx):
     zc = (ctx.encrypt(keys.public, z.real.ravel()), ctx.encrypt(keys.public, z.imag.ravel()))
     got = _cdec(ctx, keys, H.row_transform(ctx, zc, inv)).reshape(z.shape)
     want = np.fft.ifft(z[:, np.argsort(F.bitrev(n))], axis=1)
-    assert np.abs(got - want).max() < 1e-5
+    # CKKS noise is fresh randomness at every encryption: 1.07e-5 was seen here once, so the
+    # bound leaves room above the noise while still catching a wrong transform (errors ~1e-1)
+    assert np.abs(got - want).max() < 1e-4
 
 
 def test_encrypted_column_dft_across_ciphertexts(hft_ctx):

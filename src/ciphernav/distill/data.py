@@ -138,7 +138,9 @@ def collect(
     next_episode = 0
     ep_id = np.zeros(n_envs, np.int64)
     shake = Perturbation(cfg, rng, n_envs)
-    obs = np.zeros((n_envs, *envs[0].observation_space.shape), np.uint8)
+    obs_shape = envs[0].observation_space.shape
+    assert obs_shape is not None
+    obs = np.zeros((n_envs, *obs_shape), np.uint8)
 
     def start(e: int) -> None:
         nonlocal next_episode

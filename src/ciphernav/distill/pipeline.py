@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from rich.console import Console
@@ -75,13 +75,21 @@ def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int
     return ds
 
 
+def _arch(net: torch.nn.Module) -> dict[str, Any]:
+    """The constructor arguments a ciphernav network carries as `net.arch` (a plain dict,
+    which torch's Module.__getattr__ types as Tensor | Module)."""
+    return cast(dict[str, Any], net.arch)
+
+
 def model_cost(net: torch.nn.Module, head: torch.nn.Module | None = None) -> dict[str, Any]:
     """Parameters and multiply-accumulates per decision, of the network and with its head."""
-    macs = count_macs(net, net.arch["input_shape"])  # type: ignore[index]
+    macs = count_macs(net, _arch(net)["input_shape"])
     out = {"parameters": count_params(net), "macs": macs}
     if head is not None:
-        hm = count_macs(head, (head.arch["latent_dim"],))  # type: ignore[index]
-        lib = net.action_net.in_features * net.action_net.out_features  # type: ignore[union-attr]
+        hm = count_macs(head, (_arch(head)["latent_dim"],))
+        action_net = net.action_net
+        assert isinstance(action_net, torch.nn.Linear)
+        lib = action_net.in_features * action_net.out_features
         out["head_parameters"] = count_params(head)
         out["head_macs"] = hm["total"]
         out["macs_with_head"] = macs["total"] - lib + hm["total"]
@@ -252,7 +260,9 @@ def run_distill(
     s1_info = save_model(out / "student1.pt", s1, "student1",
                          {"from": "teacher.pt", "teacher_fingerprint": t_info["fingerprint"],
                           "training": s1_hist}, half=True)
-    s1, _ = load_model(out / "student1.pt", kind="student1")
+    loaded1, _ = load_model(out / "student1.pt", kind="student1")
+    assert isinstance(loaded1, ConvPolicyNet)
+    s1 = loaded1
     timings["student1"] = time.perf_counter() - t
     console.print(f"student1: held-out R2 "
                   f"{action_figures(hold.action, actions(s1, hold.obs))['r2']:.4f}")
@@ -277,7 +287,9 @@ def run_distill(
     s2_info = save_model(out / "student2.pt", s2, "student2",
                          {"from": "student1.pt", "student1_fingerprint": s1_info["fingerprint"],
                           "training": s2_hist, "choice": rule})
-    s2, _ = load_model(out / "student2.pt", kind="student2")
+    loaded2, _ = load_model(out / "student2.pt", kind="student2")
+    assert isinstance(loaded2, ConvPolicyNet)
+    s2 = loaded2
     timings["student2"] = time.perf_counter() - t
 
     t = time.perf_counter()

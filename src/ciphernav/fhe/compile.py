@@ -250,6 +250,7 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
     program.validate()
     steps, folds = _abstract_steps(program)
     depth = sum(s.depth for s in steps)
+    params: backend.CKKSParams | None
     if program.ckks:
         params = backend.CKKSParams.from_dict(program.ckks)
     else:

@@ -95,7 +95,8 @@ def save(program: Program, folder: str | Path) -> Path:
     program.validate()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    arrays: dict[str, np.ndarray] = {}
+    # values typed Any: np.savez(**arrays) would else match them to its allow_pickle: bool
+    arrays: dict[str, Any] = {}
     ops = []
     for op in program.ops:
         keys = {}

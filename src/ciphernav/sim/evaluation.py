@@ -158,8 +158,8 @@ def record_frames(
         if step % every == 0:
             frames.append(obs[idx].copy())
         plans = np.asarray(policy(obs[idx]), dtype=np.float32)
-        for a, e in zip(plans, idx):
-            o, _, term, trunc, _ = envs[e].step(as_plan(a)[0])  # lockstep: a plan's first
+        for k, e in enumerate(idx):
+            o, _, term, trunc, _ = envs[e].step(as_plan(plans[k])[0])  # lockstep: a plan's first
             obs[e] = o
             alive[e] = not (term or trunc)
         step += 1

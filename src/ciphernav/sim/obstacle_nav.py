@@ -72,7 +72,7 @@ class ObstacleNavEnv(gym.Env):
         self.camera = DepthCamera(self.cfg)
         self.stack = FrameStack(self.cfg.stack, s, s)
         self.obstacles: Obstacles | None = None
-        self.pos = np.zeros(3)
+        self.pos: np.ndarray = np.zeros(3)
         self.vel = np.zeros(2)
         self.last_action = np.zeros(2)
         self.steps = 0

@@ -90,7 +90,8 @@ def _rescaled(ctx: Context, z: CT, on: bool = True) -> CT:
     noise then lands at scale Delta instead of Delta^2 (about 2x the error measured here)."""
     if not on:
         return z
-    return tuple(None if p is None else ctx.rescale(p) for p in z)  # type: ignore[return-value]
+    re, im = z
+    return (None if re is None else ctx.rescale(re), None if im is None else ctx.rescale(im))
 
 
 def cadd(ctx: Context, x: CT | None, y: CT) -> CT:
@@ -117,8 +118,8 @@ def apply_row_stage(ctx: Context, z: CT, stage: RowStage, cache: bool = True,
         rot = [ctx.hoisted_rotations(part, rs) if part is not None else None for part in z]
         acc: CT | None = None
         for r, p in stage.terms:
-            zr = tuple(None if q is None else q[r] for q in rot)
-            key = ("conv_hft", stage.uid, r) if cache else None
+            zr = (None if rot[0] is None else rot[0][r], None if rot[1] is None else rot[1][r])
+            key: tuple[Any, ...] | None = ("conv_hft", stage.uid, r) if cache else None
             acc = cadd(ctx, acc, cmul(ctx, zr, p, stage.real_only, key))
         assert acc is not None
         return acc
@@ -128,12 +129,13 @@ def apply_row_stage(ctx: Context, z: CT, stage: RowStage, cache: bool = True,
     for g in sorted(stage.giants):
         inner: CT | None = None
         for b, p in stage.giants[g]:
-            zb = tuple(None if q is None else q[b] for q in rot)
-            key = ("conv_hft", stage.uid, g, b) if cache else None
-            inner = cadd(ctx, inner, cmul(ctx, zb, p, stage.real_only, key))
+            zb = (None if rot[0] is None else rot[0][b], None if rot[1] is None else rot[1][b])
+            gkey: tuple[Any, ...] | None = ("conv_hft", stage.uid, g, b) if cache else None
+            inner = cadd(ctx, inner, cmul(ctx, zb, p, stage.real_only, gkey))
         assert inner is not None
-        inner = tuple(None if q is None else ctx.rotate(q, g) for q in inner)
-        out = cadd(ctx, out, inner)
+        ire, iim = inner
+        out = cadd(ctx, out, (None if ire is None else ctx.rotate(ire, g),
+                              None if iim is None else ctx.rotate(iim, g)))
     assert out is not None
     return out
 
@@ -164,9 +166,10 @@ def apply_column(ctx: Context, rows: list[CT | None], coeff: dict[tuple[int, int
             continue
         acc: CT | None = None
         for v, c in sorted(terms, key=lambda t: t[0]):
-            if rows[v] is None or not _nz(c):
+            x = rows[v]
+            if x is None or not _nz(c):
                 continue
-            acc = cadd(ctx, acc, cmul(ctx, rows[v], c, real_only))
+            acc = cadd(ctx, acc, cmul(ctx, x, c, real_only))
         out[u] = acc
     return out
 
@@ -318,10 +321,10 @@ def apply_filters(ctx: Context, plan: HFTPlan, spec: list[CT | None], g: int) ->
 def apply_spatial_conv(ctx: Context, plan: SpatialPlan, rows: list[Any]) -> list[list[Any]]:
     """Evaluate `plan_spatial_conv` on H row ciphertexts (layout of `apply_hft_conv`)."""
     need: dict[int, set[int]] = {}
-    for g in plan.taps:
-        for row in g:
-            for r, rot, _ in row:
-                need.setdefault(r, set()).add(rot)
+    for taps in plan.taps:
+        for row in taps:
+            for r, k, _ in row:
+                need.setdefault(r, set()).add(k)
     rot = {r: ctx.hoisted_rotations(rows[r], sorted(ks)) for r, ks in need.items()}
     outs = []
     for g, grp in enumerate(plan.taps):
