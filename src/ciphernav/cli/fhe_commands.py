@@ -42,10 +42,15 @@ def compile_cmd(
     relu_mae: float = RELU_MAE,
     max_ring: int = MAX_RING,
     tanh_margin: float = TANH_MARGIN,
+    plan: int = typer.Option(0, "--plan", min=0, help="the model must answer a plan of K "
+                             "commands (checked before anything is written; 0: no check)"),
 ) -> None:
     """Export a model to a Program (BN folded, activations as polynomials) and compile it."""
     ckks, export = ckks_config(max_ring), export_config(relu_mae, tanh_margin)
-    compile_model(model, out, export, ckks, head, LOG)
+    try:
+        compile_model(model, out, export, ckks, head, LOG, plan)
+    except PipelineError as e:
+        raise typer.BadParameter(str(e), param_hint="--plan") from None
 
 
 def fhe_eval_cmd(

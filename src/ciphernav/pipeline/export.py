@@ -23,6 +23,7 @@ from ciphernav.fhe import program as prog
 from ciphernav.fhe.compile import Plan
 from ciphernav.fhe.compile import compile as compile_program
 from ciphernav.models.teacher import INPUT_SHAPE
+from ciphernav.pipeline.errors import PipelineError
 from ciphernav.pipeline.frames import calibration_frames
 from ciphernav.pipeline.log import SILENT, Log
 from ciphernav.provenance import write_json
@@ -73,13 +74,28 @@ def plan_line(plan: Plan) -> str:
             f"{sum(s.kind == 'bootstrap' for s in plan.steps)} bootstraps")
 
 
+def check_plan(program: prog.Program, plan: Plan, commands: int) -> None:
+    """A Program that is to answer a plan of `commands` (lateral, vertical) commands must
+    output 2 `commands` values, in one ciphertext of the compiled plan."""
+    values = int(np.prod(program.shapes()[-1]))
+    if values != 2 * commands:
+        raise PipelineError(f"the model answers {values} values, a plan of {commands} "
+                            f"commands is {2 * commands}: distil it with --plan {commands}")
+    if values > plan.params.slots:
+        raise PipelineError(f"a plan of {commands} commands needs {values} slots, the "
+                            f"ciphertext of ring {plan.params.ring_dim} has {plan.params.slots}")
+
+
 def compile_model(model: Path, out: Path, config: ExportConfig, ckks: CKKSConfig,
-                  head: bool = True, log: Log = SILENT) -> Plan:
+                  head: bool = True, log: Log = SILENT, commands: int = 0) -> Plan:
     """The model's Program saved in `out` with export.json (its export settings, activation
-    choices and the compiled plan's summary); returns the plan."""
+    choices and the compiled plan's summary); returns the plan. With `commands` > 0 the model
+    must answer a plan of that many commands (`check_plan`), else nothing is written."""
     log.info(f"exporting {model} (calibrating on training-side worlds)")
     exported = export_model(model, config, head)
     plan = compile_program(exported.program, ckks)
+    if commands > 0:
+        check_plan(exported.program, plan, commands)
     prog.save(exported.program, out)
     write_json(out / "export.json", {"model": str(model), "kind": exported.info["kind"],
                                      **to_dict(config),
