@@ -123,6 +123,15 @@ def holdout_episodes(episode: np.ndarray, fraction: float, rng: np.random.Genera
     return np.isin(episode, held), n_hold
 
 
+def training_world(cfg: DistillConfig, episode: int) -> int:
+    """The world seed of collection episode `episode` (training seeds stay below the
+    evaluation seeds; a collection that would reach them is refused)."""
+    seed = cfg.collect_seed + episode
+    if seed >= EVAL_SEED_BASE:
+        raise ValueError("collection seeds must stay below the evaluation seeds")
+    return seed
+
+
 def collect(
     teacher: ConvPolicyNet, steps: int, cfg: DistillConfig | None = None,
     sim: SimConfig | None = None, progress: bool = True,
@@ -144,10 +153,7 @@ def collect(
 
     def start(e: int) -> None:
         nonlocal next_episode
-        seed = cfg.collect_seed + next_episode
-        if seed >= EVAL_SEED_BASE:
-            raise ValueError("collection seeds must stay below the evaluation seeds")
-        obs[e] = envs[e].reset(seed=seed)[0]
+        obs[e] = envs[e].reset(seed=training_world(cfg, next_episode))[0]
         ep_id[e] = next_episode
         shake.start(e)
         next_episode += 1

@@ -38,9 +38,10 @@ from ciphernav.distill.data import (
     Perturbation,
     holdout_episodes,
     teacher_labels,
+    training_world,
 )
 from ciphernav.models.student import ConvPolicyNet
-from ciphernav.sim.evaluation import EVAL_SEED_BASE, BatchPolicy
+from ciphernav.sim.evaluation import BatchPolicy
 from ciphernav.sim.latency import Drone, Latency, arrival_step
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
@@ -135,10 +136,7 @@ def collect_plans(
 
     def start(e: int) -> None:
         nonlocal next_episode
-        seed = cfg.collect_seed + next_episode
-        if seed >= EVAL_SEED_BASE:
-            raise ValueError("collection seeds must stay below the evaluation seeds")
-        obs[e] = envs[e].reset(seed=seed)[0]
+        obs[e] = envs[e].reset(seed=training_world(cfg, next_episode))[0]
         drones[e] = Drone(sim.dt)
         latency[e] = lat[int(rng.integers(len(lat)))]
         ep_id[e] = next_episode
