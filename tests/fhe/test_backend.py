@@ -143,10 +143,11 @@ def test_the_plaintext_cache_stops_at_its_budget(tiny_context):
         ctx.clear_plaintexts()
 
 
-def test_sparse_bootstrap_refreshes_a_ciphertext_of_8_slots():
-    # ring 2^12, NO SECURITY (tests only); one bootstrap here takes about 3 s
+def test_sparse_bootstrap_refreshes_a_ciphertext_of_8_slots(insecure_ckks):
+    # the insecure test ring (tests only); one bootstrap here takes about 3 s
     depth = backend.bootstrap_depth([1, 1])
-    p = backend.CKKSParams(4096, depth + 3, 50, 56, "HEStd_NotSet", 0,
+    p = backend.CKKSParams(insecure_ckks.ring_dim, depth + 3, 50, 56,
+                           insecure_ckks.security_level, 0,
                            backend.BootstrapParams((8,), (1, 1)))
     ctx = backend.Context.create(p)
     keys = ctx.keygen()
@@ -163,8 +164,10 @@ def test_sparse_bootstrap_refreshes_a_ciphertext_of_8_slots():
 
 @pytest.mark.parametrize("depth,scaling,first,digits", [(6, 30, 40, 2), (9, 33, 45, 0),
                                                         (11, 28, 40, 4)])
-def test_key_switching_key_bytes_match_a_serialised_rotation_key(depth, scaling, first, digits):
-    p = backend.CKKSParams(1 << 12, depth, scaling, first, "HEStd_NotSet", digits)
+def test_key_switching_key_bytes_match_a_serialised_rotation_key(depth, scaling, first, digits,
+                                                                 insecure_ckks):
+    p = backend.CKKSParams(insecure_ckks.ring_dim, depth, scaling, first,
+                           insecure_ckks.security_level, digits)
     ctx = backend.Context.create(p)
     keys = ctx.keygen()
     ctx.rotation_keygen(keys, [1])

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -81,8 +83,7 @@ def test_a_key_budget_trades_scaling_for_fewer_digits_on_the_same_secure_ring():
 
 
 def test_rotation_keys_are_exactly_those_of_the_layers(insecure_ckks):
-    plan = C.compile(fhe_aware(), insecure_ckks.__class__(ring_dim=1 << 14,
-                                                           security_level="HEStd_NotSet"))
+    plan = C.compile(fhe_aware(), replace(insecure_ckks, ring_dim=1 << 14))
     need = set()
     for s in plan.steps:
         if isinstance(s, LinearStep):
@@ -90,13 +91,13 @@ def test_rotation_keys_are_exactly_those_of_the_layers(insecure_ckks):
     assert set(plan.rotations) == need and 0 not in need
 
 
-def test_activation_scaling_is_folded_into_the_previous_layer():
+def test_activation_scaling_is_folded_into_the_previous_layer(insecure_ckks):
     rng = np.random.default_rng(0)
     w = rng.normal(size=(4, 3))
     prog = P.Program((3,), [P.dense("d", w, np.ones(4)),
                             P.relu_compare("r", 5.0, [list(polys.cheon_f(2))]),
                             P.dense("e", np.eye(4), np.zeros(4)), P.output()])
-    plan = C.compile(prog, CKKSConfig(ring_dim=4096, security_level="HEStd_NotSet"))
+    plan = C.compile(prog, insecure_ckks)
     assert [s.kind for s in plan.steps] == ["linear", "relu", "linear"]
     assert plan.decode[0][:2] == (pytest.approx(0.2), 0.0)
     assert plan.decode[1][:2] == (pytest.approx(0.2), 0.0)
