@@ -16,9 +16,10 @@ def _program(outputs: int) -> P.Program:
                                                          np.zeros(outputs)), P.output()])
 
 
-def test_a_plan_that_matches_the_output_passes(insecure_ckks):
+def test_a_plan_that_matches_the_output_passes_and_says_what_it_leaves_free(insecure_ckks):
     program = _program(8)
-    check_plan(program, C.compile(program, insecure_ckks), 4)
+    plan = C.compile(program, insecure_ckks)
+    assert check_plan(program, plan, 4) == plan.params.slots - 8
 
 
 def test_a_plan_length_other_than_the_models_output_is_refused(insecure_ckks):

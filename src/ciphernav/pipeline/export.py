@@ -74,9 +74,10 @@ def plan_line(plan: Plan) -> str:
             f"{sum(s.kind == 'bootstrap' for s in plan.steps)} bootstraps")
 
 
-def check_plan(program: prog.Program, plan: Plan, commands: int) -> None:
+def check_plan(program: prog.Program, plan: Plan, commands: int) -> int:
     """A Program that is to answer a plan of `commands` (lateral, vertical) commands must
-    output 2 `commands` values, in one ciphertext of the compiled plan."""
+    output 2 `commands` values, in one ciphertext of the compiled plan; the slots it leaves
+    free there."""
     values = int(np.prod(program.shapes()[-1]))
     if values != 2 * commands:
         raise PipelineError(f"the model answers {values} values, a plan of {commands} "
@@ -84,6 +85,7 @@ def check_plan(program: prog.Program, plan: Plan, commands: int) -> None:
     if values > plan.params.slots:
         raise PipelineError(f"a plan of {commands} commands needs {values} slots, the "
                             f"ciphertext of ring {plan.params.ring_dim} has {plan.params.slots}")
+    return plan.params.slots - values
 
 
 def compile_model(model: Path, out: Path, config: ExportConfig, ckks: CKKSConfig,
