@@ -1,4 +1,10 @@
-"""`ciphernav`: one command per pipeline stage; each lives in its own module beside this one."""
+"""`ciphernav`: one command per pipeline stage; each group lives in its own module beside this one.
+
+A command line loads only the module of the command it names (`main`): the navigation server
+and the drone (`serve`, `fly`, `demo`) never import torch or the training code, and start in
+a fraction of the time. `--help`, or a name that is no command, loads every group.
+`from ciphernav.cli.main import app` gives the app with every command (tests, `bench/bench.py`).
+"""
 
 from __future__ import annotations
 
@@ -6,28 +12,48 @@ import sys
 
 from ciphernav.cli import openmp
 
-openmp.configure(sys.argv)  # before the command modules load OpenFHE (see cli.openmp)
+openmp.configure(sys.argv)  # before a command module loads OpenFHE (see cli.openmp)
+
+import importlib  # noqa: E402
 
 import typer  # noqa: E402
 
-from ciphernav.cli import (  # noqa: E402
-    distill_commands,
-    fhe_commands,
-    report_commands,
-    rl_commands,
-    serve_commands,
-)
+#: the commands each `ciphernav.cli.<group>_commands` module registers (`register(app)`)
+GROUPS: dict[str, tuple[str, ...]] = {
+    "rl": ("train", "evaluate", "latency-sweep"),
+    "distill": ("collect", "distill", "distill-fhe", "sweep", "sweep-time"),
+    "fhe": ("compile", "fhe-eval", "check-intervals"),
+    "serve": ("serve", "fly", "demo"),
+    "report": ("report", "bench"),
+}
 
-app = typer.Typer(
-    help="Secure drone navigation: PPO policies evaluated on CKKS-encrypted camera frames.",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-)
-rl_commands.register(app)
-distill_commands.register(app)
-fhe_commands.register(app)
-serve_commands.register(app)
-report_commands.register(app)
+
+def build(command: str | None = None) -> typer.Typer:
+    """The app with the group that registers `command` (every group for None)."""
+    app = typer.Typer(
+        help="Secure drone navigation: PPO policies evaluated on CKKS-encrypted camera frames.",
+        no_args_is_help=True,
+        pretty_exceptions_enable=False,
+    )
+    app.callback()(lambda: None)  # a group even when one command is loaded
+    for group, names in GROUPS.items():
+        if command is None or command in names:
+            importlib.import_module(f"ciphernav.cli.{group}_commands").register(app)
+    return app
+
+
+def main() -> None:
+    """The `ciphernav` entry point."""
+    name = sys.argv[1] if len(sys.argv) > 1 else None
+    known = any(name in names for names in GROUPS.values())
+    build(name if known else None)()
+
+
+def __getattr__(name: str) -> typer.Typer:
+    if name == "app":
+        return build()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 if __name__ == "__main__":
-    app()
+    main()

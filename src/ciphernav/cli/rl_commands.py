@@ -1,4 +1,4 @@
-"""`ciphernav train`, `ciphernav evaluate`, `ciphernav demo` (encrypted, from serve_commands)."""
+"""`ciphernav train`, `ciphernav evaluate`, `ciphernav latency-sweep`."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from ciphernav.cli import serve_commands
 from ciphernav.config import DIFFICULTIES, AirSimConfig, PPOConfig, SimConfig
 from ciphernav.sim.latency import DEFAULT_LATENCIES, Latency, LatencyError
 
@@ -175,4 +174,3 @@ def register(app: typer.Typer) -> None:
     app.command("train")(train_cmd)
     app.command("evaluate")(evaluate_cmd)
     app.command("latency-sweep")(latency_sweep_cmd)
-    app.command("demo")(serve_commands.demo_cmd)

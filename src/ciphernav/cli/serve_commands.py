@@ -145,6 +145,6 @@ def demo_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    """`serve` and `fly`; `demo` is registered by rl_commands, where the command always was."""
     app.command("serve")(serve_cmd)
     app.command("fly")(fly_cmd)
+    app.command("demo")(demo_cmd)
