@@ -15,12 +15,14 @@ KEY = b"k" * 32
 def test_x25519_matches_rfc7748_vector_and_agrees():
     scalar = bytes.fromhex("a546e36bf0527c9d3b16154b82465edd62144c0ac1fc5a18506a2244ba449ac4")
     point = bytes.fromhex("e6db6867583030db3594c1a424b15f7c726624ec26b3353b10a903a6d0ab1c4c")
-    assert auth.x25519(scalar, point).hex() == (
+    assert auth.shared_secret(scalar, point).hex() == (
         "c3da55379de9c6908e94ea4df28d084f32eccf03491c71f754b4075577a28552")
     (a, pa), (b, pb) = auth.keypair(), auth.keypair()
     assert auth.shared_secret(a, pb) == auth.shared_secret(b, pa)
     with pytest.raises(ValueError, match="small order"):
         auth.shared_secret(a, bytes(32))
+    with pytest.raises(ValueError, match="32-byte"):
+        auth.shared_secret(a, bytes(31))
 
 
 def test_hkdf_matches_rfc5869_case_1():

@@ -35,7 +35,8 @@ def serve_cmd(
                                        help="a session idle this long expires"),
     tls_key: Path = typer.Option(None, help="TLS private key (PEM): serve HTTPS"),
     tls_cert: Path = typer.Option(None, help="TLS certificate (PEM)"),
-    threads: int = typer.Option(None, help="OpenMP threads for OpenFHE (default: all cores)"),
+    threads: int = typer.Option(None, help="OpenMP threads for OpenFHE (default: all cores; "
+                                "set as OMP_NUM_THREADS before OpenFHE loads, cli.openmp)"),
     allow_insecure_params: bool = typer.Option(False, help="serve Programs compiled below "
                                                "128-bit security (tests only)"),
 ) -> None:

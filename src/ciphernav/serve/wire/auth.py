@@ -11,9 +11,8 @@ Threat model, honestly: without TLS, an *active* attacker present at session cre
 run the exchange with each side and substitute its own evaluation keys; the MAC then protects
 only against attackers who arrive later. Run the server behind TLS (`uvicorn
 --ssl-keyfile/--ssl-certfile`, `ciphernav serve --tls-key/--tls-cert`) to close that gap.
-X25519 here is the RFC 7748 ladder in pure Python (no extra dependency); Python integers are
-not constant-time, which matters only against an attacker timing the server's one ladder
-per session on the same machine.
+X25519 (RFC 7748) and HKDF-SHA256 (RFC 5869) come from the `cryptography` package
+(constant-time, maintained); only the derivation's inputs and labels are ours.
 """
 
 from __future__ import annotations
@@ -22,78 +21,39 @@ import hashlib
 import hmac
 import secrets
 
-_P = 2**255 - 19
-_A24 = 121665
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
+from cryptography.hazmat.primitives.kdf.hkdf import HKDF
+
 MAC_BYTES = 32
 TOKEN_BYTES = 32
 
 
-def _decode_scalar(k: bytes) -> int:
-    b = bytearray(k)
-    b[0] &= 248
-    b[31] &= 127
-    b[31] |= 64
-    return int.from_bytes(b, "little")
-
-
-def _cswap(swap: int, a: int, b: int) -> tuple[int, int]:
-    return (b, a) if swap else (a, b)
-
-
-def x25519(scalar: bytes, u: bytes) -> bytes:
-    """RFC 7748 X25519: the Montgomery ladder on Curve25519."""
-    if len(scalar) != 32 or len(u) != 32:
-        raise ValueError("X25519 takes a 32-byte scalar and a 32-byte point")
-    k = _decode_scalar(scalar)
-    ub = bytearray(u)
-    ub[31] &= 127
-    x1 = int.from_bytes(ub, "little") % _P
-    x2, z2, x3, z3, swap = 1, 0, x1, 1, 0
-    for t in reversed(range(255)):
-        bit = (k >> t) & 1
-        swap ^= bit
-        x2, x3 = _cswap(swap, x2, x3)
-        z2, z3 = _cswap(swap, z2, z3)
-        swap = bit
-        a, b = (x2 + z2) % _P, (x2 - z2) % _P
-        aa, bb = a * a % _P, b * b % _P
-        e = (aa - bb) % _P
-        c, d = (x3 + z3) % _P, (x3 - z3) % _P
-        da, cb = d * a % _P, c * b % _P
-        x3 = (da + cb) ** 2 % _P
-        z3 = x1 * (da - cb) ** 2 % _P
-        x2 = aa * bb % _P
-        z2 = e * (aa + _A24 * e) % _P
-    x2, x3 = _cswap(swap, x2, x3)
-    z2, z3 = _cswap(swap, z2, z3)
-    return (x2 * pow(z2, _P - 2, _P) % _P).to_bytes(32, "little")
-
-
-_BASE = (9).to_bytes(32, "little")
-
-
 def keypair() -> tuple[bytes, bytes]:
-    """A fresh ephemeral X25519 (private, public) pair."""
-    private = secrets.token_bytes(32)
-    return private, x25519(private, _BASE)
+    """A fresh ephemeral X25519 (private, public) pair, 32 raw bytes each."""
+    private = X25519PrivateKey.generate()
+    raw = serialization.Encoding.Raw
+    return (private.private_bytes(raw, serialization.PrivateFormat.Raw,
+                                  serialization.NoEncryption()),
+            private.public_key().public_bytes(raw, serialization.PublicFormat.Raw))
 
 
 def shared_secret(private: bytes, peer_public: bytes) -> bytes:
-    """The X25519 shared secret; refuses the all-zero result of a small-order peer value."""
-    out = x25519(private, peer_public)
-    if not any(out):
-        raise ValueError("peer X25519 value has small order (all-zero shared secret)")
-    return out
+    """The X25519 shared secret; refuses a malformed peer value and the all-zero result of a
+    small-order one."""
+    if len(private) != 32 or len(peer_public) != 32:
+        raise ValueError("X25519 takes a 32-byte private key and a 32-byte peer value")
+    try:
+        return X25519PrivateKey.from_private_bytes(private).exchange(
+            X25519PublicKey.from_public_bytes(peer_public))
+    except ValueError as exc:  # cryptography refuses the all-zero shared secret
+        raise ValueError(f"peer X25519 value has small order (all-zero shared secret): "
+                         f"{exc}") from None
 
 
 def hkdf(secret: bytes, salt: bytes, info: bytes, length: int = 32) -> bytes:
     """HKDF-SHA256 (RFC 5869)."""
-    prk = hmac.new(salt, secret, hashlib.sha256).digest()
-    out, block = b"", b""
-    for i in range(1, -(-length // 32) + 1):
-        block = hmac.new(prk, block + info + bytes([i]), hashlib.sha256).digest()
-        out += block
-    return out[:length]
+    return HKDF(algorithm=hashes.SHA256(), length=length, salt=salt, info=info).derive(secret)
 
 
 def session_mac_key(shared: bytes, transcript: bytes, session_id: str) -> bytes:
