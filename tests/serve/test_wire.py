@@ -26,7 +26,7 @@ def test_x25519_matches_rfc7748_vector_and_agrees():
 
 
 def test_hkdf_matches_rfc5869_case_1():
-    okm = auth.hkdf(bytes.fromhex("0b" * 22), bytes.fromhex("000102030405060708090a0b0c"),
+    okm = auth.derive_key(bytes.fromhex("0b" * 22), bytes.fromhex("000102030405060708090a0b0c"),
                     bytes.fromhex("f0f1f2f3f4f5f6f7f8f9"), 42)
     assert okm.hex() == ("3cb25f25faacd57a90434f64d0362f2a2d2d0a90cf1a5a4c5db02d56ecc4c5bf"
                          "34007208d5b887185865")

@@ -51,14 +51,14 @@ def shared_secret(private: bytes, peer_public: bytes) -> bytes:
                          f"{exc}") from None
 
 
-def hkdf(secret: bytes, salt: bytes, info: bytes, length: int = 32) -> bytes:
-    """HKDF-SHA256 (RFC 5869)."""
+def derive_key(secret: bytes, salt: bytes, info: bytes, length: int = 32) -> bytes:
+    """HKDF-SHA256 (RFC 5869), the `cryptography` package's."""
     return HKDF(algorithm=hashes.SHA256(), length=length, salt=salt, info=info).derive(secret)
 
 
 def session_mac_key(shared: bytes, transcript: bytes, session_id: str) -> bytes:
     """The session's MAC key: bound to the shared secret, the upload's hash and the session."""
-    return hkdf(shared, transcript, b"ciphernav/v1 session mac " + session_id.encode())
+    return derive_key(shared, transcript, b"ciphernav/v1 session mac " + session_id.encode())
 
 
 def new_token() -> str:
