@@ -89,6 +89,20 @@ class PPOConfig:
     # PPO's last iterate is not its best: keep the checkpoint that flies best on validation
     # worlds (evaluation seed VALIDATION_SEED), never on the reported ones.
     validation_episodes: int = 100
+    # Learning rate decays linearly from `learning_rate` to this over the run (None: constant).
+    learning_rate_final: float | None = None
+    # Continue from this teacher (a `ciphernav train` zip) instead of a fresh policy ("": fresh).
+    init: str = ""
+
+    def __post_init__(self) -> None:
+        if self.learning_rate <= 0:
+            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+        final = self.learning_rate_final
+        if final is not None and not 0 <= final <= self.learning_rate:
+            raise ValueError(f"learning_rate_final must lie in [0, learning_rate "
+                             f"{self.learning_rate}], got {final}")
+        if self.timesteps < 1 or self.n_envs < 1:
+            raise ValueError("timesteps >= 1 and n_envs >= 1 are required")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

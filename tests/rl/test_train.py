@@ -1,10 +1,11 @@
 import json
 
 import pytest
+import torch
 
 from ciphernav.config import PPOConfig
 from ciphernav.rl.policy import NotATeacherError, TeacherPolicy, load_teacher
-from ciphernav.rl.train import train
+from ciphernav.rl.train import learning_rate, make_model, train
 
 
 @pytest.fixture(scope="module")
@@ -56,3 +57,33 @@ def test_file_that_is_not_a_teacher_is_refused(tmp_path):
 def test_missing_policy_file_is_refused(tmp_path):
     with pytest.raises(FileNotFoundError, match="no policy file"):
         load_teacher(tmp_path / "nothing.zip")
+
+
+def test_learning_rate_decays_linearly_to_the_final_value():
+    cfg = PPOConfig(learning_rate=1e-4, learning_rate_final=1e-5)
+    schedule = learning_rate(cfg)
+    assert callable(schedule)
+    assert schedule(1.0) == pytest.approx(1e-4) and schedule(0.0) == pytest.approx(1e-5)
+    assert schedule(0.5) == pytest.approx(5.5e-5)
+    assert learning_rate(PPOConfig(learning_rate=2e-4)) == 2e-4
+
+
+def test_final_learning_rate_above_the_start_is_refused():
+    with pytest.raises(ValueError, match="learning_rate_final"):
+        PPOConfig(learning_rate=1e-4, learning_rate_final=1e-3)
+
+
+def test_fine_tuning_starts_from_the_given_teacher_with_this_runs_hyperparameters(smoke_run):
+    out, _ = smoke_run
+    start = load_teacher(out / "teacher.zip")
+    cfg = PPOConfig(n_envs=1, n_steps=64, batch_size=64, timesteps=64, seed=3,
+                    learning_rate=1e-3, learning_rate_final=5e-4,
+                    init=str(out / "teacher.zip"))
+    model = make_model(cfg)
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    for a, b in zip(before, start.policy.parameters()):
+        assert torch.equal(a, b)
+    assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.n_steps == 64
+    assert model.rollout_buffer.buffer_size == 64
+    model.learn(64)
+    assert any(not torch.equal(a, p) for a, p in zip(before, model.policy.parameters()))

@@ -53,6 +53,12 @@ def train_cmd(
     seed: int = typer.Option(PPOConfig.seed),
     difficulty: str = typer.Option(PPOConfig.difficulty, help="/".join(DIFFICULTIES)),
     eval_episodes: int = typer.Option(PPOConfig.eval_episodes),
+    learning_rate: float = typer.Option(PPOConfig.learning_rate, "--learning-rate", min=0.0),
+    lr_final: float = typer.Option(None, "--lr-final", min=0.0,
+                                   help="decay the learning rate linearly to this (default: "
+                                   "constant)"),
+    init: Path = typer.Option(None, "--init", help="go on training this teacher zip "
+                              "(fine-tuning) instead of a fresh policy"),
     env: str = ENV,
     airsim_host: str = AIRSIM_HOST,
     airsim_port: int = AIRSIM_PORT,
@@ -70,8 +76,14 @@ def train_cmd(
     if limit is not None and n_envs > limit:
         raise typer.BadParameter(f"the {world.name} world flies at most {limit} env(s) at once",
                                  param_hint="--n-envs")
-    cfg = PPOConfig(timesteps=timesteps, n_envs=n_envs, seed=seed, difficulty=difficulty,
-                    eval_episodes=eval_episodes)
+    if init is not None and not init.is_file():
+        raise typer.BadParameter(f"no teacher zip at {init}", param_hint="--init")
+    try:
+        cfg = PPOConfig(timesteps=timesteps, n_envs=n_envs, seed=seed, difficulty=difficulty,
+                        eval_episodes=eval_episodes, learning_rate=learning_rate,
+                        learning_rate_final=lr_final, init=str(init or ""))
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
     try:
         result = train(cfg, out, progress=sys.stdout.isatty(), world=world)
     except AirSimError as exc:

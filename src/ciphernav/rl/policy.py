@@ -15,6 +15,7 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from ciphernav.models.teacher import (
@@ -80,13 +81,18 @@ class NotATeacherError(ValueError):
     """The file is not a ciphernav teacher policy."""
 
 
-def load_teacher(path: str | Path, device: str = "cpu") -> PPO:
-    """Load a teacher saved by `ciphernav train`; anything else is refused with a clear error."""
+def load_teacher(path: str | Path, device: str = "cpu", env: VecEnv | None = None,
+                 hyper: dict[str, Any] | None = None) -> PPO:
+    """Load a teacher saved by `ciphernav train`; anything else is refused with a clear error.
+
+    With `env`, the teacher can go on training there, with PPO's saved hyperparameters replaced
+    by `hyper` (SB3 attribute names: learning_rate, n_steps, ent_coef, ...)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no policy file at {path}")
+    custom: dict[str, Any] = {"policy_class": TeacherPolicy, **(hyper or {})}
     try:
-        model = PPO.load(path, device=device, custom_objects={"policy_class": TeacherPolicy})
+        model = PPO.load(path, env=env, device=device, custom_objects=custom)
     except Exception as exc:  # SB3 raises many kinds on a foreign or damaged zip
         raise NotATeacherError(
             f"{path} is not a ciphernav teacher (a Stable-Baselines3 PPO zip written by "

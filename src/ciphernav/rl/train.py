@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +70,16 @@ class RichProgress(BaseCallback):
         self.bar.stop()
 
 
+def learning_rate(cfg: PPOConfig) -> float | Callable[[float], float]:
+    """The PPO learning rate: constant, or linear from `learning_rate` at the start to
+    `learning_rate_final` at the end (SB3 passes the fraction of the run remaining, 1 -> 0)."""
+    final = cfg.learning_rate_final
+    if final is None:
+        return cfg.learning_rate
+    start = cfg.learning_rate
+    return lambda remaining: final + (start - final) * remaining
+
+
 def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory = BUILTIN) -> PPO:
     """A fresh PPO learner on `cfg.n_envs` parallel worlds."""
     if cfg.seed + cfg.n_envs >= EVAL_SEED_BASE:
@@ -82,13 +93,17 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
         world.make, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls,
         env_kwargs={"config": sim},
     )
-    return PPO(
-        TeacherPolicy, env, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-        n_epochs=cfg.n_epochs, learning_rate=cfg.learning_rate, gamma=cfg.gamma,
-        gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range, ent_coef=cfg.ent_coef,
-        vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, seed=cfg.seed, device="cpu",
-        policy_kwargs={"log_std_init": cfg.log_std_init}, verbose=0,
-    )
+    hyper: dict[str, Any] = {
+        "n_steps": cfg.n_steps, "batch_size": cfg.batch_size, "n_epochs": cfg.n_epochs,
+        "learning_rate": learning_rate(cfg), "gamma": cfg.gamma, "gae_lambda": cfg.gae_lambda,
+        "clip_range": cfg.clip_range, "ent_coef": cfg.ent_coef, "vf_coef": cfg.vf_coef,
+        "max_grad_norm": cfg.max_grad_norm}
+    if cfg.init:  # fine-tuning: the teacher's weights (and log std), this run's hyperparameters
+        model = load_teacher(cfg.init, env=env, hyper=hyper)
+        model.set_random_seed(cfg.seed)
+        return model
+    return PPO(TeacherPolicy, env, seed=cfg.seed, device="cpu", verbose=0,
+               policy_kwargs={"log_std_init": cfg.log_std_init}, **hyper)
 
 
 def teacher_batch_policy(model: PPO):
