@@ -56,6 +56,81 @@ def straight_policy(obs: np.ndarray) -> np.ndarray:
     return np.zeros((obs.shape[0], 2), np.float32)
 
 
+@dataclasses.dataclass
+class _Tally:
+    """What evaluation adds up over its episodes."""
+
+    returns: np.ndarray
+    steps: np.ndarray
+    success: np.ndarray
+    collision: np.ndarray
+    counts: dict[str, int]
+
+    @classmethod
+    def of(cls, episodes: int) -> _Tally:
+        return cls(np.zeros(episodes), np.zeros(episodes, int), np.zeros(episodes, bool),
+                   np.zeros(episodes, bool), dict.fromkeys(_COUNTS, 0))
+
+    def end(self, e: int, info: dict, drone: Drone) -> None:
+        self.success[e] = info["is_success"]
+        self.collision[e] = info["collision"] or info["out_of_corridor"]
+        figures = drone.figures()
+        for k in self.counts:
+            self.counts[k] += figures[k]
+
+    def summary(self, latency: Latency, in_flight: int) -> dict[str, float | int]:
+        return {
+            "episodes": int(self.returns.size),
+            "success_rate": float(self.success.mean()),
+            "collision_rate": float(self.collision.mean()),
+            "mean_return": float(self.returns.mean()),
+            "mean_steps": float(self.steps.mean()),
+            "latency_seconds": float(latency.of(None)),
+            "in_flight": int(in_flight),
+            **self.counts,
+        }
+
+
+_COUNTS = ("decisions", "dropped_plans", "late_plans", "held_steps")
+
+
+def _ask(policy: BatchPolicy, obs: np.ndarray, drones: list[Drone], idx: np.ndarray,
+         latency: Latency) -> None:
+    """One policy call for every drone in `idx` that asks a decision at this step."""
+    for i in idx:
+        drones[i].deliver()
+    ask = [i for i in idx if drones[i].wants_decision]
+    if not ask:
+        return
+    plans = np.asarray(policy(obs[ask]), dtype=np.float32)
+    if plans.ndim != 2 or plans.shape[0] != len(ask) or plans.shape[1] % 2:
+        raise ValueError(f"policy returned shape {plans.shape}, expected ({len(ask)}, 2 P)")
+    for i, values in zip(ask, plans):
+        drones[i].ask(values, latency.of(None))
+
+
+def _fly_wave(policy: BatchPolicy, envs: list[gym.Env], episode: np.ndarray, seeds: list[int],
+              drones: list[Drone], latency: Latency, tally: _Tally,
+              on_episode: Callable[[int], None] | None) -> None:
+    """Fly episodes `episode` side by side, env i on world `seeds[i]`, until all have ended."""
+    obs = np.stack([envs[i].reset(seed=seeds[i])[0] for i in range(episode.size)])
+    alive = np.ones(episode.size, bool)
+    while alive.any():
+        idx = np.flatnonzero(alive)
+        _ask(policy, obs, drones, idx, latency)
+        for i in idx:
+            e = int(episode[i])
+            obs[i], r, term, trunc, info = envs[i].step(drones[i].command().value)
+            drones[i].advance()
+            tally.returns[e] += r
+            tally.steps[e] += 1
+            if term or trunc:
+                alive[i] = False
+                tally.end(e, info, drones[i])
+                if on_episode is not None:
+                    on_episode(e)
+
+
 def evaluate_policy(
     policy: BatchPolicy,
     episodes: int = 100,
@@ -84,59 +159,18 @@ def evaluate_policy(
         raise LatencyError("plaintext evaluation has no measured latency: give seconds")
     cfg = config or SimConfig()
     wave = episodes if world.max_envs is None else min(episodes, world.max_envs)
-    returns = np.zeros(episodes)
-    steps = np.zeros(episodes, int)
-    success = np.zeros(episodes, bool)
-    collision = np.zeros(episodes, bool)
-    counts = {"decisions": 0, "dropped_plans": 0, "late_plans": 0, "held_steps": 0}
+    tally = _Tally.of(episodes)
     envs = [world.make(config) for _ in range(wave)]
     try:
         for first in range(0, episodes, wave):
             episode = np.arange(first, min(first + wave, episodes))
-            obs = np.stack([envs[i].reset(seed=evaluation_seed(seed, first_episode + int(e)))[0]
-                            for i, e in enumerate(episode)])
+            seeds = [evaluation_seed(seed, first_episode + int(e)) for e in episode]
             drones = [Drone(cfg.dt, in_flight) for _ in episode]
-            alive = np.ones(episode.size, bool)
-            while alive.any():
-                idx = np.flatnonzero(alive)
-                for i in idx:
-                    drones[i].deliver()
-                ask = [i for i in idx if drones[i].wants_decision]
-                if ask:
-                    plans = np.asarray(policy(obs[ask]), dtype=np.float32)
-                    if plans.ndim != 2 or plans.shape[0] != len(ask) or plans.shape[1] % 2:
-                        raise ValueError(f"policy returned shape {plans.shape}, expected "
-                                         f"({len(ask)}, 2 P)")
-                    for i, values in zip(ask, plans):
-                        drones[i].ask(values, latency.of(None))
-                for i in idx:
-                    e = episode[i]
-                    o, r, term, trunc, info = envs[i].step(drones[i].command().value)
-                    drones[i].advance()
-                    obs[i] = o
-                    returns[e] += r
-                    steps[e] += 1
-                    if term or trunc:
-                        alive[i] = False
-                        success[e] = info["is_success"]
-                        collision[e] = info["collision"] or info["out_of_corridor"]
-                        for k in counts:
-                            counts[k] += drones[i].figures()[k]
-                        if on_episode is not None:
-                            on_episode(int(e))
+            _fly_wave(policy, envs, episode, seeds, drones, latency, tally, on_episode)
     finally:
         for env in envs:
             env.close()
-    return {
-        "episodes": int(episodes),
-        "success_rate": float(success.mean()),
-        "collision_rate": float(collision.mean()),
-        "mean_return": float(returns.mean()),
-        "mean_steps": float(steps.mean()),
-        "latency_seconds": float(latency.of(None)),
-        "in_flight": int(in_flight),
-        **counts,
-    }
+    return tally.summary(latency, in_flight)
 
 
 def record_frames(
