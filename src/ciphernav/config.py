@@ -93,6 +93,11 @@ class PPOConfig:
     learning_rate_final: float | None = None
     # Continue from this teacher (a `ciphernav train` zip) instead of a fresh policy ("": fresh).
     init: str = ""
+    # Train in the delayed world (`sim.delayed`): each action is a plan of `plan` commands that
+    # arrives `latency` seconds after its observation; timesteps then count decisions. A
+    # one-command `init` teacher grows its action head to the plan (every step its action).
+    plan: int = 1
+    latency: float = 0.0
 
     def __post_init__(self) -> None:
         if self.learning_rate <= 0:
@@ -101,8 +106,10 @@ class PPOConfig:
         if final is not None and not 0 <= final <= self.learning_rate:
             raise ValueError(f"learning_rate_final must lie in [0, learning_rate "
                              f"{self.learning_rate}], got {final}")
-        if self.timesteps < 1 or self.n_envs < 1:
-            raise ValueError("timesteps >= 1 and n_envs >= 1 are required")
+        if self.timesteps < 1 or self.n_envs < 1 or self.plan < 1:
+            raise ValueError("timesteps >= 1, n_envs >= 1 and plan >= 1 are required")
+        if not self.latency >= 0:
+            raise ValueError(f"latency must be >= 0 seconds, got {self.latency}")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

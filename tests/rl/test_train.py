@@ -1,11 +1,12 @@
 import json
 
+import numpy as np
 import pytest
 import torch
 
 from ciphernav.config import PPOConfig
 from ciphernav.rl.policy import NotATeacherError, TeacherPolicy, load_teacher
-from ciphernav.rl.train import learning_rate, make_model, train
+from ciphernav.rl.train import learning_rate, make_model, plan_size, train
 
 
 @pytest.fixture(scope="module")
@@ -87,3 +88,29 @@ def test_fine_tuning_starts_from_the_given_teacher_with_this_runs_hyperparameter
     assert model.rollout_buffer.buffer_size == 64
     model.learn(64)
     assert any(not torch.equal(a, p) for a, p in zip(before, model.policy.parameters()))
+
+
+def test_plan_teacher_grown_from_a_one_command_teacher_starts_as_its_action(smoke_run):
+    out, _ = smoke_run
+    base = load_teacher(out / "teacher.zip")
+    cfg = PPOConfig(n_envs=1, n_steps=32, batch_size=32, timesteps=32, seed=4, plan=5,
+                    latency=0.5, init=str(out / "teacher.zip"))
+    model = make_model(cfg)
+    obs = np.random.default_rng(0).integers(0, 256, (3, 1, 50, 150), dtype=np.uint8)
+    one = base.predict(obs, deterministic=True)[0]
+    plan = model.predict(obs, deterministic=True)[0]
+    assert plan.shape == (3, 10)
+    np.testing.assert_allclose(plan.reshape(3, 5, 2), np.repeat(one[:, None], 5, axis=1),
+                               atol=1e-6)
+    model.learn(32)  # trains in the delayed world: one timestep is one decision
+    assert model.num_timesteps >= 32
+
+
+def test_delayed_world_training_evaluates_at_its_latency(tmp_path):
+    cfg = PPOConfig(timesteps=64, n_envs=1, n_steps=32, batch_size=32, n_epochs=1,
+                    eval_episodes=2, checkpoint_every=64, validation_episodes=2, plan=3,
+                    latency=0.3)
+    result = train(cfg, tmp_path, progress=False)
+    assert result["evaluation"]["latency_seconds"] == 0.3
+    assert result["config"]["plan"] == 3
+    assert plan_size(load_teacher(tmp_path / "teacher.zip")) == 3

@@ -59,6 +59,10 @@ def train_cmd(
                                    "constant)"),
     init: Path = typer.Option(None, "--init", help="go on training this teacher zip "
                               "(fine-tuning) instead of a fresh policy"),
+    plan: int = typer.Option(1, "--plan", min=1, help="train in the delayed world with a plan "
+                             "of this many commands per decision (timesteps count decisions)"),
+    latency: float = typer.Option(0.0, "--latency", min=0.0, help="seconds each decision takes "
+                                  "to arrive in the delayed world (0: lockstep)"),
     env: str = ENV,
     airsim_host: str = AIRSIM_HOST,
     airsim_port: int = AIRSIM_PORT,
@@ -81,7 +85,8 @@ def train_cmd(
     try:
         cfg = PPOConfig(timesteps=timesteps, n_envs=n_envs, seed=seed, difficulty=difficulty,
                         eval_episodes=eval_episodes, learning_rate=learning_rate,
-                        learning_rate_final=lr_final, init=str(init or ""))
+                        learning_rate_final=lr_final, init=str(init or ""),
+                        plan=plan, latency=latency)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     try:

@@ -7,12 +7,14 @@ is the built-in one unless an `EnvFactory` (e.g. AirSim's) is given.
 
 from __future__ import annotations
 
+import functools
 import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -24,6 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from ciphernav.config import PPOConfig, SimConfig, save, to_dict
 from ciphernav.provenance import write_json
 from ciphernav.rl.policy import TeacherPolicy, load_teacher
+from ciphernav.sim.delayed import DelayedPlanEnv
 from ciphernav.sim.evaluation import (
     BUILTIN,
     EVAL_SEED_BASE,
@@ -31,6 +34,7 @@ from ciphernav.sim.evaluation import (
     evaluate_policy,
     straight_policy,
 )
+from ciphernav.sim.latency import COMMAND_SIZE, Latency
 
 
 class RichProgress(BaseCallback):
@@ -89,21 +93,47 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
                          f"n_envs is {cfg.n_envs}")
     sim = sim or SimConfig(difficulty=cfg.difficulty)
     vec_cls = SubprocVecEnv if cfg.n_envs > 1 else DummyVecEnv
-    env = make_vec_env(
-        world.make, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls,
-        env_kwargs={"config": sim},
-    )
+    delayed: Callable[[gym.Env], gym.Env] | None = None
+    if cfg.plan > 1 or cfg.latency > 0:
+        delayed = functools.partial(DelayedPlanEnv, plan=cfg.plan, latency=cfg.latency, dt=sim.dt)
+    env = make_vec_env(world.make, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls,
+                       env_kwargs={"config": sim}, wrapper_class=delayed)
     hyper: dict[str, Any] = {
         "n_steps": cfg.n_steps, "batch_size": cfg.batch_size, "n_epochs": cfg.n_epochs,
         "learning_rate": learning_rate(cfg), "gamma": cfg.gamma, "gae_lambda": cfg.gae_lambda,
         "clip_range": cfg.clip_range, "ent_coef": cfg.ent_coef, "vf_coef": cfg.vf_coef,
         "max_grad_norm": cfg.max_grad_norm}
-    if cfg.init:  # fine-tuning: the teacher's weights (and log std), this run's hyperparameters
+    if cfg.init and plan_size(load_teacher(cfg.init)) == cfg.plan:
+        # fine-tuning: the teacher's weights (and log std), this run's hyperparameters
         model = load_teacher(cfg.init, env=env, hyper=hyper)
         model.set_random_seed(cfg.seed)
         return model
-    return PPO(TeacherPolicy, env, seed=cfg.seed, device="cpu", verbose=0,
-               policy_kwargs={"log_std_init": cfg.log_std_init}, **hyper)
+    model = PPO(TeacherPolicy, env, seed=cfg.seed, device="cpu", verbose=0,
+                policy_kwargs={"log_std_init": cfg.log_std_init}, **hyper)
+    if cfg.init:
+        grow_plan(model, load_teacher(cfg.init))
+    return model
+
+
+def plan_size(model: PPO) -> int:
+    """How many commands a teacher's action is (1: one command)."""
+    shape = model.action_space.shape
+    assert shape is not None
+    return int(np.prod(shape)) // COMMAND_SIZE
+
+
+def grow_plan(model: PPO, teacher: PPO) -> None:
+    """Start `model` (a plan of P commands) as `teacher` (a plan of p, P a multiple of p):
+    every layer as trained, the action head and its log std tiled, so that each of the plan's
+    steps starts as the teacher's command."""
+    big, small = plan_size(model), plan_size(teacher)
+    if big % small:
+        raise ValueError(f"a plan of {big} commands cannot start from a teacher of {small}")
+    state = teacher.policy.state_dict()
+    for name in ("action_net.weight", "action_net.bias", "log_std"):
+        reps = (big // small,) + (1,) * (state[name].dim() - 1)
+        state[name] = state[name].repeat(*reps)
+    model.policy.load_state_dict(state)
 
 
 def teacher_batch_policy(model: PPO):
@@ -129,7 +159,8 @@ def select_checkpoint(out: Path, cfg: PPOConfig, sim: SimConfig,
     rows = []
     for path in candidates:
         act = teacher_batch_policy(load_teacher(path))
-        score = evaluate_policy(act, cfg.validation_episodes, VALIDATION_SEED, sim, world=world)
+        score = evaluate_policy(act, cfg.validation_episodes, VALIDATION_SEED, sim, world=world,
+                                latency=Latency(cfg.latency))
         rows.append({"file": str(path.relative_to(out)),
                      "validation_success": score["success_rate"]})
     best = max(range(len(rows)), key=lambda i: (rows[i]["validation_success"], i))
@@ -168,8 +199,10 @@ def finish_run(out: Path, cfg: PPOConfig, sim: SimConfig, result: dict[str, Any]
     """Select the teacher on validation worlds, evaluate it and flying straight on seed 0."""
     result["selection"] = select_checkpoint(out, cfg, sim, world)
     teacher = teacher_batch_policy(load_teacher(out / "teacher.zip"))
-    result["evaluation"] = evaluate_policy(teacher, cfg.eval_episodes, 0, sim, world=world)
+    delay = Latency(cfg.latency)
+    result["evaluation"] = evaluate_policy(teacher, cfg.eval_episodes, 0, sim, world=world,
+                                           latency=delay)
     result["straight_flight"] = evaluate_policy(straight_policy, cfg.eval_episodes, 0, sim,
-                                                world=world)
+                                                world=world, latency=delay)
     write_json(out / "train.json", result)
     return result
