@@ -59,6 +59,9 @@ def train_cmd(
                                    "constant)"),
     init: Path = typer.Option(None, "--init", help="go on training this teacher zip "
                               "(fine-tuning) instead of a fresh policy"),
+    checkpoint_every: int = typer.Option(PPOConfig.checkpoint_every, "--checkpoint-every",
+                                         min=1, help="timesteps between the checkpoints that "
+                                         "validation chooses from"),
     plan: int = typer.Option(1, "--plan", min=1, help="train in the delayed world with a plan "
                              "of this many commands per decision (timesteps count decisions)"),
     latency: float = typer.Option(0.0, "--latency", min=0.0, help="seconds each decision takes "
@@ -86,7 +89,7 @@ def train_cmd(
         cfg = PPOConfig(timesteps=timesteps, n_envs=n_envs, seed=seed, difficulty=difficulty,
                         eval_episodes=eval_episodes, learning_rate=learning_rate,
                         learning_rate_final=lr_final, init=str(init or ""),
-                        plan=plan, latency=latency)
+                        plan=plan, latency=latency, checkpoint_every=checkpoint_every)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     try:
