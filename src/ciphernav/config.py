@@ -98,6 +98,9 @@ class PPOConfig:
     # one-command `init` teacher grows its action head to the plan (every step its action).
     plan: int = 1
     latency: float = 0.0
+    # With `init`: start the policy's exploration log std here (None: the teacher's). Under
+    # latency the noise of a plan's steps cannot be corrected before the next plan arrives.
+    init_log_std: float | None = None
 
     def __post_init__(self) -> None:
         if self.learning_rate <= 0:

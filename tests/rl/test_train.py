@@ -94,8 +94,9 @@ def test_plan_teacher_grown_from_a_one_command_teacher_starts_as_its_action(smok
     out, _ = smoke_run
     base = load_teacher(out / "teacher.zip")
     cfg = PPOConfig(n_envs=1, n_steps=32, batch_size=32, timesteps=32, seed=4, plan=5,
-                    latency=0.5, init=str(out / "teacher.zip"))
+                    latency=0.5, init=str(out / "teacher.zip"), init_log_std=-2.0)
     model = make_model(cfg)
+    assert torch.all(model.policy.log_std == -2.0) and model.policy.log_std.shape == (10,)
     obs = np.random.default_rng(0).integers(0, 256, (3, 1, 50, 150), dtype=np.uint8)
     one = base.predict(obs, deterministic=True)[0]
     plan = model.predict(obs, deterministic=True)[0]

@@ -62,6 +62,8 @@ def train_cmd(
     checkpoint_every: int = typer.Option(PPOConfig.checkpoint_every, "--checkpoint-every",
                                          min=1, help="timesteps between the checkpoints that "
                                          "validation chooses from"),
+    init_log_std: float = typer.Option(None, "--init-log-std", help="with --init: start "
+                                       "the exploration log std here (default: the teacher's)"),
     plan: int = typer.Option(1, "--plan", min=1, help="train in the delayed world with a plan "
                              "of this many commands per decision (timesteps count decisions)"),
     latency: float = typer.Option(0.0, "--latency", min=0.0, help="seconds each decision takes "
@@ -89,7 +91,8 @@ def train_cmd(
         cfg = PPOConfig(timesteps=timesteps, n_envs=n_envs, seed=seed, difficulty=difficulty,
                         eval_episodes=eval_episodes, learning_rate=learning_rate,
                         learning_rate_final=lr_final, init=str(init or ""),
-                        plan=plan, latency=latency, checkpoint_every=checkpoint_every)
+                        plan=plan, latency=latency, checkpoint_every=checkpoint_every,
+                        init_log_std=init_log_std)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     try:

@@ -103,15 +103,19 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
         "learning_rate": learning_rate(cfg), "gamma": cfg.gamma, "gae_lambda": cfg.gae_lambda,
         "clip_range": cfg.clip_range, "ent_coef": cfg.ent_coef, "vf_coef": cfg.vf_coef,
         "max_grad_norm": cfg.max_grad_norm}
-    if cfg.init and plan_size(load_teacher(cfg.init)) == cfg.plan:
+    if not cfg.init:
+        return PPO(TeacherPolicy, env, seed=cfg.seed, device="cpu", verbose=0,
+                   policy_kwargs={"log_std_init": cfg.log_std_init}, **hyper)
+    if plan_size(load_teacher(cfg.init)) == cfg.plan:
         # fine-tuning: the teacher's weights (and log std), this run's hyperparameters
         model = load_teacher(cfg.init, env=env, hyper=hyper)
         model.set_random_seed(cfg.seed)
-        return model
-    model = PPO(TeacherPolicy, env, seed=cfg.seed, device="cpu", verbose=0,
-                policy_kwargs={"log_std_init": cfg.log_std_init}, **hyper)
-    if cfg.init:
+    else:
+        model = PPO(TeacherPolicy, env, seed=cfg.seed, device="cpu", verbose=0, **hyper)
         grow_plan(model, load_teacher(cfg.init))
+    if cfg.init_log_std is not None:
+        with torch.no_grad():
+            model.policy.log_std.fill_(cfg.init_log_std)
     return model
 
 
