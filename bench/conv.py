@@ -31,6 +31,8 @@ import resource
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +47,7 @@ from ciphernav.fhe.kernels import conv_hft as H  # noqa: E402
 from ciphernav.fhe.kernels import hft_plan as HP  # noqa: E402
 from ciphernav.fhe.kernels import linear  # noqa: E402
 from ciphernav.fhe.kernels.conv import plan_conv  # noqa: E402
+from ciphernav.fhe.measure import Evaluated, Reference, measure_frame  # noqa: E402
 from ciphernav.fhe.ops.conv2d import correlate  # noqa: E402
 from ciphernav.fhe.packing import input_layout, next_pow2, pack, unpack  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
@@ -129,24 +132,65 @@ def _params(ctx: backend.Context) -> dict:
             "slots": ctx.slots}
 
 
+@dataclass(frozen=True)
+class _Kernel:
+    """One kernel on one context as a measurement target (`fhe.measure`): `encode` a frame into
+    slot vectors, `apply` the kernel on the counting context, `decode` the decrypted vectors,
+    `expect` the numpy answer; `used` and `outputs` record each run's levels and ciphertexts."""
+
+    ctx: backend.Context
+    keys: backend.Keys
+    encode: Callable[[np.ndarray], list[np.ndarray]]
+    apply: Callable[[Counting, list[Any]], list[Any]]
+    decode: Callable[[list[np.ndarray]], np.ndarray]
+    expect: np.ndarray
+    counting: Counting
+    used: list[int] = field(default_factory=list)
+    outputs: list[int] = field(default_factory=list)
+
+    def encrypt(self, x: np.ndarray) -> list[Any]:
+        return [self.ctx.encrypt(self.keys.public, v) for v in self.encode(x)]
+
+    def evaluate(self, cts: list[Any]) -> Evaluated:
+        t0 = time.perf_counter()
+        out = self.apply(self.counting, cts)
+        seconds = time.perf_counter() - t0
+        self.used.append(max(self.ctx.levels_used(c) for c in out))
+        self.outputs.append(len(out))
+        return Evaluated(out, (seconds,))
+
+    def decrypt(self, cts: list[Any]) -> np.ndarray:
+        return self.decode([self.ctx.decrypt(self.keys.secret, c) for c in cts])
+
+    def reference(self, x: np.ndarray) -> Reference:
+        return Reference(self.expect)
+
+
+def _run(ctx: backend.Context, keys: backend.Keys, x: np.ndarray, ref: np.ndarray,
+         encode: Callable[[np.ndarray], list[np.ndarray]],
+         apply: Callable[[Counting, list[Any]], list[Any]],
+         decode: Callable[[list[np.ndarray]], np.ndarray]) -> dict:
+    """One frame through the measurement loop: counts, seconds, levels used, error."""
+    target = _Kernel(ctx, keys, encode, apply, decode, ref, Counting(ctx))
+    frame = measure_frame(target, x)
+    return {**dict(target.counting.counts), "seconds": frame.eval_seconds,
+            "cpu_seconds": frame.eval_cpu_seconds, "depth_used": target.used[0],
+            "output_ciphertexts": target.outputs[0],
+            "max_abs_error": float(np.abs(frame.output - ref).max())}
+
+
 def _row_method(name: str, ctx: backend.Context, plan: Any, apply: Any, x: np.ndarray,
                 ref: np.ndarray) -> dict:
     t0 = time.perf_counter()
     keys = ctx.keygen()
     ctx.rotation_keygen(keys, plan.rotations())
     keygen = time.perf_counter() - t0
-    rows = [ctx.encrypt(keys.public, v) for v in HP.encode_rows(x, plan.n, ctx.slots)]
-    cc = Counting(ctx)
-    t0, c0 = time.perf_counter(), time.process_time()
-    out = apply(cc, plan, rows)
-    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    got = HP.decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
-    return {"method": name, "params": _params(ctx), **dict(cc.counts),
+    r = _run(ctx, keys, x, ref, lambda v: HP.encode_rows(v, plan.n, ctx.slots),
+             lambda cc, rows: [c for g in apply(cc, plan, rows) for c in g],
+             lambda vecs: HP.decode_output(plan, [vecs]))
+    return {"method": name, "params": _params(ctx), **r,
             "rotation_keys": len(plan.rotations()), "depth_planned": plan.depth,
-            "depth_used": max(ctx.levels_used(c) for g in out for c in g),
-            "output_ciphertexts": sum(len(g) for g in out), "seconds": seconds,
-            "cpu_seconds": cpu, "load_average": os.getloadavg(),
-            "keygen_seconds": keygen, "max_abs_error": float(np.abs(got - ref).max())}
+            "load_average": os.getloadavg(), "keygen_seconds": keygen}
 
 
 def _packed(ctx: backend.Context, x: np.ndarray, w: np.ndarray, b: np.ndarray, stride: int,
@@ -159,19 +203,14 @@ def _packed(ctx: backend.Context, x: np.ndarray, w: np.ndarray, b: np.ndarray, s
     keys = ctx.keygen()
     ctx.rotation_keygen(keys, plan.rotations())
     keygen = time.perf_counter() - t0
-    cts = [ctx.encrypt(keys.public, v) for v in pack(lay, x)]
-    cc = Counting(ctx)
-    t0, c0 = time.perf_counter(), time.process_time()
-    out = linear.apply(cc, plan, cts, cache=False)
-    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    got = unpack(plan.map.out, [ctx.decrypt(keys.secret, c) for c in out])
-    return {"method": "packed", "params": _params(ctx), **dict(cc.counts),
+    r = _run(ctx, keys, x, ref, lambda v: pack(lay, v),
+             lambda cc, cts: linear.apply(cc, plan, cts, cache=False),
+             lambda vecs: unpack(plan.map.out, vecs))
+    return {"method": "packed", "params": _params(ctx), **r,
             "plan_cost": plan.cost(), "rotation_keys": len(plan.rotations()),
-            "depth_planned": 1, "depth_used": max(ctx.levels_used(c) for c in out),
-            "input_ciphertexts": len(cts), "output_ciphertexts": len(out), "seconds": seconds,
-            "cpu_seconds": cpu, "load_average": os.getloadavg(),
-            "planning_seconds": planning, "keygen_seconds": keygen,
-            "max_abs_error": float(np.abs(got - ref).max())}
+            "depth_planned": 1, "input_ciphertexts": lay.num_cts,
+            "load_average": os.getloadavg(), "planning_seconds": planning,
+            "keygen_seconds": keygen}
 
 
 def _transpose(ctx: backend.Context, rows: int, n: int) -> dict:
@@ -180,16 +219,12 @@ def _transpose(ctx: backend.Context, rows: int, n: int) -> dict:
     ctx.rotation_keygen(keys, HP.transpose_rotations(rows, n, ctx.slots))
     keygen = time.perf_counter() - t0
     x = np.random.default_rng(9).random((rows, n))
-    cts = [ctx.encrypt(keys.public, np.tile(r, ctx.slots // n)) for r in x]
-    cc = Counting(ctx)
-    t0, c0 = time.perf_counter(), time.process_time()
-    out = H.transpose(cc, cts, n, n)
-    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-    got = np.array([ctx.decrypt(keys.secret, c)[:rows] for c in out])
+    r = _run(ctx, keys, x, x.T, lambda v: [np.tile(row, ctx.slots // n) for row in v],
+             lambda cc, cts: H.transpose(cc, cts, n, n),
+             lambda vecs: np.array([v[:rows] for v in vecs]))
+    del r["depth_used"], r["output_ciphertexts"]
     return {"method": "transpose (paper step ii, one real grid)", "shape": [rows, n],
-            "params": _params(ctx), **dict(cc.counts), "seconds": seconds,
-            "cpu_seconds": cpu, "keygen_seconds": keygen,
-            "max_abs_error": float(np.abs(got - x.T).max())}
+            "params": _params(ctx), **r, "keygen_seconds": keygen}
 
 
 def measure_layer(label: str, filters: int, shape: tuple[int, int], kernel: int, stride: int,

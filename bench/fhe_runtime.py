@@ -47,8 +47,10 @@ from ciphernav.config import CKKSConfig  # noqa: E402
 from ciphernav.fhe import backend, execute, plain, polys  # noqa: E402
 from ciphernav.fhe import compile as fcompile  # noqa: E402
 from ciphernav.fhe import program as P  # noqa: E402
+from ciphernav.fhe.evaluation import layer_seconds  # noqa: E402
+from ciphernav.fhe.measure import FrameResult, PlanTarget, summarise  # noqa: E402
+from ciphernav.fhe.measure import measure as measure_frames  # noqa: E402
 from ciphernav.fhe.program import ProgramError  # noqa: E402
-from ciphernav.metrics import r2  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
 
 INPUT = (1, 50, 150)
@@ -202,41 +204,33 @@ def measure(network: str, frames: int, width: int, seed: int, calib: int,
     out["prepare_seconds"] = time.perf_counter() - t0
     out["plaintext_cache_bytes"] = ctx.plaintext_cache_bytes()
     rng = np.random.default_rng(seed + 1)
-    enc, ref, lat, cpu, up, down, layer_mae, layer_s = [], [], [], [], [], [], {}, {}
-    for _ in range(frames):
-        x = rng.random(INPUT)
-        cts = execute.encrypt_input(ctx, plan, keys.public, x)
-        up.append(sum(len(backend.ciphertext_to_bytes(c)) for c in cts))
-        c0, w0 = time.process_time(), time.perf_counter()
-        res = execute.run(ctx, plan, cts, key_tag=ctx.key_tag(keys), secret_key=keys.secret,
-                          cache_plaintexts=cache)
-        wall = time.perf_counter() - w0
-        cpu.append(time.process_time() - c0)
+    target = PlanTarget(ctx, plan, keys, per_layer=True, cache_plaintexts=cache)
+
+    def log(i: int, frame: FrameResult) -> None:
         # per-layer decryption (evaluation only) is outside the steps' times
-        lat.append(sum(res.times.values()))
-        down.append(sum(len(backend.ciphertext_to_bytes(c)) for c in res.outputs))
-        oracle = plain.run(program, x, keep_layers=True, warn=False)
-        enc.append(execute.decrypt_output(ctx, plan, keys.secret, res.outputs))
-        ref.append(oracle.output)
-        for name, v in res.values.items():
-            layer_mae.setdefault(name, []).append(float(np.mean(np.abs(v - oracle.layers[name]))))
-            layer_s.setdefault(name, []).append(res.times[name])
-        print(f"{network}: frame latency {lat[-1]:.2f} s (cpu {cpu[-1]:.2f} s, with per-layer "
-              f"decryption {wall:.2f} s)", file=sys.stderr, flush=True)
-    enc_a, ref_a = np.array(enc), np.array(ref)
+        print(f"{network}: frame latency {frame.eval_seconds:.2f} s (cpu "
+              f"{frame.eval_cpu_seconds:.2f} s with per-layer decryption)",
+              file=sys.stderr, flush=True)
+
+    results = measure_frames(target, [rng.random(INPUT) for _ in range(frames)], count_bytes=True,
+                      on_frame=log)
+    s = summarise(results)
+    lat = [r.eval_seconds for r in results]
+    cpu = [r.eval_cpu_seconds for r in results]
+    seconds = layer_seconds(target.step_names(), results)
     out.update({
-        "latency_seconds": {"median": float(np.median(lat)), "min": float(np.min(lat)),
+        "latency_seconds": {"median": s.eval_seconds.median, "min": s.eval_seconds.min,
                             "all": lat},
         "cpu_seconds_per_decision": {"median": float(np.median(cpu)), "all": cpu,
                                      "note": "process CPU time incl. per-layer decryption"},
-        "layers": [{"name": n, "mae_vs_plain": float(np.mean(v)),
-                    "seconds_median": float(np.median(layer_s[n]))} for n, v in layer_mae.items()],
-        "r2_vs_plain": r2(ref_a, enc_a),
-        "max_abs_vs_plain": float(np.abs(enc_a - ref_a).max()),
-        "bytes_up": int(np.median(up)), "bytes_down": int(np.median(down)),
+        "layers": [{"name": n, "mae_vs_plain": mae, "seconds_median": seconds[n]}
+                   for n, mae in s.layer_mae.items()],
+        "r2_vs_plain": s.r2,
+        "max_abs_vs_plain": s.max_abs,
+        "bytes_up": s.bytes_up, "bytes_down": s.bytes_down,
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "load_after": _load(),
-        "encrypted_outputs": enc_a.tolist(), "plain_outputs": ref_a.tolist(),
+        "encrypted_outputs": s.outputs.tolist(), "plain_outputs": s.references.tolist(),
     })
     return out
 

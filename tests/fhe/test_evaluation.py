@@ -24,6 +24,8 @@ def test_encrypted_evaluation_of_a_tiny_network_matches_the_oracle(insecure_ckks
     assert all(layer["mae_vs_plain"] < 1e-3 for layer in fig["layers"])
     assert fig["bytes_up"] > 0 and fig["key_upload_bytes"] > fig["bytes_up"]
     assert "r2_vs_torch" in fig
+    assert {"d1", "sq", "d2"} <= {step["name"] for step in fig["steps"]}
+    assert fig["encrypt_seconds_per_inference"] > 0 and fig["decrypt_seconds_per_inference"] > 0
 
 
 def test_a_plaintext_cache_budget_bounds_the_cache_and_keeps_the_results(insecure_ckks):

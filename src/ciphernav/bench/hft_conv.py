@@ -1,7 +1,8 @@
 """The paper's Fourier-domain first convolution measured alone: encrypt, convolve, decrypt.
 
-`run_first_conv` plays client and server in one process: it keys a context, encrypts each
-frame row-wise (`kernels.hft_plan.encode_rows`), runs `kernels.conv_hft.apply_hft_conv`, and
+`run_first_conv` plays client and server in one process: it keys a context and runs the frames
+through the measurement loop `fhe.measure` on an `HFTTarget`, which encrypts each frame
+row-wise (`kernels.hft_plan.encode_rows`), runs `kernels.conv_hft.apply_hft_conv`, and
 compares the decrypted output with the plaintext oracle (`fhe.ops.conv2d.correlate`, same
 stride and padding). `hft_first_conv` does so for a Program's first conv2d, the figures
 `ciphernav fhe-eval --conv hft` quotes beside the packed kernels' for the same layer.
@@ -10,15 +11,17 @@ stride and padding). `hft_first_conv` does so for a Program's first conv2d, the 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ciphernav.config import CKKSConfig
-from ciphernav.fhe.backend import CKKSParams, Context
+from ciphernav.fhe.backend import CKKSParams, Context, Keys
 from ciphernav.fhe.compile import choose_params
 from ciphernav.fhe.kernels.conv_hft import apply_hft_conv
-from ciphernav.fhe.kernels.hft_plan import decode_output, encode_rows, plan_hft_conv
+from ciphernav.fhe.kernels.hft_plan import HFTPlan, decode_output, encode_rows, plan_hft_conv
+from ciphernav.fhe.measure import Evaluated, Reference, measure, summarise
 from ciphernav.fhe.ops.conv2d import correlate
 from ciphernav.fhe.packing import next_pow2
 from ciphernav.fhe.program import Program
@@ -26,10 +29,44 @@ from ciphernav.pipeline.errors import PipelineError
 from ciphernav.pipeline.log import SILENT, Log
 
 
+@dataclass(frozen=True)
+class HFTTarget:
+    """One frame (1, H, W) encrypted row-wise, convolved by HFT (one step), decrypted; the
+    reference is numpy's convolution. `used` records the levels each output consumed."""
+
+    ctx: Context
+    keys: Keys
+    plan: HFTPlan
+    weight: np.ndarray
+    bias: np.ndarray
+    stride: tuple[int, int]
+    padding: tuple[int, int]
+    used: list[int] = field(default_factory=list)
+
+    def encrypt(self, x: np.ndarray) -> list[Any]:
+        return [self.ctx.encrypt(self.keys.public, v)
+                for v in encode_rows(x, self.plan.n, self.ctx.slots)]
+
+    def evaluate(self, cts: list[Any]) -> Evaluated:
+        t0 = time.perf_counter()
+        out = apply_hft_conv(self.ctx, self.plan, cts)
+        seconds = time.perf_counter() - t0
+        self.used.append(max(self.ctx.levels_used(c) for g in out for c in g))
+        # the channel groups one after another, as `decode_output` reads them
+        return Evaluated([c for g in out for c in g], (seconds,))
+
+    def decrypt(self, cts: list[Any]) -> np.ndarray:
+        return decode_output(self.plan, [[self.ctx.decrypt(self.keys.secret, c) for c in cts]])
+
+    def reference(self, x: np.ndarray) -> Reference:
+        return Reference(correlate(x, self.weight, self.bias, self.stride, self.padding))
+
+
 def run_first_conv(params: CKKSParams, weight: np.ndarray, bias: np.ndarray,
                    stride: tuple[int, int], padding: tuple[int, int], frames: np.ndarray,
                    row_levels: int = 2, col_levels: int = 2) -> dict[str, Any]:
-    """Encrypt `frames` (N, 1, H, W) row-wise, convolve by HFT, decrypt, compare with numpy.
+    """Encrypt `frames` (N, 1, H, W) row-wise, convolve by HFT, decrypt, compare with numpy
+    (the measurement loop `fhe.measure` on an `HFTTarget`).
 
     `params` must hold `plan_hft_conv(...).depth` levels. Returns the figures: parameters,
     depth planned and used, rotation keys, per-frame seconds, key generation seconds, MAE and
@@ -49,24 +86,19 @@ def run_first_conv(params: CKKSParams, weight: np.ndarray, bias: np.ndarray,
     keys = ctx.keygen()
     ctx.rotation_keygen(keys, plan.rotations())
     keygen = time.perf_counter() - t0
-    seconds, mae, worst, used = [], [], 0.0, 0
-    for x in frames:
-        rows = [ctx.encrypt(keys.public, v) for v in encode_rows(x, plan.n, ctx.slots)]
-        t0 = time.perf_counter()
-        out = apply_hft_conv(ctx, plan, rows)
-        seconds.append(time.perf_counter() - t0)
-        used = max(used, max(ctx.levels_used(c) for g in out for c in g))
-        got = decode_output(plan, [[ctx.decrypt(keys.secret, c) for c in g] for g in out])
-        err = np.abs(got - correlate(x, weight, bias, st, pad))
-        mae.append(float(err.mean()))
-        worst = max(worst, float(err.max()))
+    target = HFTTarget(ctx, keys, plan, weight, bias, st, pad)
+    results = measure(target, frames)
+    seconds = [r.eval_seconds for r in results]
+    worst = summarise(results).max_abs
     return {"ring_dim": params.ring_dim, "depth": params.depth,
             "scaling_bits": params.scaling_bits, "security": params.security_level,
             "row_pad": plan.n, "column_pad": plan.nh, "channel_groups": len(plan.groups),
-            "depth_planned": plan.depth, "depth_used": used,
+            "depth_planned": plan.depth, "depth_used": max(target.used),
             "rotation_keys": len(plan.rotations()), "keygen_seconds": keygen,
             "seconds": {"median": float(np.median(seconds)), "all": seconds},
-            "mae_vs_plain": float(np.mean(mae)), "max_abs_vs_plain": worst}
+            "mae_vs_plain": float(np.mean([np.mean(np.abs(r.output - r.reference))
+                                           for r in results])),
+            "max_abs_vs_plain": worst}
 
 
 def hft_first_conv(program: Program, frames: np.ndarray, figures: dict[str, Any],

@@ -28,10 +28,12 @@ class ExecutionError(ValueError):
 
 @dataclass
 class RunResult:
-    """Output ciphertexts; per-op wall time (s); per-op decrypted values (evaluation runs)."""
+    """Output ciphertexts; per-op wall time (s); each step's wall time (s), in plan order;
+    per-op decrypted values (evaluation runs)."""
 
     outputs: list[Any]
     times: dict[str, float] = field(default_factory=dict)
+    step_seconds: list[float] = field(default_factory=list)
     values: dict[str, np.ndarray] = field(default_factory=dict)
 
 
@@ -136,8 +138,10 @@ def run(ctx: backend.Context, plan: Plan, cts: list[Any], *, key_tag: str | None
         if before_step is not None:
             before_step(i, step)
         cts = step.apply(ctx, cts, cache_plaintexts)
+        seconds = time.perf_counter() - t0
         name = names[step.op] if step.op is not None else step.kind
-        result.times[name] = result.times.get(name, 0.0) + time.perf_counter() - t0
+        result.times[name] = result.times.get(name, 0.0) + seconds
+        result.step_seconds.append(seconds)
         if secret_key is not None and step.op is not None:
             result.values[name] = decode(ctx, plan, secret_key, cts, step.op)
     # the pending rescale done here: one limb fewer on the way back to the client
