@@ -50,3 +50,22 @@ def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypa
     assert got["kind"] == "tiny" and got["worlds"] == 3 and got["tanh_margin"] == 1.4
     assert asked["config"].tanh_margin == 1.4
     assert "provenance" in got
+
+
+def test_costs_lists_every_steps_operations_and_says_how_to_get_seconds(tmp_path, monkeypatch):
+    rng = np.random.default_rng(0)
+    program = P.Program((1, 2, 3), [P.flatten("f"),
+                                    P.dense("d", rng.normal(0, 0.3, (2, 6)), np.zeros(2)),
+                                    P.poly("sq", [0, 0, 1], (-2.0, 2.0)), P.output()])
+    monkeypatch.setattr(fc, "export_model",
+                        lambda model, config, head: ExportedModel(program, None, [], {}))
+    out = tmp_path / "costs.json"
+    res = runner.invoke(app, ["costs", "--model", str(tmp_path / "m.pt"), "--json", str(out),
+                              "--units", str(tmp_path / "none.json"), "--threads", "2"])
+    assert res.exit_code == 0, res.output
+    got = json.loads(out.read_text())["cost_model"]
+    assert [s["name"] for s in got["steps"]] == ["f", "d", "sq"]
+    linear = got["steps"][1]["operations"]
+    assert {o["operation"] for o in linear} >= {"mult_plain"}
+    assert got["predicted_seconds"] is None and "bench/ops.py" in got["note"]
+    assert "mult_plain" in res.output

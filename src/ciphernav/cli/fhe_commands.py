@@ -1,5 +1,7 @@
-"""`ciphernav compile`, `fhe-eval` and `check-intervals`: a model file -> Program -> encrypted
-figures, and how often held-out inputs leave the Program's calibrated intervals.
+"""`ciphernav compile`, `costs`, `fhe-eval` and `check-intervals`: a model file -> Program ->
+its cost model (each step's OpenFHE operations and predicted seconds) and encrypted figures
+(measured beside predicted per step), and how often held-out inputs leave the Program's
+calibrated intervals.
 
 The work is `ciphernav.pipeline`'s; these commands turn options into its settings, print its
 progress and write its results.
@@ -21,7 +23,11 @@ from ciphernav.cli.options import (
     export_config,
 )
 from ciphernav.cli.output import LOG, console, evaluate_with_bar
-from ciphernav.config import to_dict
+from ciphernav.config import CKKSConfig, to_dict
+from ciphernav.fhe import backend
+from ciphernav.fhe.compile import compile as compile_program
+from ciphernav.fhe.program import Program
+from ciphernav.pipeline.costs import DEFAULT_UNITS, CostTable, cost_table, table_lines
 from ciphernav.pipeline.errors import PipelineError
 from ciphernav.pipeline.evaluation import MemorySettings
 from ciphernav.pipeline.export import compile_model, export_model
@@ -33,6 +39,12 @@ MODEL = typer.Option(..., "--model", help="teacher.zip or a ciphernav model file
 HEAD = typer.Option(True, help="use the model's action head <stem>_head.pt if any")
 SEED = typer.Option(0, help="evaluation seed of the worlds the frames come from")
 CONV_KINDS = ("packed", "hft")
+UNITS = typer.Option(DEFAULT_UNITS, "--units", help="unit costs from bench/ops.py --json")
+
+
+def _print_costs(table: CostTable) -> None:
+    for line in table_lines(table):
+        console.print(line, markup=False, highlight=False)
 
 
 def compile_cmd(
@@ -44,13 +56,48 @@ def compile_cmd(
     tanh_margin: float = TANH_MARGIN,
     plan: int = typer.Option(0, "--plan", min=0, help="the model must answer a plan of K "
                              "commands (checked before anything is written; 0: no check)"),
+    units: Path = UNITS,
 ) -> None:
-    """Export a model to a Program (BN folded, activations as polynomials) and compile it."""
+    """Export a model to a Program (BN folded, activations as polynomials) and compile it;
+    list each step's OpenFHE operations and predicted seconds."""
     ckks, export = ckks_config(max_ring), export_config(relu_mae, tanh_margin)
     try:
-        compile_model(model, out, export, ckks, head, LOG, plan)
+        compiled = compile_model(model, out, export, ckks, head, LOG, plan)
     except PipelineError as e:
         raise typer.BadParameter(str(e), param_hint="--plan") from None
+    _print_costs(cost_table(compiled, units, backend.set_threads(0)))
+
+
+def costs_cmd(
+    model: Path = MODEL,
+    head: bool = HEAD,
+    relu_mae: float = RELU_MAE,
+    max_ring: int = MAX_RING,
+    tanh_margin: float = TANH_MARGIN,
+    max_layer_keys: int = MAX_LAYER_KEYS,
+    units: Path = UNITS,
+    threads: int = typer.Option(0, "--threads", min=0, help="OpenMP threads the prediction is "
+                                "for (0: this process's)"),
+    json_out: Path = typer.Option(None, "--json", help="also write the table here"),
+) -> None:
+    """Each Program step's OpenFHE operations, predicted seconds and lower bound (nothing is
+    encrypted)."""
+    ckks, export = ckks_config(max_ring, max_layer_keys), export_config(relu_mae, tanh_margin)
+    LOG.info(f"exporting {model} (calibrating on training-side worlds)")
+    plan = compile_program(export_model(model, export, head).program, ckks)
+    table = cost_table(plan, units, threads or backend.set_threads(0))
+    _print_costs(table)
+    if json_out is not None:
+        write_json(json_out, {"model": str(model), **to_dict(export),
+                              "params": plan.params.to_dict(), "cost_model": table.to_dict()})
+        console.print(f"-> {json_out}")
+
+
+def _measured_costs(program: Program, ckks: CKKSConfig, figures: dict, units: Path
+                    ) -> CostTable:
+    """The cost model of the Program fhe-eval ran, beside its measured step seconds."""
+    return cost_table(compile_program(program, ckks), units, int(figures["omp_threads"]),
+                      [s["seconds"] for s in figures["steps"]])
 
 
 def fhe_eval_cmd(
@@ -73,8 +120,10 @@ def fhe_eval_cmd(
                                       "key memory is the largest layer's, not the whole set"),
     max_layer_keys: int = MAX_LAYER_KEYS,
     tanh_margin: float = TANH_MARGIN,
+    units: Path = UNITS,
 ) -> None:
-    """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes."""
+    """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes;
+    measured and predicted seconds per step."""
     if conv not in CONV_KINDS:
         raise typer.BadParameter(f"--conv must be packed or hft, got {conv!r}")
     ckks, export = ckks_config(max_ring, max_layer_keys), export_config(relu_mae, tanh_margin)
@@ -82,11 +131,14 @@ def fhe_eval_cmd(
     try:
         run = evaluate_with_bar(model, samples, HeldOut(seed, data), export, ckks, memory, head)
         figures = {**run.figures, "conv": conv}
+        costs = _measured_costs(run.program, ckks, figures, units)
+        figures["cost_model"] = costs.to_dict()
         if conv == "hft":
             figures["conv_hft"] = hft_first_conv(run.program, run.frames, figures, log=LOG)
     except PipelineError as e:
         raise typer.BadParameter(str(e)) from None
     write_json(json_out, figures)
+    _print_costs(costs)
     t = figures["seconds_per_inference"]
     console.print(f"R2 vs plain {figures['r2_vs_plain']:.5f}, vs torch "
                   f"{figures['r2_vs_torch']:.5f}; median {t['median']:.2f} s per decision; "
@@ -128,5 +180,6 @@ def check_intervals_cmd(
 
 def register(app: typer.Typer) -> None:
     app.command("compile")(compile_cmd)
+    app.command("costs")(costs_cmd)
     app.command("fhe-eval")(fhe_eval_cmd)
     app.command("check-intervals")(check_intervals_cmd)

@@ -22,7 +22,7 @@ import typer  # noqa: E402
 GROUPS: dict[str, tuple[str, ...]] = {
     "rl": ("train", "evaluate", "latency-sweep"),
     "distill": ("collect", "distill", "distill-fhe", "sweep", "sweep-time"),
-    "fhe": ("compile", "fhe-eval", "check-intervals"),
+    "fhe": ("compile", "costs", "fhe-eval", "check-intervals"),
     "serve": ("serve", "fly", "demo"),
     "report": ("report", "bench"),
 }

@@ -14,6 +14,7 @@ import hashlib
 import os
 import struct
 import sys
+from collections import Counter
 from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from math import ceil
@@ -658,3 +659,70 @@ def load_secret_key(path: str | Path) -> Any:
         return ofhe.DeserializePrivateKeyString(data, ofhe.BINARY)
     except (RuntimeError, TypeError, ValueError) as exc:
         raise SerializationError(f"{path} is not a secret key: {exc}") from exc
+
+
+# -- counted OpenFHE calls: what the cost model (`fhe.costs`) is checked against -------------
+#: OpenFHE method -> the operation it counts as ("by operand": the second argument decides)
+_COUNTED = {"EvalRotate": "rotate", "EvalFastRotationPrecompute": "hoist",
+            "EvalFastRotation": "hoisted_rotate", "EvalSquare": "square",
+            "EvalNegate": "negate", "EvalBootstrap": "bootstrap", "EvalAddInPlace": "add",
+            "EvalSub": "add", "EvalMult": "by operand", "EvalAdd": "by operand"}
+_BY_OPERAND = {"EvalMult": ("mult_scalar", "mult_plain", "mult"),
+               "EvalAdd": ("add_scalar", "add_plain", "add")}
+
+
+def _operation(name: str, args: tuple[Any, ...]) -> str:
+    kind = _COUNTED[name]
+    if kind != "by operand":
+        return kind
+    scalar, plain, cipher = _BY_OPERAND[name]
+    other = args[1]
+    if isinstance(other, (int, float)):
+        return scalar
+    return cipher if isinstance(other, ofhe.Ciphertext) else plain
+
+
+class CountingCryptoContext:
+    """An OpenFHE crypto context that records every arithmetic call as (operation, level).
+
+    The level is the one the call computes at: its result's (OpenFHE's GetLevel, levels
+    consumed); a ciphertext operand below it was rescaled first inside OpenFHE (FLEXIBLEAUTO),
+    recorded as ("rescale", its level). Hoisting ("hoist", EvalFastRotationPrecompute) and a
+    bootstrap count at their input's level. Every other attribute passes through.
+    """
+
+    def __init__(self, cc: Any) -> None:
+        self._cc = cc
+        self.counts: Counter[tuple[str, int]] = Counter()
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._cc, name)
+        if name not in _COUNTED:
+            return attr
+
+        def counted(*args: Any) -> Any:
+            # the operands are the first two arguments (a hoisted rotation's precomputed digits,
+            # its fourth, are no ciphertext operand)
+            operands = [int(a.GetLevel()) for a in args[:2] if isinstance(a, ofhe.Ciphertext)]
+            out = attr(*args)
+            op = _operation(name, args)
+            if op in ("hoist", "bootstrap"):
+                self.counts[(op, operands[0])] += 1
+                return out
+            level = int((args[0] if name == "EvalAddInPlace" else out).GetLevel())
+            for lv in operands:
+                if lv < level:
+                    self.counts[("rescale", lv)] += 1
+            self.counts[(op, level)] += 1
+            return out
+
+        return counted
+
+
+def counting_context(ctx: Context) -> tuple[Context, Counter[tuple[str, int]]]:
+    """`ctx` seen through a `CountingCryptoContext` (same keys, parameters and bootstrapping
+    set-up; its own plaintext cache), and the counts it fills."""
+    counting = CountingCryptoContext(ctx.cc)
+    view = Context(counting, ctx.params)
+    view._boot_ready = set(ctx._boot_ready)
+    return view, counting.counts

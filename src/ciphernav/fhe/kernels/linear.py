@@ -20,6 +20,7 @@ import numpy as np
 
 from ciphernav.fhe.backend import Context
 from ciphernav.fhe.packing import BSGS, LinearMap, bsgs_split, chain_rotations, giant_chain, signed
+from ciphernav.fhe.tally import Sym, Tally
 
 _TOKENS = itertools.count()
 
@@ -118,6 +119,43 @@ def apply(ctx: Context, plan: LinearPlan, cts: list[Any], cache: bool = True) ->
         if bias is not None and np.any(bias):
             acc = ctx.add_plain_cached(acc, bias, ("bias", plan.token, o) if cache else None)
         outs.append(acc)
+    return outs
+
+
+def count(tally: Tally, plan: LinearPlan, cts: list[Sym]) -> list[Sym]:
+    """`apply`'s OpenFHE operations, in closed form, recorded in `tally` (`fhe.tally`).
+
+    Each input: its pending rescale (`Context.rescale`); one hoist and one hoisted rotation per
+    nonzero baby step it feeds. Each output, at the inputs' level L (after the rescale): one
+    plaintext product per diagonal, one addition per diagonal beyond the first of each giant
+    group, one rotation and one addition per giant group beyond the first (Horner), one rotation
+    by the first giant when nonzero, one rotation and addition per fold, one plaintext addition
+    for a nonzero bias. Outputs at level L, scale degree 2. (A plan leaves every linear step a
+    level, so its rescaled inputs are at scale degree 1.)
+    """
+    if len(cts) != plan.map.in_cts:
+        raise ValueError(f"layer expects {plan.map.in_cts} ciphertexts, got {len(cts)}")
+    cts = [tally.rescale(c) for c in cts]
+    babies: dict[int, set[int]] = defaultdict(set)
+    for t in plan.terms:
+        for lst in t.values():
+            for i, b, _ in lst:
+                if b % plan.map.slots:
+                    babies[i].add(b)
+    for i, bs in babies.items():
+        tally.hoisted_rotations(cts[i], sorted(bs))
+    level = max(c.level for c in cts)
+    outs = []
+    for o, t in enumerate(plan.terms):
+        products = sum(len(lst) for lst in t.values())
+        order, _, last = giant_chain(list(t), plan.map.slots)
+        rotations = len(order) - 1 + (1 if last % plan.map.slots else 0) + len(plan.map.fold)
+        tally.record("mult_plain", level, products)
+        tally.record("add", level, products - len(t) + len(order) - 1 + len(plan.map.fold))
+        tally.record("rotate", level, rotations)
+        bias = plan.map.bias[o]
+        tally.record("add_plain", level, int(bias is not None and bool(np.any(bias))))
+        outs.append(Sym(level, 2))
     return outs
 
 

@@ -11,6 +11,9 @@ normalisation (`OpRule.norm`, t = A x + B) into its weights and bias, so the cip
 an activation whose input arrives at another scale first gets an affine step. `Plan.decode`
 keeps each op's Fold so the client can undo it.
 
+Each step states its OpenFHE operations at their levels (`Step.costs`, the cost model of
+`fhe.costs`).
+
 A `Step` is frozen: compiling chooses every linear step's form after all steps are known and
 returns new steps (`Step.lay_out`) rather than filling fields in.
 """
@@ -27,6 +30,7 @@ import numpy as np
 from ciphernav.fhe.backend import Context
 from ciphernav.fhe.kernels.linear import LinearPlan
 from ciphernav.fhe.packing import Layout
+from ciphernav.fhe.tally import Sym, Tally
 
 
 class ProgramError(ValueError):
@@ -107,6 +111,12 @@ class Step(ABC):
     def summary(self) -> dict[str, Any]:
         """Costs for `Plan.summary`."""
         return {}
+
+    def costs(self, tally: Tally, cts: list[Sym]) -> list[Sym]:
+        """Record the step's OpenFHE operations in `tally` for input ciphertexts in states
+        `cts`; the output states. By default the step's own kernel run on the symbolic
+        ciphertexts (`fhe.tally`); a step whose counts have a closed form states it instead."""
+        return self.apply(tally, cts, False)
 
 
 class OpRule(ABC):

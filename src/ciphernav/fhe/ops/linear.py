@@ -3,7 +3,8 @@
 A linear op on an input held as scale * x (shift 0) whose output feeds an activation wanting
 t = A y + B computes t directly: W' = W * A / scale, b' = A b + B (no level spent). Its step
 runs `kernels.linear` (hoisted BSGS over generalised diagonals) in the form compile chose
-for the whole chain. Depth 1. Rotations: those of the chosen `LinearPlan`.
+for the whole chain. Depth 1. Rotations: those of the chosen `LinearPlan`. Costs: the closed
+form of `kernels.linear.count`.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from ciphernav.fhe.kernels import linear
 from ciphernav.fhe.kernels.linear import LinearPlan
 from ciphernav.fhe.ops.base import Fold, Op, ProgramError, Step
 from ciphernav.fhe.packing import Layout
+from ciphernav.fhe.tally import Sym, Tally
 
 
 def fold_weights(op: Op, fold: Fold, nxt: tuple[float, float] | None
@@ -65,6 +67,9 @@ class LinearStep(Step):
 
     def rotations(self) -> set[int]:
         return self._plan().rotations()
+
+    def costs(self, tally: Tally, cts: list[Sym]) -> list[Sym]:
+        return linear.count(tally, self._plan(), cts)
 
     def prepare(self, ctx: Context, level: int) -> int:
         return linear.prepare_plaintexts(ctx, self._plan(), level)

@@ -1,0 +1,94 @@
+"""Unit costs of the CKKS operations at every ring, level and digit count the Programs use.
+
+    nice -n 10 python bench/ops.py --json bench/results/ops_costs.json [--threads 2]
+        [--program DIR ...] [--model PATH ...]
+    python bench/ops.py --smoke --json OUT     (insecure ring 2^14, 2 repeats: for tests)
+
+The Programs: every shipped one (src/ciphernav/assets/programs), any `--program` folder and
+any `--model` file (exported and compiled as `ciphernav compile` does), each compiled at its
+own parameters (128-bit, HEStd_128_classic). For each parameter set, every (operation, level)
+of their cost model (`ciphernav.fhe.costs`) is timed by `ciphernav.bench.units` with
+`--threads` OpenMP threads. Writes the `units` that `ciphernav costs` and `ciphernav fhe-eval`
+predict from, with the load average before and after (the machine is shared), stamped with
+commit, command and machine. `--smoke` recompiles the Programs on the small insecure ring
+instead; its figures are for tests only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from importlib import resources
+from pathlib import Path
+
+
+def _threads_from_argv(argv: list[str]) -> str:
+    for i, a in enumerate(argv):
+        if a == "--threads" and i + 1 < len(argv):
+            return argv[i + 1]
+        if a.startswith("--threads="):
+            return a.split("=", 1)[1]
+    return "2"
+
+
+# OpenMP reads these once, when openfhe loads it: set them before any ciphernav.fhe import
+os.environ["OMP_NUM_THREADS"] = _threads_from_argv(sys.argv)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from ciphernav.bench.units import measure_units, needed_units  # noqa: E402
+from ciphernav.config import CKKSConfig, ExportConfig  # noqa: E402
+from ciphernav.fhe import program as prog  # noqa: E402
+from ciphernav.fhe.compile import Plan, compile  # noqa: E402
+from ciphernav.pipeline.export import export_model  # noqa: E402
+from ciphernav.provenance import write_json  # noqa: E402
+
+SMOKE = CKKSConfig(security_level="HEStd_NotSet", ring_dim=4096)
+
+
+def shipped() -> list[Path]:
+    """Every shipped Program folder."""
+    root = Path(str(resources.files("ciphernav") / "assets" / "programs"))
+    return sorted(p for p in root.iterdir() if (p / "program.json").exists())
+
+
+def plans(folders: list[Path], models: list[Path], smoke: bool) -> dict[str, Plan]:
+    """Each Program compiled at its parameters (smoke: recompiled on the insecure ring)."""
+    programs = {str(f): prog.load(f) for f in folders}
+    programs.update({str(m): export_model(m, ExportConfig()).program for m in models})
+    if smoke:
+        for p in programs.values():
+            p.ckks = None
+    return {name: compile(p, SMOKE if smoke else CKKSConfig()) for name, p in programs.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", type=Path, required=True, help="where the unit costs go")
+    ap.add_argument("--threads", type=int, default=2, help="OpenMP threads (set before load)")
+    ap.add_argument("--program", type=Path, action="append", default=[],
+                    help="a Program folder (besides the shipped ones)")
+    ap.add_argument("--model", type=Path, action="append", default=[],
+                    help="a model file, exported and compiled (besides the shipped Programs)")
+    ap.add_argument("--repeats", type=int, default=15, help="timed calls per unit")
+    ap.add_argument("--smoke", action="store_true",
+                    help="insecure ring 2^14, 2 repeats (tests only)")
+    args = ap.parse_args()
+    compiled = plans(shipped() + args.program, args.model, args.smoke)
+    repeats = 2 if args.smoke else args.repeats
+    load_before = os.getloadavg()
+    units = []
+    for params, needed in needed_units(compiled.values()).items():
+        print(f"ring 2^{params.ring_dim.bit_length() - 1}, depth {params.depth}: "
+              f"{len(needed)} units", file=sys.stderr, flush=True)
+        units.append({**measure_units(params, needed, args.threads, repeats).to_dict(),
+                      "programs": [n for n, p in compiled.items() if p.params == params]})
+    path = write_json(args.json, {"smoke": args.smoke, "repeats": repeats,
+                                  "omp_num_threads": os.environ["OMP_NUM_THREADS"],
+                                  "load_before": list(load_before),
+                                  "load_after": list(os.getloadavg()), "units": units})
+    print(f"wrote {path}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""Unit costs: the seconds of each OpenFHE operation at each level a Program's plan uses.
+
+For a compiled plan, `needed_units` lists the (operation, level) pairs of its cost model
+(`fhe.costs.plan_costs`); `measure_units` times each on a fresh context of the plan's
+parameters, through `fhe.backend.Context` as the kernels call it, on operands in the state the
+kernels give them (`fhe.tally`'s rules): products and hoisting on fresh ciphertexts at the level
+(scale degree 1), rotations and additions on products (scale degree 2, as in a linear layer's
+accumulators), plaintext products on plaintexts encoded ahead (the cache the server keeps).
+Each unit is the median of `repeats` timed calls (`time.perf_counter`) after one untimed call.
+
+Three units come from combinations, since the backend offers them only together: hoisting and
+hoisted rotations are the intercept and slope of a least-squares line through the medians of
+`hoisted_rotations` of 1, 2, 4 and 8 rotations of one ciphertext (`SPANS`); a rescale is
+`Context.rescale` (an addition of a zero plaintext one level down) less that addition. A bootstrap is not measured (no shipped Program bootstraps; a plan
+with one gets `costs.CostError` from the model).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+
+from ciphernav.fhe import backend
+from ciphernav.fhe.compile import Plan
+from ciphernav.fhe.costs import UnitCosts, params_key, plan_costs
+from ciphernav.fhe.tally import OPERATIONS
+
+#: how many hoisted rotations of one ciphertext are timed together (hoist + k rotations)
+SPANS = (1, 2, 4, 8)
+
+
+def needed_units(plans: Iterable[Plan]) -> dict[backend.CKKSParams, set[tuple[str, int]]]:
+    """The (operation, level) pairs each parameter set's plans use."""
+    out: dict[backend.CKKSParams, set[tuple[str, int]]] = {}
+    for plan in plans:
+        out.setdefault(plan.params, set()).update(
+            k for k, n in plan_costs(plan).total().items() if n)
+    return out
+
+
+def _median_seconds(fn: Callable[[], Any], repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+class _Bench:
+    """Operands at each level on one keyed context, and the timed units."""
+
+    def __init__(self, params: backend.CKKSParams, repeats: int) -> None:
+        self.ctx = backend.Context.create(params)
+        self.keys = self.ctx.keygen()
+        self.ctx.rotation_keygen(self.keys, range(1, max(SPANS) + 1))
+        self.repeats = repeats
+        self.values = np.random.default_rng(0).uniform(-0.5, 0.5, self.ctx.slots)
+        self._hoisting: dict[int, tuple[float, float]] = {}
+
+    def fresh(self, level: int) -> Any:
+        return self.ctx.encrypt(self.keys.public, self.values, level)
+
+    def product(self, level: int) -> Any:
+        return self.ctx.mult_scalar(self.fresh(level), 1.0)
+
+    def time(self, fn: Callable[[], Any]) -> float:
+        return _median_seconds(fn, self.repeats)
+
+    def hoisting(self, level: int) -> tuple[float, float]:
+        """(seconds per hoisted rotation, seconds of the hoist) at `level` (module doc)."""
+        if level not in self._hoisting:
+            a = self.fresh(level)
+            times = [self.time(lambda: self.ctx.hoisted_rotations(a, list(range(1, k + 1))))
+                     for k in SPANS]
+            slope, intercept = np.polyfit(np.asarray(SPANS, float), times, 1)
+            self._hoisting[level] = (float(slope), float(intercept))
+        return self._hoisting[level]
+
+    def unit(self, operation: str, level: int) -> float:
+        """Seconds of one `operation` computing at `level`."""
+        ctx, a, p = self.ctx, self.fresh(level), self.product(level)
+        key = ("unit", level)
+        simple: dict[str, Callable[[], Any]] = {
+            "rotate": lambda: ctx.rotate(p, 1),
+            "mult": lambda: ctx.mult(a, a),
+            "square": lambda: ctx.square(a),
+            "mult_plain": lambda: ctx.mult_plain_cached(a, self.values, key),
+            "mult_scalar": lambda: ctx.mult_scalar(a, 0.5),
+            "add": lambda: ctx.add(p, p),
+            "add_plain": lambda: ctx.add_plain_cached(a, self.values, key),
+            "add_scalar": lambda: ctx.add_scalar(a, 0.5),
+            "negate": lambda: ctx.negate(a),
+        }
+        if operation in simple:
+            return self.time(simple[operation])
+        if operation in ("hoist", "hoisted_rotate"):
+            slope, intercept = self.hoisting(level)
+            return max(0.0, slope if operation == "hoisted_rotate" else intercept)
+        if operation == "rescale":
+            down = self.fresh(level + 1)
+            both = self.time(lambda: ctx.rescale(p))
+            return max(0.0, both - self.time(lambda: ctx.add_plain_cached(down, self.values,
+                                                                          ("unit", level + 1))))
+        raise ValueError(f"no unit benchmark for {operation!r} (known: {OPERATIONS})")
+
+
+def measure_units(params: backend.CKKSParams, units: Iterable[tuple[str, int]], threads: int,
+                  repeats: int) -> UnitCosts:
+    """Time every (operation, level) of `units` at `params` with `threads` OpenMP threads."""
+    backend.set_threads(threads)
+    bench = _Bench(params, repeats)
+    try:
+        seconds = {(op, lv): bench.unit(op, lv) for op, lv in sorted(units)
+                   if op != "bootstrap"}
+    finally:
+        bench.ctx.clear_plaintexts()
+        backend.clear_eval_keys(bench.ctx.cc)
+    return UnitCosts(params_key(params), threads, seconds)

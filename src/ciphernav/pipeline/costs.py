@@ -1,0 +1,105 @@
+"""A plan's cost model as `ciphernav costs`, `compile` and `fhe-eval` show it.
+
+Per step: its OpenFHE operations at their levels (`fhe.costs.plan_costs`), its predicted seconds
+and its lower bound's (`fhe.costs.predict`) from the unit costs `bench/ops.py` measured
+(bench/results/ops_costs.json unless told otherwise) for the plan's parameters at the thread
+count of the run; beside them, where the plan was run, its measured seconds. Without unit costs
+for those parameters the seconds are None and `note` says how to measure them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ciphernav.fhe.compile import Plan
+from ciphernav.fhe.costs import (
+    CostError,
+    counts_to_json,
+    load_unit_costs,
+    plan_costs,
+    predict,
+    totals_by_operation,
+)
+from ciphernav.fhe.tally import Counts
+
+DEFAULT_UNITS = Path("bench/results/ops_costs.json")
+
+
+@dataclass(frozen=True)
+class CostRow:
+    """One step: name, kind, operations, predicted / lower-bound / measured seconds."""
+
+    name: str
+    kind: str
+    operations: Counts
+    predicted: float | None
+    bound: float | None
+    measured: float | None
+
+
+@dataclass(frozen=True)
+class CostTable:
+    """Every step's row and the totals; `note` why seconds are missing (else empty)."""
+
+    rows: tuple[CostRow, ...]
+    units: str
+    threads: int
+    note: str
+
+    def total(self, field: str) -> float | None:
+        """Sum of a seconds column ("predicted", "bound", "measured"); None if any is."""
+        values = [getattr(r, field) for r in self.rows]
+        return None if any(v is None for v in values) else float(sum(values))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form fhe-eval and costs write."""
+        return {"units": self.units, "threads": self.threads, "note": self.note,
+                "predicted_seconds": self.total("predicted"),
+                "lower_bound_seconds": self.total("bound"),
+                "measured_seconds": self.total("measured"),
+                "steps": [{"name": r.name, "step": r.kind,
+                           "operations": counts_to_json(r.operations),
+                           "predicted_seconds": r.predicted, "lower_bound_seconds": r.bound,
+                           "measured_seconds": r.measured} for r in self.rows]}
+
+
+def cost_table(plan: Plan, units: Path, threads: int,
+               measured: Sequence[float] | None = None) -> CostTable:
+    """The cost model of `plan` at `threads` threads, unit costs from `units`, beside the
+    measured seconds per step where given (one per plan step)."""
+    costs = plan_costs(plan)
+    if measured is not None and len(measured) != len(costs.steps):
+        raise ValueError(f"{len(measured)} measured steps for a plan of {len(costs.steps)}")
+    seen: list[float | None] = (list(measured) if measured is not None
+                                else [None] * len(costs.steps))
+    try:
+        got = predict(plan, load_unit_costs(units, plan.params, threads))
+    except CostError as exc:
+        rows = tuple(CostRow(c.name, c.kind, c.counts, None, None, m)
+                     for c, m in zip(costs.steps, seen))
+        return CostTable(rows, str(units), threads, str(exc))
+    rows = tuple(CostRow(c.name, c.kind, c.counts, s, b, m)
+                 for (c, s, b), m in zip(got.steps, seen))
+    return CostTable(rows, str(units), threads, "")
+
+
+def _seconds(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+def table_lines(table: CostTable) -> list[str]:
+    """The table as text: one line per step, then the totals."""
+    lines = [f"{'step':<14} {'kind':<8} {'predicted s':>11} {'bound s':>9} {'measured s':>10}"
+             "  operations"]
+    for r in table.rows:
+        ops = ", ".join(f"{n} {op}" for op, n in totals_by_operation(r.operations).items())
+        lines.append(f"{r.name:<14} {r.kind:<8} {_seconds(r.predicted):>11} "
+                     f"{_seconds(r.bound):>9} {_seconds(r.measured):>10}  {ops or '-'}")
+    lines.append(f"{'total':<23} {_seconds(table.total('predicted')):>11} "
+                 f"{_seconds(table.total('bound')):>9} {_seconds(table.total('measured')):>10}")
+    if table.note:
+        lines.append(table.note)
+    return lines
