@@ -11,14 +11,16 @@ Each unit is the median of `repeats` timed calls (`time.perf_counter`) after one
 Three units come from combinations, since the backend offers them only together: hoisting and
 hoisted rotations are the intercept and slope of a least-squares line through the medians of
 `hoisted_rotations` of 1, 2, 4 and 8 rotations of one ciphertext (`SPANS`); a rescale is
-`Context.rescale` (an addition of a zero plaintext one level down) less that addition. A bootstrap is not measured (no shipped Program bootstraps; a plan
-with one gets `costs.CostError` from the model).
+`Context.rescale` (an addition of a zero plaintext one level down) less that addition. A
+bootstrap is not measured (no shipped Program bootstraps; a plan with one gets
+`costs.CostError` from the model).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -75,7 +77,7 @@ class _Bench:
         """(seconds per hoisted rotation, seconds of the hoist) at `level` (module doc)."""
         if level not in self._hoisting:
             a = self.fresh(level)
-            times = [self.time(lambda: self.ctx.hoisted_rotations(a, list(range(1, k + 1))))
+            times = [self.time(partial(self.ctx.hoisted_rotations, a, list(range(1, k + 1))))
                      for k in SPANS]
             slope, intercept = np.polyfit(np.asarray(SPANS, float), times, 1)
             self._hoisting[level] = (float(slope), float(intercept))

@@ -44,7 +44,7 @@ UNITS = typer.Option(DEFAULT_UNITS, "--units", help="unit costs from bench/ops.p
 
 def _print_costs(table: CostTable) -> None:
     for line in table_lines(table):
-        console.print(line, markup=False, highlight=False)
+        console.print(line, markup=False, highlight=False, soft_wrap=True)
 
 
 def compile_cmd(
