@@ -2,7 +2,7 @@
 
     nice -n 10 python bench/ops.py --json bench/results/ops_costs.json [--threads 2]
         [--program DIR ...] [--model PATH ...]
-    python bench/ops.py --smoke --json OUT     (insecure ring 2^14, 2 repeats: for tests)
+    python bench/ops.py --smoke --json OUT     (insecure ring 2^14, 2 repeats, 1 pass: tests)
 
 The Programs: every shipped one (src/ciphernav/assets/programs), any `--program` folder and
 any `--model` file (exported and compiled as `ciphernav compile` does), each compiled at its
@@ -70,20 +70,21 @@ def main() -> None:
                     help="a Program folder (besides the shipped ones)")
     ap.add_argument("--model", type=Path, action="append", default=[],
                     help="a model file, exported and compiled (besides the shipped Programs)")
-    ap.add_argument("--repeats", type=int, default=15, help="timed calls per unit")
+    ap.add_argument("--repeats", type=int, default=7, help="timed calls per unit and pass")
+    ap.add_argument("--rounds", type=int, default=5, help="passes through all units (median)")
     ap.add_argument("--smoke", action="store_true",
-                    help="insecure ring 2^14, 2 repeats (tests only)")
+                    help="insecure ring 2^14, 2 repeats, 1 pass (tests only)")
     args = ap.parse_args()
     compiled = plans(shipped() + args.program, args.model, args.smoke)
-    repeats = 2 if args.smoke else args.repeats
+    repeats, rounds = (2, 1) if args.smoke else (args.repeats, args.rounds)
     load_before = os.getloadavg()
     units = []
     for params, needed in needed_units(compiled.values()).items():
         print(f"ring 2^{params.ring_dim.bit_length() - 1}, depth {params.depth}: "
               f"{len(needed)} units", file=sys.stderr, flush=True)
-        units.append({**measure_units(params, needed, args.threads, repeats).to_dict(),
+        units.append({**measure_units(params, needed, args.threads, repeats, rounds).to_dict(),
                       "programs": [n for n, p in compiled.items() if p.params == params]})
-    path = write_json(args.json, {"smoke": args.smoke, "repeats": repeats,
+    path = write_json(args.json, {"smoke": args.smoke, "repeats": repeats, "rounds": rounds,
                                   "omp_num_threads": os.environ["OMP_NUM_THREADS"],
                                   "load_before": list(load_before),
                                   "load_after": list(os.getloadavg()), "units": units})

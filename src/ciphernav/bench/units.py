@@ -6,7 +6,13 @@ parameters, through `fhe.backend.Context` as the kernels call it, on operands in
 kernels give them (`fhe.tally`'s rules): products and hoisting on fresh ciphertexts at the level
 (scale degree 1), rotations and additions on products (scale degree 2, as in a linear layer's
 accumulators), plaintext products on plaintexts encoded ahead (the cache the server keeps).
-Each unit is the median of `repeats` timed calls (`time.perf_counter`) after one untimed call.
+Each unit is the median over `rounds` passes through all units (so that a busy spell of a
+shared machine weighs on every unit alike) of the median of `repeats` timed calls
+(`time.perf_counter`) after one untimed call.
+As in a run, consecutive calls touch different data: rotations cycle through `SPANS[-1]`
+rotation keys and plaintext products through `PLAINTEXTS` cached plaintexts (a layer uses each
+key and each diagonal's plaintext once per frame; one hot key or plaintext would sit in the
+CPU's cache and time too fast).
 
 Three units come from combinations, since the backend offers them only together: hoisting and
 hoisted rotations are the intercept and slope of a least-squares line through the medians of
@@ -18,6 +24,7 @@ bootstrap is not measured (no shipped Program bootstraps; a plan with one gets
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable, Iterable
 from functools import partial
@@ -32,6 +39,8 @@ from ciphernav.fhe.tally import OPERATIONS
 
 #: how many hoisted rotations of one ciphertext are timed together (hoist + k rotations)
 SPANS = (1, 2, 4, 8)
+#: distinct cached plaintexts the plaintext products cycle through
+PLAINTEXTS = 32
 
 
 def needed_units(plans: Iterable[Plan]) -> dict[backend.CKKSParams, set[tuple[str, int]]]:
@@ -73,6 +82,15 @@ class _Bench:
     def time(self, fn: Callable[[], Any]) -> float:
         return _median_seconds(fn, self.repeats)
 
+    def cycle(self, n: int) -> Callable[[], int]:
+        """0, 1, ..., n - 1, 0, ... on successive calls."""
+        state = itertools.count()
+        return lambda: next(state) % n
+
+    def new_round(self) -> None:
+        """Forget the hoisting fits: a new pass times them again."""
+        self._hoisting.clear()
+
     def hoisting(self, level: int) -> tuple[float, float]:
         """(seconds per hoisted rotation, seconds of the hoist) at `level` (module doc)."""
         if level not in self._hoisting:
@@ -87,11 +105,14 @@ class _Bench:
         """Seconds of one `operation` computing at `level`."""
         ctx, a, p = self.ctx, self.fresh(level), self.product(level)
         key = ("unit", level)
+        rot, pt = self.cycle(max(SPANS)), self.cycle(PLAINTEXTS)
+        for i in range(PLAINTEXTS if operation == "mult_plain" else 0):  # encoded ahead
+            ctx.cached_plaintext((key, i), self.values, level)
         simple: dict[str, Callable[[], Any]] = {
-            "rotate": lambda: ctx.rotate(p, 1),
+            "rotate": lambda: ctx.rotate(p, 1 + rot()),
             "mult": lambda: ctx.mult(a, a),
             "square": lambda: ctx.square(a),
-            "mult_plain": lambda: ctx.mult_plain_cached(a, self.values, key),
+            "mult_plain": lambda: ctx.mult_plain_cached(a, self.values, (key, pt())),
             "mult_scalar": lambda: ctx.mult_scalar(a, 0.5),
             "add": lambda: ctx.add(p, p),
             "add_plain": lambda: ctx.add_plain_cached(a, self.values, key),
@@ -112,13 +133,17 @@ class _Bench:
 
 
 def measure_units(params: backend.CKKSParams, units: Iterable[tuple[str, int]], threads: int,
-                  repeats: int) -> UnitCosts:
+                  repeats: int, rounds: int = 1) -> UnitCosts:
     """Time every (operation, level) of `units` at `params` with `threads` OpenMP threads."""
     backend.set_threads(threads)
     bench = _Bench(params, repeats)
+    timed = sorted(u for u in units if u[0] != "bootstrap")
+    passes: list[dict[tuple[str, int], float]] = []
     try:
-        seconds = {(op, lv): bench.unit(op, lv) for op, lv in sorted(units)
-                   if op != "bootstrap"}
+        for _ in range(rounds):
+            bench.new_round()
+            passes.append({(op, lv): bench.unit(op, lv) for op, lv in timed})
+        seconds = {u: float(np.median([p[u] for p in passes])) for u in timed}
     finally:
         bench.ctx.clear_plaintexts()
         backend.clear_eval_keys(bench.ctx.cc)
