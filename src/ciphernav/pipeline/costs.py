@@ -9,6 +9,7 @@ for those parameters the seconds are None and `note` says how to measure them.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,15 +92,20 @@ def _seconds(v: float | None) -> str:
 
 
 def table_lines(table: CostTable) -> list[str]:
-    """The table as text: one line per step, then the totals."""
+    """The table as text: one line per step (operations as count operation@level), then the
+    totals and the whole run's operations."""
     lines = [f"{'step':<14} {'kind':<8} {'predicted s':>11} {'bound s':>9} {'measured s':>10}"
-             "  operations"]
+             "  operations (count operation@level)"]
     for r in table.rows:
-        ops = ", ".join(f"{n} {op}" for op, n in totals_by_operation(r.operations).items())
+        ops = ", ".join(f"{e['count']} {e['operation']}@{e['level']}"
+                        for e in counts_to_json(r.operations))
         lines.append(f"{r.name:<14} {r.kind:<8} {_seconds(r.predicted):>11} "
                      f"{_seconds(r.bound):>9} {_seconds(r.measured):>10}  {ops or '-'}")
     lines.append(f"{'total':<23} {_seconds(table.total('predicted')):>11} "
                  f"{_seconds(table.total('bound')):>9} {_seconds(table.total('measured')):>10}")
+    every: Counts = sum((r.operations for r in table.rows), Counter())
+    lines.append("operations per decision: " + ", ".join(
+        f"{n} {op}" for op, n in totals_by_operation(every).items()))
     if table.note:
         lines.append(table.note)
     return lines
