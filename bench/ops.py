@@ -9,9 +9,10 @@ any `--model` file (exported and compiled as `ciphernav compile` does), each com
 own parameters (128-bit, HEStd_128_classic). For each parameter set, every (operation, level)
 of their cost model (`ciphernav.fhe.costs`) is timed by `ciphernav.bench.units` with
 `--threads` OpenMP threads. Writes the `units` that `ciphernav costs` and `ciphernav fhe-eval`
-predict from, with the load average before and after (the machine is shared), stamped with
-commit, command and machine. `--smoke` recompiles the Programs on the small insecure ring
-instead; its figures are for tests only.
+predict from, and (`--in-situ`) each operation's mean seconds inside a few random frames of
+each Program beside its unit cost, with the load average before and after (the machine is
+shared), stamped with commit, command and machine. `--smoke` recompiles the Programs on the
+small insecure ring instead (and runs one frame in situ); its figures are for tests only.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def _threads_from_argv(argv: list[str]) -> str:
 os.environ["OMP_NUM_THREADS"] = _threads_from_argv(sys.argv)
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from ciphernav.bench.units import measure_units, needed_units  # noqa: E402
+from ciphernav.bench.units import in_situ, measure_units, needed_units  # noqa: E402
 from ciphernav.config import CKKSConfig, ExportConfig  # noqa: E402
 from ciphernav.fhe import program as prog  # noqa: E402
 from ciphernav.fhe.compile import Plan, compile  # noqa: E402
@@ -72,22 +73,31 @@ def main() -> None:
                     help="a model file, exported and compiled (besides the shipped Programs)")
     ap.add_argument("--repeats", type=int, default=7, help="timed calls per unit and pass")
     ap.add_argument("--rounds", type=int, default=5, help="passes through all units (median)")
+    ap.add_argument("--in-situ", type=int, default=3, metavar="FRAMES",
+                    help="also time each operation inside FRAMES random frames of each "
+                         "Program (0: skip)")
     ap.add_argument("--smoke", action="store_true",
                     help="insecure ring 2^14, 2 repeats, 1 pass (tests only)")
     args = ap.parse_args()
     compiled = plans(shipped() + args.program, args.model, args.smoke)
     repeats, rounds = (2, 1) if args.smoke else (args.repeats, args.rounds)
+    frames = min(1, args.in_situ) if args.smoke else args.in_situ
     load_before = os.getloadavg()
-    units = []
+    units, situ = [], []
     for params, needed in needed_units(compiled.values()).items():
         print(f"ring 2^{params.ring_dim.bit_length() - 1}, depth {params.depth}: "
               f"{len(needed)} units", file=sys.stderr, flush=True)
-        units.append({**measure_units(params, needed, args.threads, repeats, rounds).to_dict(),
-                      "programs": [n for n, p in compiled.items() if p.params == params]})
+        measured = measure_units(params, needed, args.threads, repeats, rounds)
+        names = [n for n, p in compiled.items() if p.params == params]
+        units.append({**measured.to_dict(), "programs": names})
+        situ += [{"program": n, "frames": frames,
+                  "operations": in_situ(compiled[n], frames, measured)}
+                 for n in names if frames]
     path = write_json(args.json, {"smoke": args.smoke, "repeats": repeats, "rounds": rounds,
                                   "omp_num_threads": os.environ["OMP_NUM_THREADS"],
                                   "load_before": list(load_before),
-                                  "load_after": list(os.getloadavg()), "units": units})
+                                  "load_after": list(os.getloadavg()), "units": units,
+                                  "in_situ": situ})
     print(f"wrote {path}", file=sys.stderr)
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from ciphernav.bench.units import needed_units
 from ciphernav.fhe import program as prog
 from ciphernav.fhe.compile import compile
+from ciphernav.fhe.costs import plan_costs
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "bench" / "ops.py"
@@ -23,7 +24,8 @@ def test_the_smoke_run_times_every_unit_the_shipped_program_needs(tmp_path, inse
     assert got["smoke"] and "provenance" in got
     program = prog.load(SHIPPED)
     program.ckks = None  # as --smoke does: recompiled on the insecure ring
-    (params, needed), = needed_units([compile(program, insecure_ckks)]).items()
+    plan = compile(program, insecure_ckks)
+    (params, needed), = needed_units([plan]).items()
     (entry,) = got["units"]
     assert entry["params"]["ring_dim"] == params.ring_dim
     assert entry["params"]["depth"] == params.depth
@@ -31,3 +33,7 @@ def test_the_smoke_run_times_every_unit_the_shipped_program_needs(tmp_path, inse
     assert set(have) == needed and all(s >= 0 for s in have.values())
     level = min(lv for op, lv in have if op == "rotate")
     assert have[("rotate", level)] > have[("add", level)]  # a key switch outweighs a sum
+    (situ,) = got["in_situ"]
+    assert situ["frames"] == 1
+    run = {(e["operation"], e["level"]): e["count"] for e in situ["operations"]}
+    assert run == dict(plan_costs(plan).total())  # one frame's calls, as the model counts them

@@ -41,7 +41,8 @@ def _counted_run(plan) -> list[Counter]:
     """Each step's OpenFHE calls, counted, on one random frame; then the closing rescale's."""
     ctx = make_context(plan)
     keys = make_keys(ctx, plan)
-    view, counts = backend.counting_context(ctx)
+    view, counter = backend.counting_context(ctx)
+    counts = counter.counts
     x = np.random.default_rng(5).random(plan.program.input_shape)
     cts = encrypt_input(ctx, plan, keys.public, x)
     per_step = []

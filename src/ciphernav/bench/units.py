@@ -34,7 +34,8 @@ import numpy as np
 
 from ciphernav.fhe import backend
 from ciphernav.fhe.compile import Plan
-from ciphernav.fhe.costs import UnitCosts, params_key, plan_costs
+from ciphernav.fhe.costs import UnitCosts, counts_to_json, params_key, plan_costs
+from ciphernav.fhe.execute import encrypt_input, make_context, make_keys, prepare, run
 from ciphernav.fhe.tally import OPERATIONS
 
 #: how many hoisted rotations of one ciphertext are timed together (hoist + k rotations)
@@ -148,3 +149,29 @@ def measure_units(params: backend.CKKSParams, units: Iterable[tuple[str, int]], 
         bench.ctx.clear_plaintexts()
         backend.clear_eval_keys(bench.ctx.cc)
     return UnitCosts(params_key(params), threads, seconds)
+
+
+def in_situ(plan: Plan, frames: int, units: UnitCosts, seed: int = 0) -> list[dict[str, Any]]:
+    """Per (operation, level): calls per frame, mean seconds per call in `frames` random frames
+    of `plan` (keys made, plaintexts cached ahead, as fhe-eval does), and the unit cost."""
+    backend.set_threads(units.threads)
+    ctx = make_context(plan)
+    keys = make_keys(ctx, plan)
+    view, counter = backend.counting_context(ctx)
+    try:
+        prepare(view, plan)
+        rng = np.random.default_rng(seed)
+        for _ in range(frames):
+            x = rng.random(plan.program.input_shape)
+            run(view, plan, encrypt_input(ctx, plan, keys.public, x))
+    finally:
+        view.clear_plaintexts()
+        backend.clear_eval_keys(ctx.cc)
+    rows = []
+    for entry in counts_to_json(counter.counts):
+        key = (entry["operation"], entry["level"])
+        timed = key in counter.seconds  # rescales inside other calls have no time of their own
+        rows.append({**entry, "count": entry["count"] / frames,
+                     "seconds_per_call": counter.seconds[key] / entry["count"] if timed else None,
+                     "unit_seconds": units.seconds_of.get(key)})
+    return rows

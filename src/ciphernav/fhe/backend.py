@@ -14,6 +14,7 @@ import hashlib
 import os
 import struct
 import sys
+import time
 from collections import Counter
 from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -688,12 +689,14 @@ class CountingCryptoContext:
     The level is the one the call computes at: its result's (OpenFHE's GetLevel, levels
     consumed); a ciphertext operand below it was rescaled first inside OpenFHE (FLEXIBLEAUTO),
     recorded as ("rescale", its level). Hoisting ("hoist", EvalFastRotationPrecompute) and a
-    bootstrap count at their input's level. Every other attribute passes through.
+    bootstrap count at their input's level. `seconds` sums each call's wall time under its
+    (operation, level), its inner rescales included. Every other attribute passes through.
     """
 
     def __init__(self, cc: Any) -> None:
         self._cc = cc
         self.counts: Counter[tuple[str, int]] = Counter()
+        self.seconds: dict[tuple[str, int], float] = {}
 
     def __getattr__(self, name: str) -> Any:
         attr = getattr(self._cc, name)
@@ -704,25 +707,28 @@ class CountingCryptoContext:
             # the operands are the first two arguments (a hoisted rotation's precomputed digits,
             # its fourth, are no ciphertext operand)
             operands = [int(a.GetLevel()) for a in args[:2] if isinstance(a, ofhe.Ciphertext)]
+            t0 = time.perf_counter()
             out = attr(*args)
+            seconds = time.perf_counter() - t0
             op = _operation(name, args)
             if op in ("hoist", "bootstrap"):
-                self.counts[(op, operands[0])] += 1
-                return out
-            level = int((args[0] if name == "EvalAddInPlace" else out).GetLevel())
-            for lv in operands:
-                if lv < level:
-                    self.counts[("rescale", lv)] += 1
+                level = operands[0]
+            else:
+                level = int((args[0] if name == "EvalAddInPlace" else out).GetLevel())
+                for lv in operands:
+                    if lv < level:
+                        self.counts[("rescale", lv)] += 1
             self.counts[(op, level)] += 1
+            self.seconds[(op, level)] = self.seconds.get((op, level), 0.0) + seconds
             return out
 
         return counted
 
 
-def counting_context(ctx: Context) -> tuple[Context, Counter[tuple[str, int]]]:
+def counting_context(ctx: Context) -> tuple[Context, CountingCryptoContext]:
     """`ctx` seen through a `CountingCryptoContext` (same keys, parameters and bootstrapping
-    set-up; its own plaintext cache), and the counts it fills."""
+    set-up; its own plaintext cache), and that counter."""
     counting = CountingCryptoContext(ctx.cc)
     view = Context(counting, ctx.params)
     view._boot_ready = set(ctx._boot_ready)
-    return view, counting.counts
+    return view, counting
