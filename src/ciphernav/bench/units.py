@@ -10,9 +10,11 @@ Each unit is the median over `rounds` passes through all units (so that a busy s
 shared machine weighs on every unit alike) of the median of `repeats` timed calls
 (`time.perf_counter`) after one untimed call.
 As in a run, consecutive calls touch different data: rotations cycle through `SPANS[-1]`
-rotation keys and plaintext products through `PLAINTEXTS` cached plaintexts (a layer uses each
-key and each diagonal's plaintext once per frame; one hot key or plaintext would sit in the
-CPU's cache and time too fast).
+rotation keys, and a plaintext product is timed as a linear layer does it, with its sum into an
+accumulator, cycling through `PLAINTEXTS` cached plaintexts (a layer reads each diagonal's
+plaintext once per frame, hundreds of megabytes at ring 2^14: one hot plaintext would sit in
+the CPU's cache and time twice too fast, measured in situ); the product's unit is that pair
+less one addition.
 
 Three units come from combinations, since the backend offers them only together: hoisting and
 hoisted rotations are the intercept and slope of a least-squares line through the medians of
@@ -40,8 +42,8 @@ from ciphernav.fhe.tally import OPERATIONS
 
 #: how many hoisted rotations of one ciphertext are timed together (hoist + k rotations)
 SPANS = (1, 2, 4, 8)
-#: distinct cached plaintexts the plaintext products cycle through
-PLAINTEXTS = 32
+#: distinct cached plaintexts the plaintext products cycle through (a layer's diagonals: 1-512)
+PLAINTEXTS = 256
 
 
 def needed_units(plans: Iterable[Plan]) -> dict[backend.CKKSParams, set[tuple[str, int]]]:
@@ -88,6 +90,20 @@ class _Bench:
         state = itertools.count()
         return lambda: next(state) % n
 
+    def diagonal(self, level: int) -> float:
+        """Seconds of one diagonal of a linear layer at `level`: a product with the next of
+        `PLAINTEXTS` cached plaintexts (encoded ahead) summed into an accumulator."""
+        ctx, a = self.ctx, self.fresh(level)
+        for i in range(PLAINTEXTS):
+            ctx.cached_plaintext(("diagonal", i), self.values, level)
+        acc = ctx.mult_plain_cached(a, self.values, ("diagonal", 0))
+        pt = self.cycle(PLAINTEXTS)
+        try:
+            return self.time(lambda: ctx.add_inplace(
+                acc, ctx.mult_plain_cached(a, self.values, ("diagonal", pt()))))
+        finally:
+            ctx.clear_plaintexts()
+
     def new_round(self) -> None:
         """Forget the hoisting fits: a new pass times them again."""
         self._hoisting.clear()
@@ -106,14 +122,11 @@ class _Bench:
         """Seconds of one `operation` computing at `level`."""
         ctx, a, p = self.ctx, self.fresh(level), self.product(level)
         key = ("unit", level)
-        rot, pt = self.cycle(max(SPANS)), self.cycle(PLAINTEXTS)
-        for i in range(PLAINTEXTS if operation == "mult_plain" else 0):  # encoded ahead
-            ctx.cached_plaintext((key, i), self.values, level)
+        rot = self.cycle(max(SPANS))
         simple: dict[str, Callable[[], Any]] = {
             "rotate": lambda: ctx.rotate(p, 1 + rot()),
             "mult": lambda: ctx.mult(a, a),
             "square": lambda: ctx.square(a),
-            "mult_plain": lambda: ctx.mult_plain_cached(a, self.values, (key, pt())),
             "mult_scalar": lambda: ctx.mult_scalar(a, 0.5),
             "add": lambda: ctx.add(p, p),
             "add_plain": lambda: ctx.add_plain_cached(a, self.values, key),
@@ -122,6 +135,8 @@ class _Bench:
         }
         if operation in simple:
             return self.time(simple[operation])
+        if operation == "mult_plain":
+            return max(0.0, self.diagonal(level) - self.unit("add", level))
         if operation in ("hoist", "hoisted_rotate"):
             slope, intercept = self.hoisting(level)
             return max(0.0, slope if operation == "hoisted_rotate" else intercept)
