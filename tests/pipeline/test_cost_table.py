@@ -42,6 +42,8 @@ def test_without_unit_costs_the_table_lists_operations_and_says_how_to_measure(t
     table = cost_table(_plan(insecure_ckks), tmp_path / "none.json", 2)
     assert table.total("predicted") is None and "bench/ops.py" in table.note
     assert all(r.operations for r in table.rows if r.kind == "linear")
+    assert all(r.bound_operations["mult_plain", lv] == n for r in table.rows
+               for (op, lv), n in r.operations.items() if op == "mult_plain")
 
 
 def test_a_measured_list_of_another_length_is_refused(tmp_path, insecure_ckks):

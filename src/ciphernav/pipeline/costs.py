@@ -1,7 +1,8 @@
 """A plan's cost model as `ciphernav costs`, `compile` and `fhe-eval` show it.
 
-Per step: its OpenFHE operations at their levels (`fhe.costs.plan_costs`), its predicted seconds
-and its lower bound's (`fhe.costs.predict`) from the unit costs `bench/ops.py` measured
+Per step: its OpenFHE operations at their levels (`fhe.costs.plan_costs`) and its lower
+bound's (`fhe.costs.lower_bound`, with or without unit costs), its predicted seconds and its
+lower bound's (`fhe.costs.predict`) from the unit costs `bench/ops.py` measured
 (bench/results/ops_costs.json unless told otherwise) for the plan's parameters at the thread
 count of the run; beside them, where the plan was run, its measured seconds. Without unit costs
 for those parameters the seconds are None and `note` says how to measure them.
@@ -20,6 +21,7 @@ from ciphernav.fhe.costs import (
     CostError,
     counts_to_json,
     load_unit_costs,
+    lower_bound,
     plan_costs,
     predict,
     totals_by_operation,
@@ -31,11 +33,13 @@ DEFAULT_UNITS = Path("bench/results/ops_costs.json")
 
 @dataclass(frozen=True)
 class CostRow:
-    """One step: name, kind, operations, predicted / lower-bound / measured seconds."""
+    """One step: name, kind, operations and its lower bound's, predicted / lower-bound /
+    measured seconds."""
 
     name: str
     kind: str
     operations: Counts
+    bound_operations: Counts
     predicted: float | None
     bound: float | None
     measured: float | None
@@ -63,6 +67,7 @@ class CostTable:
                 "measured_seconds": self.total("measured"),
                 "steps": [{"name": r.name, "step": r.kind,
                            "operations": counts_to_json(r.operations),
+                           "lower_bound_operations": counts_to_json(r.bound_operations),
                            "predicted_seconds": r.predicted, "lower_bound_seconds": r.bound,
                            "measured_seconds": r.measured} for r in self.rows]}
 
@@ -76,14 +81,15 @@ def cost_table(plan: Plan, units: Path, threads: int,
         raise ValueError(f"{len(measured)} measured steps for a plan of {len(costs.steps)}")
     seen: list[float | None] = (list(measured) if measured is not None
                                 else [None] * len(costs.steps))
+    floors = [b.counts for b in lower_bound(plan, costs).steps]
     try:
         got = predict(plan, load_unit_costs(units, plan.params, threads))
     except CostError as exc:
-        rows = tuple(CostRow(c.name, c.kind, c.counts, None, None, m)
-                     for c, m in zip(costs.steps, seen))
+        rows = tuple(CostRow(c.name, c.kind, c.counts, f, None, None, m)
+                     for c, f, m in zip(costs.steps, floors, seen))
         return CostTable(rows, str(units), threads, str(exc))
-    rows = tuple(CostRow(c.name, c.kind, c.counts, s, b, m)
-                 for (c, s, b), m in zip(got.steps, seen))
+    rows = tuple(CostRow(c.name, c.kind, c.counts, f, s, b, m)
+                 for (c, s, b), f, m in zip(got.steps, floors, seen))
     return CostTable(rows, str(units), threads, "")
 
 
@@ -103,9 +109,11 @@ def table_lines(table: CostTable) -> list[str]:
                      f"{_seconds(r.bound):>9} {_seconds(r.measured):>10}  {ops or '-'}")
     lines.append(f"{'total':<23} {_seconds(table.total('predicted')):>11} "
                  f"{_seconds(table.total('bound')):>9} {_seconds(table.total('measured')):>10}")
-    every: Counts = sum((r.operations for r in table.rows), Counter())
-    lines.append("operations per decision: " + ", ".join(
-        f"{n} {op}" for op, n in totals_by_operation(every).items()))
+    for label, field in (("operations per decision", "operations"),
+                         ("lower bound's operations", "bound_operations")):
+        every: Counts = sum((getattr(r, field) for r in table.rows), Counter())
+        lines.append(f"{label}: " + ", ".join(
+            f"{n} {op}" for op, n in totals_by_operation(every).items()))
     if table.note:
         lines.append(table.note)
     return lines
