@@ -1,14 +1,14 @@
 """Unit costs of the CKKS operations at every ring, level and digit count the Programs use.
 
     nice -n 10 python bench/ops.py --json bench/results/ops_costs.json [--threads 2]
-        [--program DIR ...] [--model PATH ...]
+        [--program DIR ...]
     python bench/ops.py --smoke --json OUT     (insecure ring 2^14, 2 repeats, 1 pass: tests)
 
-The Programs: every shipped one (src/ciphernav/assets/programs), any `--program` folder and
-any `--model` file (exported and compiled as `ciphernav compile` does), each compiled at its
-own parameters (128-bit, HEStd_128_classic). For each parameter set, every (operation, level)
-of their cost model (`ciphernav.fhe.costs`) is timed by `ciphernav.bench.units` with
-`--threads` OpenMP threads. Writes the `units` that `ciphernav costs` and `ciphernav fhe-eval`
+The Programs: every shipped one (src/ciphernav/assets/programs) and any `--program` folder
+(`ciphernav compile --out DIR` writes one, with the export settings it was asked for), each
+compiled at its own parameters (128-bit, HEStd_128_classic). For each parameter set, every
+(operation, level) of their cost model (`ciphernav.fhe.costs`) is timed by
+`ciphernav.bench.units` with `--threads` OpenMP threads. Writes the `units` that `ciphernav costs` and `ciphernav fhe-eval`
 predict from, and (`--in-situ`) each operation's mean seconds inside a few random frames of
 each Program beside its unit cost, with the load average before and after (the machine is
 shared), stamped with commit, command and machine. `--smoke` recompiles the Programs on the
@@ -38,10 +38,9 @@ os.environ["OMP_NUM_THREADS"] = _threads_from_argv(sys.argv)
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from ciphernav.bench.units import in_situ, measure_units, needed_units  # noqa: E402
-from ciphernav.config import CKKSConfig, ExportConfig  # noqa: E402
+from ciphernav.config import CKKSConfig  # noqa: E402
 from ciphernav.fhe import program as prog  # noqa: E402
 from ciphernav.fhe.compile import Plan, compile  # noqa: E402
-from ciphernav.pipeline.export import export_model  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
 
 SMOKE = CKKSConfig(security_level="HEStd_NotSet", ring_dim=4096)
@@ -53,10 +52,9 @@ def shipped() -> list[Path]:
     return sorted(p for p in root.iterdir() if (p / "program.json").exists())
 
 
-def plans(folders: list[Path], models: list[Path], smoke: bool) -> dict[str, Plan]:
+def plans(folders: list[Path], smoke: bool) -> dict[str, Plan]:
     """Each Program compiled at its parameters (smoke: recompiled on the insecure ring)."""
     programs = {str(f): prog.load(f) for f in folders}
-    programs.update({str(m): export_model(m, ExportConfig()).program for m in models})
     if smoke:
         for p in programs.values():
             p.ckks = None
@@ -69,8 +67,6 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="OpenMP threads (set before load)")
     ap.add_argument("--program", type=Path, action="append", default=[],
                     help="a Program folder (besides the shipped ones)")
-    ap.add_argument("--model", type=Path, action="append", default=[],
-                    help="a model file, exported and compiled (besides the shipped Programs)")
     ap.add_argument("--repeats", type=int, default=7, help="timed calls per unit and pass")
     ap.add_argument("--rounds", type=int, default=5, help="passes through all units (median)")
     ap.add_argument("--in-situ", type=int, default=3, metavar="FRAMES",
@@ -79,7 +75,7 @@ def main() -> None:
     ap.add_argument("--smoke", action="store_true",
                     help="insecure ring 2^14, 2 repeats, 1 pass (tests only)")
     args = ap.parse_args()
-    compiled = plans(shipped() + args.program, args.model, args.smoke)
+    compiled = plans(shipped() + args.program, args.smoke)
     repeats, rounds = (2, 1) if args.smoke else (args.repeats, args.rounds)
     frames = min(1, args.in_situ) if args.smoke else args.in_situ
     load_before = os.getloadavg()
