@@ -8,11 +8,12 @@ The Programs: every shipped one (src/ciphernav/assets/programs) and any `--progr
 (`ciphernav compile --out DIR` writes one, with the export settings it was asked for), each
 compiled at its own parameters (128-bit, HEStd_128_classic). For each parameter set, every
 (operation, level) of their cost model (`ciphernav.fhe.costs`) is timed by
-`ciphernav.bench.units` with `--threads` OpenMP threads. Writes the `units` that `ciphernav costs` and `ciphernav fhe-eval`
-predict from, and (`--in-situ`) each operation's mean seconds inside a few random frames of
-each Program beside its unit cost, with the load average before and after (the machine is
-shared), stamped with commit, command and machine. `--smoke` recompiles the Programs on the
-small insecure ring instead (and runs one frame in situ); its figures are for tests only.
+`ciphernav.bench.units` with `--threads` OpenMP threads. Writes the `units` that `ciphernav
+costs` and `ciphernav fhe-eval` predict from, and (`--in-situ`) each operation's mean seconds
+inside a few random frames of each Program beside its unit cost, with the load average before
+and after (the machine is shared), stamped with commit, command and machine. `--smoke`
+recompiles the Programs on the small insecure ring instead (and runs one frame in situ); its
+figures are for tests only.
 """
 
 from __future__ import annotations
