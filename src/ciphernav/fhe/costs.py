@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from math import ceil, sqrt
 from pathlib import Path
@@ -206,23 +206,9 @@ def predict(plan: Plan, units: UnitCosts) -> Predicted:
     return Predicted(rows, sum(r[1] for r in rows), sum(r[2] for r in rows))
 
 
-def summary_rows(predicted: Predicted) -> list[dict[str, Any]]:
-    """JSON rows: per step its name, kind, operations, predicted and lower-bound seconds."""
-    return [{"name": c.name, "step": c.kind, "operations": counts_to_json(c.counts),
-             "predicted_seconds": s, "lower_bound_seconds": b}
-            for c, s, b in predicted.steps]
-
-
 def totals_by_operation(counts: Counts) -> dict[str, int]:
     """How many of each operation, any level (for printing)."""
     out: dict[str, int] = {}
     for (op, _), n in counts.items():
         out[op] = out.get(op, 0) + n
     return {op: out[op] for op in OPERATIONS if out.get(op)}
-
-
-def describe(costs: Sequence[StepCost]) -> list[str]:
-    """One line per step: its name, kind and operation totals."""
-    return [f"{c.name} ({c.kind}): " + ", ".join(f"{n} {op}" for op, n in
-                                                   totals_by_operation(c.counts).items())
-            for c in costs]

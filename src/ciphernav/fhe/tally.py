@@ -51,9 +51,11 @@ class Sym:
 
 
 class Tally(backend.Context):
-    """A Context on symbolic ciphertexts that records operations in `counts` (no OpenFHE)."""
+    """A Context on symbolic ciphertexts that records operations in `counts` (no OpenFHE): the
+    arithmetic the plan's kernels use (`kernels.linear`, `kernels.activations`, `fhe.ops`)."""
 
-    def __init__(self, params: backend.CKKSParams) -> None:  # noqa: D107 - no crypto context
+    def __init__(self, params: backend.CKKSParams) -> None:
+        # no crypto context behind it, so no backend.Context.__init__: only the parameters
         self.params = params
         self.slots = params.slots
         self.counts: Counts = Counter()
@@ -93,9 +95,6 @@ class Tally(backend.Context):
     def add_scalar(self, a: Any, c: float) -> Any:
         return self._sum("add_scalar", a)
 
-    def add_plain(self, a: Any, values: np.ndarray) -> Any:
-        return self._sum("add_plain", a)
-
     def add_plain_cached(self, a: Any, values: np.ndarray, key: Any) -> Any:
         return self._sum("add_plain", a)
 
@@ -108,14 +107,8 @@ class Tally(backend.Context):
     def mult_scalar(self, a: Any, c: float) -> Any:
         return self._product("mult_scalar", a)
 
-    def mult_plain(self, a: Any, values: np.ndarray) -> Any:
-        return self._product("mult_plain", a)
-
     def mult_plain_cached(self, a: Any, values: np.ndarray, key: Any) -> Any:
         return self._product("mult_plain", a)
-
-    def mult_level(self, a: Any) -> int:
-        return int(a.level) + (1 if a.deg > 1 else 0)
 
     def rescale(self, a: Any) -> Any:
         if a.deg < 2 or a.level + 1 >= self.params.depth:
@@ -137,9 +130,3 @@ class Tally(backend.Context):
     def bootstrap(self, a: Any, slots: int) -> Any:
         self.record("bootstrap", a.level)
         return Sym(self.refresh_level, 1)
-
-    def level(self, a: Any) -> int:
-        return int(a.level)
-
-    def levels_used(self, a: Any) -> int:
-        return int(a.level) + a.deg - 1
