@@ -1,4 +1,4 @@
-"""R2, the one coefficient of determination every stage reports.
+"""R2, the one coefficient of determination every stage reports, and MAE.
 
 `r2(y_true, y_pred)` is scikit-learn's `r2_score` with its default `multioutput=
 "uniform_average"`: per output column j, R2_j = 1 - sum_i (y_ij - p_ij)^2 / sum_i (y_ij -
@@ -32,3 +32,11 @@ def r2(y_true: ArrayLike, y_pred: ArrayLike) -> float:
     scores = np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0),
                       np.where(ss_res == 0, 1.0, 0.0))
     return float(scores.mean())
+
+
+def mae(y_true: ArrayLike, y_pred: ArrayLike) -> float:
+    """Mean absolute error over all entries."""
+    y_true, y_pred = np.asarray(y_true, np.float64), np.asarray(y_pred, np.float64)
+    if y_true.shape != y_pred.shape:
+        raise ValueError(f"shapes differ: {y_true.shape} vs {y_pred.shape}")
+    return float(np.mean(np.abs(y_true - y_pred)))

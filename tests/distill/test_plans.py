@@ -10,7 +10,7 @@ import torch
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import teacher_labels
 from ciphernav.distill.fhe import initial_student, train_fhe_student
-from ciphernav.distill.metrics import normalized_mse
+from ciphernav.distill.losses import normalized_mse
 from ciphernav.distill.plans import collect_plans, queued_commands, teacher_plans
 from ciphernav.models.files import save_model
 from ciphernav.models.student import ConvPolicyNet

@@ -13,8 +13,8 @@ from ciphernav.fhe import polys
 from ciphernav.report import figures as F
 from ciphernav.report import paper
 from ciphernav.report.artifacts import load_run, not_measured
+from ciphernav.report.blocks import block_figures, relative_errors, tanh_relative_error
 from ciphernav.report.build import build_report
-from ciphernav.report.metrics import block_figures, relative_errors, tanh_relative_error
 
 FIXTURES = Path(__file__).parent / "fixtures" / "run"
 

@@ -17,7 +17,7 @@ import torch
 
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import Dataset
-from ciphernav.distill.metrics import cosine_loss, normalized_mse
+from ciphernav.distill.losses import cosine_loss, normalized_mse
 from ciphernav.distill.train import action_figures, actions, fit, images
 from ciphernav.models.fhe_student import FHEStudent
 from ciphernav.models.files import load_model, save_model

@@ -18,7 +18,6 @@ from rich.console import Console
 
 from ciphernav.config import DistillConfig, SimConfig, save, to_dict
 from ciphernav.distill.data import Dataset, collect, load_split, save_dataset
-from ciphernav.distill.metrics import count_macs, count_params
 from ciphernav.distill.plans import collect_plans
 from ciphernav.distill.teacher import load_teacher_net
 from ciphernav.distill.train import (
@@ -31,6 +30,7 @@ from ciphernav.distill.train import (
     train_student2,
 )
 from ciphernav.models.files import load_model, save_model
+from ciphernav.models.size import count_macs, count_params
 from ciphernav.models.student import ConvPolicyNet
 from ciphernav.provenance import write_json
 from ciphernav.rl.policies import head_path_for, load_batch_policy, load_model_policy

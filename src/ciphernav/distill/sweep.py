@@ -20,7 +20,6 @@ import torch  # noqa: E402
 
 from ciphernav.config import DistillConfig, SimConfig, to_dict  # noqa: E402
 from ciphernav.distill.data import load_split  # noqa: E402
-from ciphernav.distill.metrics import count_macs, count_params  # noqa: E402
 from ciphernav.distill.pipeline import console, data_paths, run_collect  # noqa: E402
 from ciphernav.distill.teacher import load_teacher_net  # noqa: E402
 from ciphernav.distill.train import (  # noqa: E402
@@ -31,6 +30,7 @@ from ciphernav.distill.train import (  # noqa: E402
     train_student2,
 )
 from ciphernav.models.files import save_model  # noqa: E402
+from ciphernav.models.size import count_macs, count_params  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
 from ciphernav.rl.policies import model_batch_policy  # noqa: E402
 from ciphernav.sim.evaluation import evaluate_policy  # noqa: E402

@@ -19,8 +19,8 @@ from torch import nn
 
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import Dataset
-from ciphernav.distill.metrics import cosine_loss, mae, normalized_mse
-from ciphernav.metrics import r2
+from ciphernav.distill.losses import cosine_loss, normalized_mse
+from ciphernav.metrics import mae, r2
 from ciphernav.models.action_head import ActionHead
 from ciphernav.models.student import ConvPolicyNet, student1, student2
 

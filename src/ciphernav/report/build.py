@@ -21,7 +21,7 @@ from ciphernav.report.artifacts import (
     not_measured,
     provenance_line,
 )
-from ciphernav.report.metrics import BLOCK_RULE, block_figures, relative_errors, tanh_relative_error
+from ciphernav.report.blocks import BLOCK_RULE, block_figures, relative_errors, tanh_relative_error
 
 LATENCY_SWEEP = "latency_sweep.json"
 

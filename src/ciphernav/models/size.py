@@ -1,37 +1,11 @@
-"""Figures of merit: MAE, cosine loss, parameter and multiply-accumulate counts (R2 is
-`ciphernav.metrics.r2`)."""
+"""What a network costs in plaintext: parameters and multiply-accumulates per decision."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 from torch import nn
-
-
-def mae(y_true: np.ndarray, y_pred: np.ndarray) -> float:
-    """Mean absolute error over all entries."""
-    y_true, y_pred = np.asarray(y_true, np.float64), np.asarray(y_pred, np.float64)
-    if y_true.shape != y_pred.shape:
-        raise ValueError(f"shapes differ: {y_true.shape} vs {y_pred.shape}")
-    return float(np.mean(np.abs(y_true - y_pred)))
-
-
-def cosine_loss(pred: torch.Tensor, target: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """Mean over the batch of 1 - cos(pred_i, target_i) (0 when aligned, 2 when opposite)."""
-    return (1.0 - nn.functional.cosine_similarity(pred, target, dim=-1, eps=eps)).mean()
-
-
-def normalized_mse(pred: torch.Tensor, target: torch.Tensor, variance: torch.Tensor
-                   ) -> torch.Tensor:
-    """Mean over components of MSE_j / variance_j: on a batch, the mean of (1 - R2_j).
-
-    A plain MSE weighs each action component by its spread; the vertical command varies half as
-    much as the lateral one, so a plain MSE all but ignores it while R2
-    (`ciphernav.metrics.r2`, per column) counts both equally.
-    """
-    return (((pred - target) ** 2).mean(dim=0) / variance).mean()
 
 
 def count_params(module: nn.Module) -> int:

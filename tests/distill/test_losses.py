@@ -2,14 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from ciphernav.distill.metrics import (
-    cosine_loss,
-    count_macs,
-    count_params,
-    mae,
-    normalized_mse,
-)
-from ciphernav.metrics import r2
+from ciphernav.distill.losses import cosine_loss, normalized_mse
+from ciphernav.metrics import mae, r2
+from ciphernav.models.size import count_macs, count_params
 from ciphernav.models.student import ConvPolicyNet, student1
 
 
