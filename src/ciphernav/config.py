@@ -251,29 +251,53 @@ class ExportConfig:
 class ServerConfig:
     """The encrypted navigation server (`ciphernav serve`).
 
-    `models_dir` "" serves the Programs shipped in the package. The caps bound what one client
-    can make the server hold: live sessions, bytes of one request body, bytes of evaluation keys
-    per session and in total (keys dominate memory: 299 MiB per session for the shipped
-    FHE-aware student at ring 2^14 with 35 rotations). `plaintext_cache_bytes` bounds the layers'
-    encoded weights each model keeps from start-up on (`fhe.execute.prepare`), so that no
-    request pays for encoding them; 0 encodes them at every use.
-    `allow_insecure_params` admits Programs compiled below 128-bit security (tests only).
+    `models_dir` "" serves the Programs shipped in the package. `drones_file` is the allow-list
+    of enrolled drones (`serve.wire.identity`; required: the server serves no one else) and
+    `identity_file` the server's own Ed25519 identity ("" : `server_identity.json` beside the
+    allow-list, made on first start). The caps bound what one client can make the server hold:
+    live sessions (in all and per drone), bytes of one request body, bytes of evaluation keys
+    per session, per drone and in total (keys dominate memory: 347 MiB per session for the
+    shipped FHE-aware student at ring 2^14 with 35 rotations), bytes of bodies in flight (in
+    all and per drone), concurrent key uploads, and each drone's request rate (a token bucket
+    of `drone_request_burst` refilled at `drone_requests_per_second`). A body must keep
+    arriving (`read_idle_seconds`) at `min_upload_bytes_per_second` or better; a signed request
+    head must be within `clock_skew_seconds` of the server's clock.
+    `plaintext_cache_bytes` bounds the layers' encoded weights each model keeps from start-up
+    on (`fhe.execute.prepare`), so that no request pays for encoding them; 0 encodes them at
+    every use. `allow_insecure_params` admits Programs compiled below 128-bit security (tests
+    only).
     """
 
     host: str = "127.0.0.1"
     port: int = 8765
     models_dir: str = ""
+    drones_file: str = ""
+    identity_file: str = ""
     max_sessions: int = 8
+    max_sessions_per_drone: int = 2
     session_idle_seconds: float = 600.0
     max_act_body_bytes: int = 64 * 2**20
     max_key_upload_bytes: int = 3 * 2**30
     max_total_key_bytes: int = 8 * 2**30
+    max_key_bytes_per_drone: int = 4 * 2**30
+    max_inflight_bytes: int = 4 * 2**30
+    max_inflight_bytes_per_drone: int = 3 * 2**30 + 64 * 2**20
+    max_concurrent_uploads: int = 4
+    read_idle_seconds: float = 10.0
+    min_upload_bytes_per_second: float = 2**20
+    drone_requests_per_second: float = 20.0
+    drone_request_burst: int = 40
+    clock_skew_seconds: float = 60.0
     plaintext_cache_bytes: int = 2 * 2**30
     allow_insecure_params: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("max_sessions", "session_idle_seconds", "max_act_body_bytes",
-                     "max_key_upload_bytes", "max_total_key_bytes"):
+        for name in ("max_sessions", "max_sessions_per_drone", "session_idle_seconds",
+                     "max_act_body_bytes", "max_key_upload_bytes", "max_total_key_bytes",
+                     "max_key_bytes_per_drone", "max_inflight_bytes",
+                     "max_inflight_bytes_per_drone", "max_concurrent_uploads",
+                     "read_idle_seconds", "min_upload_bytes_per_second",
+                     "drone_requests_per_second", "drone_request_burst", "clock_skew_seconds"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.plaintext_cache_bytes < 0:

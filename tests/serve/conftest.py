@@ -3,10 +3,12 @@
 `tiny` takes a (1, 4, 6) frame (ring 2^12: milliseconds per decision); `flight8` takes the
 (1, 8, 24) stacked frames of an 8-pixel camera, so whole flights stay fast. Both are a dense
 layer and a low-degree polynomial; `flight8` steers hard left so episodes end quickly.
+`enrolled` enrols drones D1 and D2 (one allow-list, one server identity) for every server.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +20,28 @@ from ciphernav.fhe import compile as fcompile
 from ciphernav.fhe import program as P
 from ciphernav.serve.drone.client import NavClient
 from ciphernav.serve.server.app import create_app
+from ciphernav.serve.wire.identity import DroneCredentials, enrol
+
+#: test servers let a drone send this many requests per second (flights take milliseconds)
+FAST = 10_000
+
+
+@dataclass(frozen=True)
+class Enrolled:
+    """An allow-list with drones D1 and D2, their credentials, and the server identity."""
+
+    drones: Path
+    identity: Path
+    creds: dict[str, DroneCredentials]
+
+
+@pytest.fixture(scope="session")
+def enrolled(tmp_path_factory) -> Enrolled:
+    folder = tmp_path_factory.mktemp("enrolment")
+    drones = folder / "drones.json"
+    creds = {name: DroneCredentials.load(enrol(name, drones, folder / name).credentials_path)
+             for name in ("D1", "D2")}
+    return Enrolled(drones, folder / "server_identity.json", creds)
 
 
 @pytest.fixture(scope="session")
@@ -61,21 +85,24 @@ def frame_models_dir(tmp_path_factory, insecure_ckks) -> Path:
                         {"frame": _program((1, 50, 150), 2, (0.9, 0.0))})
 
 
-def server_config(**kw) -> ServerConfig:
-    return ServerConfig(allow_insecure_params=True, **kw)
+def server_config(enrolment: Enrolled, **kw) -> ServerConfig:
+    opts = {"drone_requests_per_second": FAST, "drone_request_burst": FAST,
+            "max_sessions_per_drone": 8, **kw}
+    return ServerConfig(allow_insecure_params=True, drones_file=str(enrolment.drones), **opts)
 
 
 @pytest.fixture()
-def make_server(models_dir):
-    """A factory of in-process servers (FastAPI TestClient) with chosen caps."""
+def make_server(models_dir, enrolled):
+    """A factory of in-process servers (FastAPI TestClient) with chosen caps; the client it
+    returns is drone D1's."""
     clients: list[TestClient] = []
 
     def make(**kw) -> tuple[TestClient, NavClient]:
-        app = create_app(server_config(models_dir=str(models_dir), **kw))
+        app = create_app(server_config(enrolled, models_dir=str(models_dir), **kw))
         tc = TestClient(app)
         tc.__enter__()
         clients.append(tc)
-        return tc, NavClient(http=tc)
+        return tc, NavClient(http=tc, credentials=enrolled.creds["D1"])
 
     yield make
     for tc in clients:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 
@@ -14,6 +15,7 @@ from ciphernav.serve.drone.flight import _decide
 from ciphernav.serve.server.sessions import UPLOAD_PARTS
 from ciphernav.serve.wire.envelope import Kind, open_, seal
 from ciphernav.serve.wire.errors import ServeError
+from ciphernav.serve.wire.identity import DroneCredentials, sign_request
 
 RNG = np.random.default_rng(5)
 
@@ -35,9 +37,22 @@ def error_of(resp) -> tuple[int, str, str]:
     return resp.status_code, err["code"], err["message"]
 
 
+def signed(tc, creds: DroneCredentials, method: str, path: str, body: bytes = b"",
+           token: str | None = None):
+    """A request under `creds`' signed head (and a bearer token if given)."""
+    head = sign_request(creds, method, path, hashlib.sha256(body).hexdigest(), len(body),
+                        time.time())
+    auth = {"Authorization": f"Bearer {token}"} if token else {}
+    return tc.request(method, path, content=body, headers={**head, **auth})
+
+
 def act_raw(tc, session: DroneSession, body: bytes, token: str | None = None):
-    return tc.post(f"/v1/sessions/{session.session_id}/act", content=body,
-                   headers={"Authorization": f"Bearer {token or session.token}"})
+    return signed(tc, session.client.credentials, "POST",
+                  f"/v1/sessions/{session.session_id}/act", body, token or session.token)
+
+
+def upload_raw(tc, client, body: bytes):
+    return signed(tc, client.credentials, "POST", "/v1/sessions", body)
 
 
 def upload_parts(session: DroneSession) -> list[bytes]:
@@ -52,7 +67,10 @@ def upload_parts(session: DroneSession) -> list[bytes]:
 
 def test_health_and_models_describe_what_a_drone_needs(server):
     tc, client = server
-    assert client.health() == {"status": "ok", "models": 2, "sessions": 0}
+    health = client.health()
+    assert {k: health[k] for k in ("status", "models", "sessions", "wire_version")} == \
+        {"status": "ok", "models": 2, "sessions": 0, "wire_version": 2}
+    assert health["server_public_key"] == client.credentials.server_public_key.hex()
     tiny = client.describe("tiny")
     assert tiny["input_shape"] == [1, 4, 6]
     assert tiny["input_layout"]["ciphertexts"] == 1
@@ -82,14 +100,16 @@ def test_unknown_model_session_and_token(server):
         DroneSession.open(client, "nope")
     assert exc.value.status == 404 and "nope" in exc.value.message
     assert error_of(tc.get("/v1/models/nope/program"))[:2] == (404, "unknown_model")
-    assert error_of(tc.post("/v1/sessions/deadbeef/act", content=b"x",
-                            headers={"Authorization": "Bearer t"}))[:2] == (404, "unknown_session")
+    creds = client.credentials
+    assert error_of(signed(tc, creds, "POST", "/v1/sessions/deadbeef/act", b"x", "t"))[:2] \
+        == (404, "unknown_session")
     s = DroneSession.open(client, "tiny")
     body = s.seal_observation(encode_observation(obs_for(s), s.program.input_shape))
     assert error_of(act_raw(tc, s, body, token="wrong"))[:2] == (401, "bad_token")
-    assert error_of(tc.post(f"/v1/sessions/{s.session_id}/act", content=body))[:2] == \
+    assert error_of(signed(tc, creds, "POST", f"/v1/sessions/{s.session_id}/act", body))[:2] \
+        == (401, "bad_token")
+    assert error_of(signed(tc, creds, "DELETE", f"/v1/sessions/{s.session_id}"))[:2] == \
         (401, "bad_token")
-    assert error_of(tc.delete(f"/v1/sessions/{s.session_id}"))[:2] == (401, "bad_token")
     assert_correct(s)
 
 
@@ -146,7 +166,7 @@ def test_bad_key_uploads(make_server):
 
     def post(ps: list[bytes] | bytes):
         body = ps if isinstance(ps, bytes) else seal(Kind.KEYS, ps)
-        return error_of(tc.post("/v1/sessions", content=body))
+        return error_of(upload_raw(tc, client, body))
 
     assert post(b"\0" * 100)[:2] == (400, "bad_envelope")
     assert post(parts[:3])[:2] == (400, "bad_upload")
@@ -193,13 +213,13 @@ def test_a_serialised_secret_key_is_refused_everywhere(server):
     s = DroneSession.open(client, "tiny")
     secret = backend.ofhe.Serialize(s.keys.secret, backend.ofhe.BINARY)
     parts = upload_parts(s)
-    assert tc.post("/v1/sessions", content=secret).status_code == 400
+    assert upload_raw(tc, client, secret).status_code == 400
     pk_is_secret = backend.wrap_payload("public_key", secret)
-    status, code, _ = error_of(tc.post("/v1/sessions", content=seal(
+    status, code, _ = error_of(upload_raw(tc, client, seal(
         Kind.KEYS, [parts[0], parts[1], pk_is_secret, *parts[3:]])))
     assert (status, code) == (400, "bad_public_key")
     header = json.dumps({**json.loads(parts[0]), "secret_key": secret.hex()[:64]}).encode()
-    status, code, message = error_of(tc.post("/v1/sessions", content=seal(
+    status, code, message = error_of(upload_raw(tc, client, seal(
         Kind.KEYS, [header, *parts[1:]])))
     assert (status, code) == (400, "bad_header") and "no field for a secret key" in message
     s.seq += 1

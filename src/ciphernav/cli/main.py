@@ -23,7 +23,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "rl": ("train", "evaluate", "latency-sweep"),
     "distill": ("collect", "distill", "distill-fhe", "sweep", "sweep-time"),
     "fhe": ("compile", "fhe-eval", "check-intervals"),
-    "serve": ("serve", "fly", "demo"),
+    "serve": ("serve", "enroll", "fly", "demo"),
     "report": ("report", "bench"),
 }
 

@@ -1,4 +1,5 @@
-"""`ciphernav serve`, `ciphernav fly`, `ciphernav demo`: the encrypted navigation service."""
+"""`ciphernav serve`, `ciphernav enroll`, `ciphernav fly`, `ciphernav demo`: the encrypted
+navigation service."""
 
 from __future__ import annotations
 
@@ -26,11 +27,24 @@ def parse_latency(text: str) -> Latency:
 
 
 def serve_cmd(
+    drones: Path = typer.Option(..., "--drones", help="allow-list of enrolled drones "
+                                "(`ciphernav enroll` makes it); no other drone is served"),
+    identity: Path = typer.Option(None, "--identity", help="the server's Ed25519 identity "
+                                  "(default: server_identity.json beside --drones; made if "
+                                  "absent)"),
     host: str = typer.Option(ServerConfig.host, help="address to listen on"),
     port: int = typer.Option(ServerConfig.port),
     models: Path = typer.Option(None, "--models", help="folder of Program folders "
                                 "(default: the Programs shipped in the package)"),
     max_sessions: int = typer.Option(ServerConfig.max_sessions),
+    max_sessions_per_drone: int = typer.Option(ServerConfig.max_sessions_per_drone),
+    drone_rate: float = typer.Option(ServerConfig.drone_requests_per_second,
+                                     help="requests per second each drone may make"),
+    drone_burst: int = typer.Option(ServerConfig.drone_request_burst,
+                                    help="requests a drone may make at once"),
+    read_idle_seconds: float = typer.Option(ServerConfig.read_idle_seconds,
+                                            help="a body that stalls this long gets 408"),
+    max_key_upload_bytes: int = typer.Option(ServerConfig.max_key_upload_bytes),
     idle_seconds: float = typer.Option(ServerConfig.session_idle_seconds,
                                        help="a session idle this long expires"),
     tls_key: Path = typer.Option(None, help="TLS private key (PEM): serve HTTPS"),
@@ -47,18 +61,26 @@ def serve_cmd(
 
     from ciphernav.serve.server.app import create_app
     from ciphernav.serve.server.models import ModelError
+    from ciphernav.serve.wire.identity import IdentityError
 
     cfg = ServerConfig(host=host, port=port, models_dir=str(models or ""),
-                       max_sessions=max_sessions, session_idle_seconds=idle_seconds,
+                       drones_file=str(drones), identity_file=str(identity or ""),
+                       max_sessions=max_sessions, max_sessions_per_drone=max_sessions_per_drone,
+                       drone_requests_per_second=drone_rate, drone_request_burst=drone_burst,
+                       read_idle_seconds=read_idle_seconds,
+                       max_key_upload_bytes=max_key_upload_bytes,
+                       session_idle_seconds=idle_seconds,
                        allow_insecure_params=allow_insecure_params)
     try:
         app = create_app(cfg)
-    except ModelError as exc:
+    except (ModelError, IdentityError) as exc:
         console.print(f"[red]cannot serve:[/] {exc}")
         raise typer.Exit(2) from exc
     names = ", ".join(app.state.store.models)
     scheme = "https" if tls_key else "http"
-    console.print(f"serving {names} on {scheme}://{host}:{port}"
+    console.print(f"serving {names} on {scheme}://{host}:{port} to "
+                  f"{len(app.state.gate.allow.drones)} enrolled drone(s); server identity "
+                  f"{app.state.server_public_key.hex()}"
                   + ("" if tls_key else " (plain HTTP: run with --tls-key/--tls-cert off "
                                         "loopback)"))
     uvicorn.run(app, host=host, port=port, log_level="warning",
@@ -66,8 +88,35 @@ def serve_cmd(
                 ssl_certfile=str(tls_cert) if tls_cert else None, timeout_graceful_shutdown=5)
 
 
+def enroll_cmd(
+    name: str = typer.Option(..., "--name", help="the drone's name, e.g. D1"),
+    drones: Path = typer.Option(..., "--drones", help="the server's allow-list (created if "
+                                "absent); the drone's public key is added to it"),
+    out: Path = typer.Option(..., "--out", help="folder for the drone's credentials "
+                             "(NAME.drone.json, mode 0600: its private key and the pinned "
+                             "server key)"),
+    identity: Path = typer.Option(None, "--identity", help="the server's identity (default: "
+                                  "server_identity.json beside --drones; made if absent)"),
+) -> None:
+    """Enrol a drone: make its Ed25519 identity, add it to the server's allow-list, and pin
+    the server's identity in the drone's credentials."""
+    from ciphernav.serve.wire.identity import IdentityError, enrol
+
+    try:
+        done = enrol(name, drones, out, identity)
+    except IdentityError as exc:
+        console.print(f"[red]cannot enrol:[/] {exc}")
+        raise typer.Exit(2) from exc
+    console.print(f"enrolled drone {name!r}: credentials {done.credentials_path} (mode 0600), "
+                  f"public key {done.drone_public_key.hex()} added to {drones}; the drone pins "
+                  f"server key {done.server_public_key.hex()}. Restart `ciphernav serve "
+                  f"--drones {drones}` to serve it.")
+
+
 def fly_cmd(
     server: str = typer.Option(..., "--server", help="e.g. http://127.0.0.1:8765"),
+    credentials: Path = typer.Option(..., "--credentials", help="the drone's enrolment "
+                                     "(NAME.drone.json from `ciphernav enroll`)"),
     model: str = typer.Option(None, "--model", help="model name (default: the only one)"),
     episodes: int = typer.Option(1, min=1),
     seed: int = typer.Option(0, help="evaluation seed (worlds disjoint from training)"),
@@ -83,15 +132,25 @@ def fly_cmd(
     from ciphernav.provenance import write_json
     from ciphernav.serve.drone.client import DroneSession, NavClient
     from ciphernav.serve.drone.flight import fly
+    from ciphernav.serve.drone.client import IntegrityError
     from ciphernav.serve.wire.errors import ServeError
+    from ciphernav.serve.wire.identity import DroneCredentials, IdentityError
 
-    client = NavClient(server, ca_cert=ca_cert)
+    try:
+        creds = DroneCredentials.load(credentials)
+    except IdentityError as exc:
+        console.print(f"[red]cannot fly:[/] {exc}")
+        raise typer.Exit(2) from exc
+    client = NavClient(server, credentials=creds, ca_cert=ca_cert)
     try:
         session = DroneSession.open(client, model, secret_key_path=secret_key,
                                     log=console.print)
     except ServeError as exc:
         console.print(f"[red]server refused the session[/] ({exc.status} {exc.code}): "
                       f"{exc.message}")
+        raise typer.Exit(1) from exc
+    except IntegrityError as exc:
+        console.print(f"[red]session refused by the drone:[/] {exc}")
         raise typer.Exit(1) from exc
     def episode_line(e: dict) -> None:
         console.print(f"episode {e['episode'] + 1}/{episodes}: "
@@ -147,5 +206,6 @@ def demo_cmd(
 
 def register(app: typer.Typer) -> None:
     app.command("serve")(serve_cmd)
+    app.command("enroll")(enroll_cmd)
     app.command("fly")(fly_cmd)
     app.command("demo")(demo_cmd)

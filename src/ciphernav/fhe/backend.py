@@ -37,6 +37,8 @@ DEFAULT_SECURITY = "HEStd_128_classic"
 _MAGIC = b"CNFHE\x01"
 _KINDS = ("context", "public_key", "eval_mult_keys", "rotation_keys", "ciphertext")
 _HEADER_BYTES = len(_MAGIC) + 9 + 32  # magic, kind and length, SHA-256
+#: where the SHA-256 sits in a wrapped serialisation (`wrap_payload`): [start, end)
+CHECKSUM_SPAN = (len(_MAGIC) + 9, _HEADER_BYTES)
 
 
 class SerializationError(ValueError):

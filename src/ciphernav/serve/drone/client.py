@@ -1,7 +1,11 @@
 """The drone's side: keys, encryption, upload, authenticated requests, decryption.
 
 The secret key is made here and stays here (in this process, or in a 0600 file the user
-names); only the context, the public key and evaluation keys are uploaded. The drone fetches
+names); only the context, the public key and evaluation keys are uploaded. The drone is
+enrolled (`serve.wire.identity`): it signs the head of every POST and DELETE with its
+Ed25519 key, the head of the key upload naming the SHA-256 of the whole upload, and it
+verifies the server's signature over the session's key exchange against the server key it
+pinned at enrolment, so neither side can be handed substituted keys or X25519 values. The drone fetches
 the Program from the server, checks it against the advertised digest, and compiles it itself
 (the compile is deterministic), so it knows the input layout, the rotations to make keys for,
 and how to decode the output.
@@ -30,7 +34,7 @@ from ciphernav.config import CKKSConfig
 from ciphernav.fhe import backend, execute
 from ciphernav.fhe.compile import Plan, compile
 from ciphernav.fhe.program import Program
-from ciphernav.serve.wire import auth
+from ciphernav.serve.wire import auth, identity
 from ciphernav.serve.wire.bundle import program_from_bundle
 from ciphernav.serve.wire.envelope import EnvelopeError, Kind, open_, seal, seal_stream
 from ciphernav.serve.wire.errors import ServeError
@@ -73,11 +77,17 @@ class StepResult:
 class NavClient:
     """HTTP(S) access to a navigation server (any httpx.Client, or FastAPI's TestClient).
 
-    `ca_cert` trusts a server certificate (e.g. self-signed) for `https://` URLs.
+    `credentials` (the drone's enrolment) sign every POST and DELETE; without them only the
+    GET endpoints work. `ca_cert` trusts a server certificate (e.g. self-signed) for
+    `https://` URLs.
     """
 
     def __init__(self, base_url: str | None = None, *, http: httpx.Client | None = None,
-                 timeout: float = 300.0, ca_cert: Path | None = None) -> None:
+                 credentials: identity.DroneCredentials | None = None,
+                 timeout: float = 300.0, ca_cert: Path | None = None,
+                 wall: Callable[[], float] = time.time) -> None:
+        self.credentials = credentials
+        self.wall = wall
         if http is None:
             if base_url is None:
                 raise ValueError("give the server's base URL or an httpx client")
@@ -100,6 +110,22 @@ class NavClient:
             except (ValueError, KeyError, TypeError):
                 raise ServeError(resp.status_code, "http_error", resp.text[:200]) from None
         return resp
+
+    def signed(self, method: str, path: str, body: bytes = b"", *,
+               stream: tuple[int, str, Iterator[bytes]] | None = None,
+               headers: dict[str, str] | None = None) -> httpx.Response:
+        """A POST or DELETE under this drone's signed head: `body`, or `stream` = (length,
+        SHA-256 hex, chunks) for an upload too large to hold twice."""
+        if self.credentials is None:
+            raise ValueError("this request must be signed: give the NavClient the drone's "
+                             "credentials (`ciphernav enroll` writes them)")
+        length, digest, content = stream or (len(body), hashlib.sha256(body).hexdigest(), body)
+        head = identity.sign_request(self.credentials, method, path, digest, length,
+                                     self.wall())
+        return self.request(method, path, content=content,
+                            headers={**(headers or {}), **head,
+                                     "Content-Length": str(length),
+                                     "Content-Type": "application/octet-stream"})
 
     def health(self) -> dict[str, Any]:
         """GET /healthz."""
@@ -154,15 +180,21 @@ class KeyUpload:
     parts: dict[str, int] = field(default_factory=dict)
 
 
-def _chunks(pieces: Iterator[bytes], total: int, transcript: Any,
-            progress: Progress | None) -> Iterator[bytes]:
-    """The envelope's pieces in upload-sized chunks, hashed into `transcript` on the way."""
+def _digest(pieces: Iterator[bytes]) -> bytes:
+    """SHA-256 of an envelope's pieces (the upload transcript), without joining them."""
+    h = hashlib.sha256()
+    for piece in pieces:
+        h.update(piece)
+    return h.digest()
+
+
+def _chunks(pieces: Iterator[bytes], total: int, progress: Progress | None) -> Iterator[bytes]:
+    """The envelope's pieces in upload-sized chunks."""
     sent = 0
     for piece in pieces:
         view = memoryview(piece)
         for start in range(0, len(view), UPLOAD_CHUNK):
             chunk = bytes(view[start:start + UPLOAD_CHUNK])
-            transcript.update(chunk)
             yield chunk
             sent += len(chunk)
             if progress is not None:
@@ -194,6 +226,10 @@ class DroneSession:
              log: Callable[[str], None] | None = None) -> DroneSession:
         """Fetch and compile the model, make keys, upload the public ones, agree a MAC key."""
         say = log or (lambda _: None)
+        creds = client.credentials
+        if creds is None:
+            raise ValueError("opening a session needs the drone's enrolment credentials "
+                             "(`ciphernav enroll` writes them; NavClient(credentials=...))")
         description = client.describe(model)
         program = client.program(description)
         plan = compile(program, ckks)
@@ -221,23 +257,31 @@ class DroneSession:
         header = json.dumps({"model": description["name"], "digest": description["digest"],
                              "x25519": public.hex()}).encode()
         sizes = {k: len(v) for k, v in parts.items()}
-        total, pieces = seal_stream(Kind.KEYS, [header, *parts.values()])
+        envelope = [header, *parts.values()]
+        total, pieces = seal_stream(Kind.KEYS, envelope)
+        transcript = _digest(pieces)
         say(f"uploading {total / 2**20:.1f} MiB of public evaluation keys "
             "(the secret key stays on the drone)")
-        hasher = hashlib.sha256()
         t0 = time.perf_counter()
-        resp = client.request("POST", "/v1/sessions",
-                              content=_chunks(pieces, total, hasher, progress),
-                              headers={"Content-Length": str(total),
-                                       "Content-Type": "application/octet-stream"}).json()
+        _, pieces = seal_stream(Kind.KEYS, envelope)
+        http = client.signed("POST", "/v1/sessions", stream=(
+            total, transcript.hex(), _chunks(pieces, total, progress)))
+        resp = http.json()
         seconds = time.perf_counter() - t0
-        del parts
+        del parts, envelope
         sid, token = resp["session_id"], resp["token"]
         server_public = bytes.fromhex(resp["server_x25519"])
-        transcript = hasher.digest()
+        statement = identity.session_statement(
+            transcript, sid, server_public, creds.name,
+            http.request.headers[identity.NONCE_HEADER])
+        if not identity.verify_session(creds.server_public_key, statement,
+                                       bytes.fromhex(resp["server_signature"])):
+            raise IntegrityError("the server's signature over the key exchange does not verify "
+                                 "against the pinned server key: an active attacker, or a "
+                                 "server this drone was not enrolled with")
         mac_key = auth.session_mac_key(auth.shared_secret(private, server_public), transcript,
                                        sid)
-        if not auth.verify(mac_key, b"ciphernav/v1 session created",
+        if not auth.verify(mac_key, b"ciphernav/v2 session created",
                            transcript + sid.encode() + token.encode() + server_public,
                            bytes.fromhex(resp["confirm"])):
             raise IntegrityError("session confirmation failed: the server did not receive "
@@ -258,9 +302,8 @@ class DroneSession:
 
     def post_observation(self, body: bytes) -> bytes:
         """Send a sealed observation; the raw ACTION envelope back."""
-        return self.client.request("POST", f"/v1/sessions/{self.session_id}/act", content=body,
-                                   headers={**self._auth,
-                                            "Content-Type": "application/octet-stream"}).content
+        return self.client.signed("POST", f"/v1/sessions/{self.session_id}/act", body,
+                                  headers=self._auth).content
 
     def open_action(self, body: bytes) -> tuple[np.ndarray, dict[str, Any]]:
         """Authenticate and decrypt an ACTION envelope answering our latest observation."""
@@ -291,7 +334,7 @@ class DroneSession:
     def close(self) -> None:
         """Delete the session on the server (best effort: a vanished server is fine)."""
         try:
-            self.client.request("DELETE", f"/v1/sessions/{self.session_id}",
-                                headers=self._auth)
+            self.client.signed("DELETE", f"/v1/sessions/{self.session_id}",
+                               headers=self._auth)
         except (ServerUnavailable, ServeError):
             pass

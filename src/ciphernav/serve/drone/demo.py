@@ -1,7 +1,8 @@
 """`ciphernav demo`: one encrypted flight end to end on this machine.
 
-It starts a navigation server on loopback (a child process holding only public material),
-makes the drone's keys, uploads the public evaluation keys, flies one evaluation world with
+It enrols a drone of its own in a temporary folder (identity, allow-list, server identity:
+`serve.wire.identity.enrol`), starts a navigation server on loopback serving only that drone
+(a child process holding only public material), makes the drone's keys, uploads the public evaluation keys, flies one evaluation world with
 every action computed on ciphertexts, prints a line per step and a summary table, writes the
 GIF and the JSON, and stops the server. Without a shipped Program it stops with a clear
 message: no stand-in model is ever made up.
@@ -10,6 +11,7 @@ message: no stand-in model is ever made up.
 from __future__ import annotations
 
 import json
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -25,6 +27,7 @@ from ciphernav.serve.drone.flight import StepRecord, fly
 from ciphernav.serve.server.models import shipped_models_dir
 from ciphernav.serve.server.process import ServerProcess
 from ciphernav.serve.wire.errors import ServeError
+from ciphernav.serve.wire.identity import DroneCredentials, enrol
 from ciphernav.sim.latency import Latency
 
 #: A shipped Program folder may carry its closed-loop evaluation here; the demo flies the
@@ -129,15 +132,31 @@ def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = N
     out.mkdir(parents=True, exist_ok=True)
     console.print(f"[bold]ciphernav demo[/]: starting a navigation server on 127.0.0.1 "
                   f"(it compiles the shipped Programs; model to fly: {name})")
-    server = ServerProcess(folder, threads=threads, log_path=out / "server.log",
-                           extra_args=["--allow-insecure-params"] if allow_insecure_params
-                           else None)
+    with tempfile.TemporaryDirectory(prefix="ciphernav-demo-") as tmp:
+        drones = Path(tmp) / "drones.json"
+        creds = DroneCredentials.load(enrol("demo-drone", drones, Path(tmp)).credentials_path)
+        server = ServerProcess(folder, drones=drones, threads=threads,
+                               log_path=out / "server.log",
+                               extra_args=["--allow-insecure-params"] if allow_insecure_params
+                               else None)
+        result = _serve_and_fly(server, creds, name, seed, out, console, start, budget_seconds,
+                                latency)
+    path = write_json(out / "demo.json", {**result, "server": "loopback child process"})
+    console.print(summary_table(result))
+    console.print(f"GIF: {out / 'demo.gif'}, figures: {path}")
+    return result
+
+
+def _serve_and_fly(server: ServerProcess, creds: DroneCredentials, name: str, seed: int,
+                   out: Path, console: Console, start: float, budget_seconds: float,
+                   latency: Latency | None) -> dict[str, Any]:
+    """Start the server, open a session as the enrolled drone, fly, stop the server."""
     try:
         server.start()
     except RuntimeError as exc:
         raise DemoError(f"the navigation server did not start: {exc}") from exc
     try:
-        client = NavClient(server.url)
+        client = NavClient(server.url, credentials=creds)
         with Progress("[progress.description]{task.description}", BarColumn(),
                       DownloadColumn(), TransferSpeedColumn(), console=console,
                       transient=True) as bar:
@@ -164,7 +183,4 @@ def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = N
         raise DemoError(f"{type(exc).__name__}: {exc}") from exc
     finally:
         server.stop()
-    path = write_json(out / "demo.json", {**result, "server": "loopback child process"})
-    console.print(summary_table(result))
-    console.print(f"GIF: {out / 'demo.gif'}, figures: {path}")
     return result

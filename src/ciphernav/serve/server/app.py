@@ -7,16 +7,21 @@ Endpoints (errors are JSON ``{"error": {"code", "message"}}`` with a 4xx status)
   the evaluation keys (relinearisation, rotation indices, bootstrapping slots) it needs.
 - ``GET /v1/models/{name}/program``: the Program (PROGRAM envelope) so the drone compiles the
   same plan and can compare with the plaintext oracle.
-- ``POST /v1/sessions``: a KEYS envelope -> session id, bearer token, server X25519 value.
+- ``POST /v1/sessions``: a KEYS envelope -> session id, bearer token, server X25519 value,
+  the server's signature over the exchange.
 - ``POST /v1/sessions/{id}/act``: OBSERVATION envelope -> ACTION envelope (bearer token).
 - ``DELETE /v1/sessions/{id}``: end the session and drop its keys (bearer token).
 
-Models are loaded and compiled when the app is made, not on the first request; OpenFHE work
-runs in the thread pool so the event loop keeps answering health checks.
+Every POST and DELETE carries an enrolled drone's signed head, checked before the body is read
+(`serve.server.gate`); bodies are streamed under the caps there. Models are loaded and
+compiled when the app is made, not on the first request; OpenFHE work runs in the thread pool
+so the event loop keeps answering health checks. A client that disconnects mid-upload is one
+warning line in the log (logger ``ciphernav.serve``), not a traceback.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -29,43 +34,16 @@ from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ciphernav.config import CKKSConfig, ServerConfig
+from ciphernav.serve.server.gate import ClientGone, Gate, check_length, read_body
 from ciphernav.serve.server.models import Model, load_models, shipped_models_dir
 from ciphernav.serve.server.sessions import SessionStore
+from ciphernav.serve.wire import identity
+from ciphernav.serve.wire.envelope import VERSION
 from ciphernav.serve.wire.errors import ServeError
 
+log = logging.getLogger("ciphernav.serve")
+
 BINARY = "application/octet-stream"
-
-
-async def read_body(request: Request, limit: int) -> bytes:
-    """The request body, refused with 413 as soon as it is known to exceed `limit` bytes.
-
-    With a Content-Length the body goes straight into one buffer of that size (key uploads
-    are gigabytes: no second copy while joining chunks).
-    """
-    declared = request.headers.get("content-length")
-    if declared is not None and not declared.isdigit():
-        raise ServeError(400, "bad_length", "Content-Length is not a number")
-    if declared is not None and int(declared) > limit:
-        raise ServeError(413, "body_too_large", f"body of {declared} bytes exceeds the "
-                         f"limit of {limit} bytes for this endpoint")
-    buf = bytearray(int(declared)) if declared is not None else bytearray()
-    size = 0
-    async for chunk in request.stream():
-        end = size + len(chunk)
-        if end > limit:
-            raise ServeError(413, "body_too_large", f"body exceeds the limit of {limit} bytes "
-                             "for this endpoint")
-        if declared is None:
-            buf += chunk
-        elif end > len(buf):
-            raise ServeError(400, "bad_length", "body is longer than its Content-Length")
-        else:
-            buf[size:end] = chunk
-        size = end
-    if size != len(buf):
-        raise ServeError(400, "bad_length", f"body of {size} bytes, Content-Length said "
-                         f"{len(buf)}")
-    return bytes(buf) if declared is None else buf
 
 
 def _bearer(request: Request) -> str | None:
@@ -80,15 +58,32 @@ def _reaper(store: SessionStore, stop: threading.Event) -> None:
         store.reap()
 
 
-def create_app(config: ServerConfig | None = None, models: dict[str, Model] | None = None,
+def load_identities(cfg: ServerConfig) -> tuple[identity.AllowList, identity.ServerIdentity]:
+    """The allow-list `cfg.drones_file` and the server's identity (made on first start)."""
+    if not cfg.drones_file:
+        raise identity.IdentityError("the server serves only enrolled drones: give the "
+                                     "allow-list (`ciphernav serve --drones FILE`; make it "
+                                     "with `ciphernav enroll`)")
+    drones = Path(cfg.drones_file)
+    allow = identity.AllowList.load(drones)
+    server = identity.ServerIdentity.load_or_create(
+        Path(cfg.identity_file) if cfg.identity_file else
+        identity.default_server_identity(drones))
+    return allow, server
+
+
+def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
                ckks: CKKSConfig | None = None) -> FastAPI:
-    """The server for `config` (its models folder, caps); `models` overrides the folder."""
-    cfg = config or ServerConfig()
+    """The server for `config` (models folder, allow-list, identity, caps); `models`
+    overrides the folder."""
+    cfg = config
+    allow, server = load_identities(cfg)
     if models is None:
         folder = Path(cfg.models_dir) if cfg.models_dir else shipped_models_dir()
         models = load_models(folder, ckks, cfg.allow_insecure_params,
                              cfg.plaintext_cache_bytes)
-    store = SessionStore(models, cfg)
+    store = SessionStore(models, cfg, server)
+    gate = Gate(allow, cfg)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -105,11 +100,18 @@ def create_app(config: ServerConfig | None = None, models: dict[str, Model] | No
 
     app = FastAPI(title="ciphernav navigation server", version="1", lifespan=lifespan)
     app.state.store = store
+    app.state.gate = gate
     app.state.config = cfg
+    app.state.server_public_key = server.public_key
 
     @app.exception_handler(ServeError)
     async def _serve_error(_: Request, exc: ServeError) -> JSONResponse:
         return JSONResponse(exc.body(), status_code=exc.status)
+
+    @app.exception_handler(ClientGone)
+    async def _client_gone(request: Request, exc: ClientGone) -> Response:
+        log.warning("%s %s: %s; its body was dropped", request.method, request.url.path, exc)
+        return Response(status_code=400)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -123,7 +125,8 @@ def create_app(config: ServerConfig | None = None, models: dict[str, Model] | No
 
     @app.get("/healthz")
     def healthz() -> dict:
-        return {"status": "ok", "models": len(models), "sessions": store.live()}
+        return {"status": "ok", "models": len(models), "sessions": store.live(),
+                "wire_version": VERSION, "server_public_key": server.public_key.hex()}
 
     @app.get("/v1/models")
     def list_models() -> dict:
@@ -140,18 +143,31 @@ def create_app(config: ServerConfig | None = None, models: dict[str, Model] | No
 
     @app.post("/v1/sessions", status_code=201)
     async def create_session(request: Request) -> JSONResponse:
-        body = await read_body(request, cfg.max_key_upload_bytes)
-        return JSONResponse(await run_in_threadpool(store.create, body), status_code=201)
+        admission = gate.admit(request)
+        check_length(admission, cfg.max_key_upload_bytes)
+        store.precheck(admission.drone, admission.length)
+        async with gate.upload_slot(admission.drone), \
+                gate.inflight(admission.drone, admission.length):
+            body = await read_body(request, admission, cfg)
+            created = await run_in_threadpool(store.create, body, admission)
+            del body
+        return JSONResponse(created, status_code=201)
 
     @app.post("/v1/sessions/{sid}/act")
     async def act(sid: str, request: Request) -> Response:
-        session = store.authorize(sid, _bearer(request))
-        body = await read_body(request, cfg.max_act_body_bytes)
-        return Response(await run_in_threadpool(store.act, session, body), media_type=BINARY)
+        admission = gate.admit(request)
+        session = store.authorize(sid, _bearer(request), admission.drone)
+        check_length(admission, cfg.max_act_body_bytes)
+        async with gate.inflight(admission.drone, admission.length):
+            body = await read_body(request, admission, cfg)
+            answer = await run_in_threadpool(store.act, session, body)
+            del body
+        return Response(answer, media_type=BINARY)
 
     @app.delete("/v1/sessions/{sid}")
     async def delete_session(sid: str, request: Request) -> dict:
-        session = store.authorize(sid, _bearer(request))
+        admission = gate.admit(request)
+        session = store.authorize(sid, _bearer(request), admission.drone)
         await run_in_threadpool(store.delete, session)
         return {"deleted": sid}
 

@@ -22,7 +22,7 @@ from ciphernav.fhe import backend, execute
 from ciphernav.fhe import program as fprogram
 from ciphernav.fhe.compile import Plan, compile
 from ciphernav.serve.wire.bundle import program_bundle
-from ciphernav.serve.wire.shapes import SAMPLES, ByteShape
+from ciphernav.serve.wire.shapes import Skeleton
 
 #: Security levels OpenFHE calls standard; anything else is a test-only ring.
 SECURE_LEVELS = ("HEStd_128_classic", "HEStd_192_classic", "HEStd_256_classic",
@@ -41,7 +41,7 @@ class Model:
     context must equal `context_bytes` byte for byte; the server then evaluates in its own
     `context` (OpenFHE shares one context per parameter set anyway) and never parses a
     client's context bytes. `shapes` are the byte shapes every uploaded key and every input
-    ciphertext must have before OpenFHE parses it (`serve.shapes`).
+    ciphertext must have before OpenFHE parses it (`serve.wire.shapes`, exact skeletons).
     """
 
     name: str
@@ -50,7 +50,7 @@ class Model:
     digest: str
     context: backend.Context
     context_bytes: bytes
-    shapes: dict[str, ByteShape]
+    shapes: dict[str, Skeleton]
 
     def describe(self) -> dict[str, Any]:
         """What a drone needs to know before it makes keys for this model."""
@@ -108,48 +108,33 @@ def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool,
                  backend.context_to_bytes(ctx), learn_shapes(ctx, plan))
 
 
-#: Rotation-key shapes are learned only below this estimated size. Above it they were not
-#: reliable: learned from four throwaway sets of the shipped FHE-aware student (349 MiB each),
-#: the shape pinned a stretch that an honest fifth upload did not share (refused at byte
-#: 20,585,755), and learning holds two such sets in memory.
-MAX_LEARNED_ROTATION_BYTES = 256 * 2**20
-
-
-def _sample(ctx: backend.Context, plan: Plan, rotations: bool) -> dict[str, bytes]:
-    keys = ctx.keygen()
+def _sample(ctx: backend.Context, plan: Plan) -> tuple[str, dict[str, bytes]]:
+    """Throwaway keys made exactly as a drone makes them (`execute.make_keys`), serialised."""
+    keys = execute.make_keys(ctx, plan)
     zero = np.zeros(tuple(plan.program.input_shape))
     sample = {"public_key": backend.public_key_to_bytes(keys),
               "eval_mult_keys": backend.eval_mult_keys_to_bytes(keys),
+              "rotation_keys": backend.rotation_keys_to_bytes(keys),
               "ciphertext": backend.ciphertext_to_bytes(
                   execute.encrypt_input(ctx, plan, keys.public, zero)[0])}
-    if rotations:
-        ctx.rotation_keygen(keys, plan.rotations)
-        ctx.bootstrap_keygen(keys)
-        sample["rotation_keys"] = backend.rotation_keys_to_bytes(keys)
+    tag = ctx.key_tag(keys)
     backend.clear_eval_keys(ctx.cc)  # the throwaway keys
-    return sample
+    return tag, sample
 
 
-def learn_shapes(ctx: backend.Context, plan: Plan) -> dict[str, ByteShape]:
-    """The byte shapes of this model's keys and input ciphertexts, from throwaway keys.
+def learn_shapes(ctx: backend.Context, plan: Plan) -> dict[str, Skeleton]:
+    """The byte skeletons of this model's keys and input ciphertexts (`serve.wire.shapes`),
+    from two sets of throwaway keys.
 
     Runs before any session exists; each sample's keys leave OpenFHE's global maps as soon as
-    they are serialised. Rotation keys are included only when a set is estimated (one
-    relinearisation key's size per rotation) below MAX_LEARNED_ROTATION_BYTES and there is
-    no bootstrapping; otherwise uploads of them are parsed without a shape check.
+    they are serialised. Rotation keys included: their skeleton is exact, so it holds at any
+    size (the shipped student's set is 349 MiB; two are held while learning).
     """
-    first = _sample(ctx, plan, rotations=False)
-    estimate = len(first["eval_mult_keys"]) * len(plan.rotations)
-    rotations = plan.params.bootstrap is None and estimate <= MAX_LEARNED_ROTATION_BYTES
-    if rotations:
-        first = _sample(ctx, plan, rotations=True)
-    second = _sample(ctx, plan, rotations)
-    shapes = {k: ByteShape.learn(k, first[k], second[k]) for k in first}
-    del first, second
-    for _ in range(SAMPLES - 2):
-        more = _sample(ctx, plan, rotations)
-        shapes = {k: shape.refine(more[k]) for k, shape in shapes.items()}
-    return shapes
+    tag_a, first = _sample(ctx, plan)
+    tag_b, second = _sample(ctx, plan)
+    return {k: Skeleton.learn(k, first[k], second[k], ring_dim=plan.params.ring_dim,
+                              tags=(tag_a, tag_b), checksum=backend.CHECKSUM_SPAN)
+            for k in first}
 
 
 def load_models(folder: Path, ckks: CKKSConfig | None = None, allow_insecure: bool = False,

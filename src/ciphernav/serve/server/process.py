@@ -25,9 +25,11 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 class ServerProcess:
-    """`ciphernav serve` in a child process; a context manager that waits until it answers."""
+    """`ciphernav serve` in a child process serving the drones enrolled in `drones`; a context
+    manager that waits until it answers."""
 
-    def __init__(self, models_dir: Path, *, port: int = 0, host: str = "127.0.0.1",
+    def __init__(self, models_dir: Path, *, drones: Path, port: int = 0,
+                 host: str = "127.0.0.1",
                  extra_args: list[str] | None = None, threads: int | None = None,
                  log_path: Path | None = None, start_timeout: float = 300.0) -> None:
         self.host = host
@@ -35,7 +37,7 @@ class ServerProcess:
         self.url = f"http://{host}:{self.port}"
         self.args = [sys.executable, "-m", "ciphernav.cli.main", "serve", "--host", host,
                      "--port", str(self.port), "--models", str(models_dir),
-                     *(extra_args or [])]
+                     "--drones", str(drones), *(extra_args or [])]
         if threads is not None:
             self.args += ["--threads", str(threads)]
         self.log_path = log_path

@@ -4,7 +4,14 @@ A session is created from a KEYS envelope with five parts: a JSON header (model 
 model's digest, the drone's X25519 public value), the crypto context, the public key, the
 relinearisation keys and the rotation keys (bootstrapping keys included). There is no part
 for a secret key; the context must equal the model's byte for byte, and every key and
-ciphertext must have the model's byte shape (`serve.shapes`) before OpenFHE parses it.
+ciphertext must have the model's exact byte skeleton (`serve.wire.shapes`: lengths, counts,
+ring, moduli and key tag) before OpenFHE parses it.
+
+Each session belongs to the enrolled drone whose signed request opened it
+(`serve.server.gate`); only that drone may use or delete it, and the caps hold per drone
+(live sessions, key bytes) as well as in all. `precheck` applies the caps from the declared
+body length before the body is read. A session's idle clock is reset only by an observation
+whose MAC verifies, so junk sent with a stolen token does not keep a session alive.
 
 Keys are bound to the session by their OpenFHE key tag: the upload must carry the public
 key's tag only, no live session may share it, and every observation is checked to be
@@ -16,7 +23,6 @@ in process-global maps that `KeyCache` rebuilds on every change.
 from __future__ import annotations
 
 import collections
-import hashlib
 import hmac
 import json
 import secrets
@@ -30,10 +36,11 @@ from ciphernav.config import ServerConfig
 from ciphernav.fhe import backend, execute
 from ciphernav.serve.server.keycache import KeyCache, KeyTagInUse, KeyUploadError
 from ciphernav.serve.server.models import Model
-from ciphernav.serve.wire import auth
+from ciphernav.serve.server.gate import Admission
+from ciphernav.serve.wire import auth, identity
 from ciphernav.serve.wire.envelope import EnvelopeError, Kind, open_, seal
 from ciphernav.serve.wire.errors import ServeError
-from ciphernav.serve.wire.shapes import ShapeError
+from ciphernav.serve.wire.shapes import ForeignTag, ShapeError
 
 UPLOAD_PARTS = ("header", "context", "public_key", "eval_mult_keys", "rotation_keys")
 _TOMBSTONES = 4096
@@ -44,6 +51,7 @@ class Session:
     """Server-side state of one drone session (no secret key: the server never has one)."""
 
     id: str
+    drone: str
     model: Model
     token_digest: bytes
     mac_key: bytes
@@ -74,13 +82,44 @@ def _parse_header(raw: memoryview) -> dict[str, Any]:
     return header
 
 
+def _x25519_of(header: dict[str, Any]) -> bytes:
+    try:
+        peer = bytes.fromhex(header["x25519"])
+    except ValueError:
+        peer = b""
+    if len(peer) != 32:
+        raise ServeError(400, "bad_header", "x25519 must be 32 bytes in hex")
+    return peer
+
+
+def _check_key_parts(model: Model, pk_raw: memoryview, mult_raw: memoryview,
+                     rot_raw: memoryview) -> str:
+    """Every key part against the model's skeleton; the one key tag they all carry."""
+    shapes = model.shapes
+    try:
+        tag = shapes["public_key"].check(pk_raw)
+    except ShapeError as exc:
+        raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
+    for part, raw in (("eval_mult_keys", mult_raw), ("rotation_keys", rot_raw)):
+        try:
+            shapes[part].check(raw, tag)
+        except ForeignTag as exc:
+            raise ServeError(400, "bad_eval_keys", f"{part} part: these keys belong to another "
+                             f"key pair than the upload's public key ({exc})") from exc
+        except ShapeError as exc:
+            raise ServeError(400, "bad_eval_keys", f"{part} part: {exc}") from exc
+    return tag
+
+
 class SessionStore:
     """Creates, authorises, runs, expires and deletes sessions under the server's caps."""
 
     def __init__(self, models: dict[str, Model], config: ServerConfig,
+                 server: identity.ServerIdentity,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.models = models
         self.config = config
+        self.server = server
         self.clock = clock
         self._sessions: dict[str, Session] = {}
         self._gone: collections.OrderedDict[str, str] = collections.OrderedDict()
@@ -115,9 +154,29 @@ class SessionStore:
         return [s.id for s in old]
 
     # -- create ---------------------------------------------------------------------------
-    def create(self, body: bytes) -> dict[str, Any]:
-        """A new session from a KEYS envelope; returns the creation response (JSON-ready)."""
+    def precheck(self, drone: str, length: int) -> None:
+        """Refuse (429) a session the caps cannot take, from the declared body length alone."""
+        cfg = self.config
         self.reap()
+        with self._table:
+            live = list(self._sessions.values())
+        mine = [s for s in live if s.drone == drone]
+        if len(live) >= cfg.max_sessions:
+            raise ServeError(429, "too_many_sessions", f"{len(live)} sessions are live, the "
+                             "server's cap; retry after one ends")
+        if len(mine) >= cfg.max_sessions_per_drone:
+            raise ServeError(429, "too_many_sessions", f"drone {drone!r} has {len(mine)} live "
+                             f"sessions, its cap; delete one first")
+        if sum(s.key_bytes for s in mine) + length > cfg.max_key_bytes_per_drone:
+            raise ServeError(429, "key_memory_full", f"drone {drone!r} would hold more than "
+                             f"its cap of {cfg.max_key_bytes_per_drone} key bytes")
+        if sum(s.key_bytes for s in live) + length > cfg.max_total_key_bytes:
+            raise ServeError(429, "key_memory_full", f"holding {length} more key bytes would "
+                             f"exceed the server's cap of {cfg.max_total_key_bytes}")
+
+    def create(self, body: bytes | bytearray, admission: Admission) -> dict[str, Any]:
+        """A new session from a KEYS envelope the gate admitted; the creation response."""
+        self.precheck(admission.drone, len(body))
         try:
             msg = open_(body, Kind.KEYS, max_parts=len(UPLOAD_PARTS))
         except EnvelopeError as exc:
@@ -127,6 +186,29 @@ class SessionStore:
                              f"({', '.join(UPLOAD_PARTS)}), got {len(msg.parts)}")
         header_raw, ctx_raw, pk_raw, mult_raw, rot_raw = msg.parts
         header = _parse_header(header_raw)
+        model = self._model_of(header)
+        peer = _x25519_of(header)
+        if not hmac.compare_digest(ctx_raw, model.context_bytes):
+            raise ServeError(422, "context_mismatch", "the uploaded crypto context is not the "
+                             f"one model {model.name!r} is compiled for")
+        tag = _check_key_parts(model, pk_raw, mult_raw, rot_raw)
+        try:
+            public = backend.public_key_from_bytes(pk_raw)
+        except (backend.SerializationError, RuntimeError, MemoryError) as exc:
+            raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
+        if backend.key_tag_of(public) != tag:
+            raise ServeError(400, "bad_public_key", "the public key's tag is not the one its "
+                             "bytes carry")
+        key_bytes = len(mult_raw) + len(rot_raw)
+        zero = self._install(model, tag, public, mult_raw, rot_raw)
+        try:
+            return self._open(admission, model, tag, key_bytes, zero, peer)
+        except BaseException:
+            with self._fhe:
+                self._keys.remove(tag)
+            raise
+
+    def _model_of(self, header: dict[str, Any]) -> Model:
         model = self.models.get(header["model"])
         if model is None:
             raise ServeError(404, "unknown_model", f"no model {header['model']!r}; this "
@@ -135,40 +217,11 @@ class SessionStore:
             raise ServeError(409, "model_mismatch", f"model {model.name!r} is now "
                              f"{model.digest[:12]}, the drone compiled {header['digest'][:12]}; "
                              "fetch the Program again")
-        try:
-            peer = bytes.fromhex(header["x25519"])
-        except ValueError:
-            peer = b""
-        if len(peer) != 32:
-            raise ServeError(400, "bad_header", "x25519 must be 32 bytes in hex")
-        if not hmac.compare_digest(ctx_raw, model.context_bytes):
-            raise ServeError(422, "context_mismatch", "the uploaded crypto context is not the "
-                             f"one model {model.name!r} is compiled for")
-        key_bytes = len(mult_raw) + len(rot_raw)
-        with self._table:
-            if len(self._sessions) >= self.config.max_sessions:
-                raise ServeError(429, "too_many_sessions", f"{len(self._sessions)} sessions are "
-                                 "live, the server's cap; retry after one ends")
-            held = sum(s.key_bytes for s in self._sessions.values())
-        if held + key_bytes > self.config.max_total_key_bytes:
-            raise ServeError(429, "key_memory_full", f"holding {key_bytes} more key bytes would "
-                             f"exceed the server's cap of {self.config.max_total_key_bytes}")
-        shapes = model.shapes
-        try:
-            shapes["public_key"].check(pk_raw)
-        except ShapeError as exc:
-            raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
-        try:
-            shapes["eval_mult_keys"].check(mult_raw)
-            if "rotation_keys" in shapes:
-                shapes["rotation_keys"].check(rot_raw)
-        except ShapeError as exc:
-            raise ServeError(400, "bad_eval_keys", f"evaluation keys: {exc}") from exc
-        try:
-            public = backend.public_key_from_bytes(pk_raw)
-        except (backend.SerializationError, RuntimeError, MemoryError) as exc:
-            raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
-        tag = backend.key_tag_of(public)
+        return model
+
+    def _install(self, model: Model, tag: str, public: Any, mult_raw: memoryview,
+                 rot_raw: memoryview) -> Any:
+        """Load the session's evaluation keys; the exact zero under its public key."""
         with self._fhe:
             try:
                 self._keys.install(model.context, tag, mult_raw, rot_raw, model.plan.rotations)
@@ -176,42 +229,48 @@ class SessionStore:
                 status = 409 if isinstance(exc, KeyTagInUse) else 400
                 raise ServeError(status, "bad_eval_keys", str(exc)) from exc
             try:
-                zero = model.context.exact_zero(public, model.plan.input_level)
+                return model.context.exact_zero(public, model.plan.input_level)
             except RuntimeError as exc:
                 self._keys.remove(tag)
                 raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
+
+    def _open(self, admission: Admission, model: Model, tag: str, key_bytes: int, zero: Any,
+              peer: bytes) -> dict[str, Any]:
+        """Agree the MAC key, sign the exchange, and enter the session in the table."""
         server_private, server_public = auth.keypair()
-        sid = secrets.token_hex(16)
-        token = auth.new_token()
-        transcript = hashlib.sha256(body).digest()
         try:
             shared = auth.shared_secret(server_private, peer)
         except ValueError as exc:
-            with self._fhe:
-                self._keys.remove(tag)
             raise ServeError(400, "bad_header", str(exc)) from exc
+        sid, token = secrets.token_hex(16), auth.new_token()
+        transcript = bytes.fromhex(admission.body_sha256)
         mac_key = auth.session_mac_key(shared, transcript, sid)
-        session = Session(sid, model, auth.token_digest(token), mac_key, tag, key_bytes,
-                          self.clock(), zero)
+        session = Session(sid, admission.drone, model, auth.token_digest(token), mac_key, tag,
+                          key_bytes, self.clock(), zero)
         with self._table:
-            full = len(self._sessions) >= self.config.max_sessions
+            live = list(self._sessions.values())
+            full = (len(live) >= self.config.max_sessions
+                    or sum(s.drone == admission.drone for s in live)
+                    >= self.config.max_sessions_per_drone)
             if not full:
                 self._sessions[sid] = session
         if full:
-            with self._fhe:
-                self._keys.remove(tag)
-            raise ServeError(429, "too_many_sessions", "the server's session cap was reached "
-                             "while this session was being set up; retry after one ends")
-        confirm = auth.mac(mac_key, b"ciphernav/v1 session created",
+            raise ServeError(429, "too_many_sessions", "a session cap was reached while this "
+                             "session was being set up; retry after one ends")
+        confirm = auth.mac(mac_key, b"ciphernav/v2 session created",
                            transcript + sid.encode() + token.encode() + server_public)
+        signature = identity.sign_session(self.server, identity.session_statement(
+            transcript, sid, server_public, admission.drone, admission.nonce))
         return {"session_id": sid, "token": token, "server_x25519": server_public.hex(),
+                "server_signature": signature.hex(), "drone": admission.drone,
                 "model": model.name, "key_tag": tag, "key_bytes": key_bytes,
                 "idle_timeout_seconds": self.config.session_idle_seconds,
                 "confirm": confirm.hex()}
 
     # -- use ------------------------------------------------------------------------------
-    def authorize(self, sid: str, token: str | None) -> Session:
-        """The live session `sid` if `token` is its bearer token."""
+    def authorize(self, sid: str, token: str | None, drone: str) -> Session:
+        """The live session `sid` if `token` is its bearer token and `drone` owns it (its idle
+        clock is not reset here: only an authentic observation does that)."""
         self.reap()
         with self._table:
             session = self._sessions.get(sid)
@@ -224,10 +283,11 @@ class SessionStore:
         if not token or not hmac.compare_digest(auth.token_digest(token),
                                                 session.token_digest):
             raise ServeError(401, "bad_token", "missing or wrong bearer token for this session")
-        session.last_used = self.clock()
+        if session.drone != drone:
+            raise ServeError(403, "not_your_session", f"session {sid} belongs to another drone")
         return session
 
-    def act(self, session: Session, body: bytes) -> bytes:
+    def act(self, session: Session, body: bytes | bytearray) -> bytes:
         """One encrypted decision: OBSERVATION envelope in, ACTION envelope out."""
         plan = session.model.plan
         n = plan.input_layout.num_cts
@@ -235,6 +295,7 @@ class SessionStore:
             msg = open_(body, Kind.OBSERVATION, key=session.mac_key, session_id=session.id)
         except EnvelopeError as exc:
             raise ServeError(400, "bad_envelope", str(exc)) from exc
+        session.last_used = self.clock()  # authentic: the MAC verified
         if len(msg.parts) != n:
             raise ServeError(422, "wrong_ciphertext_count", f"model {session.model.name!r} "
                              f"takes {n} ciphertext(s), got {len(msg.parts)}")
@@ -247,9 +308,15 @@ class SessionStore:
                 raise ServeError(410, "session_expired", f"session {session.id} ended")
             try:
                 for p in msg.parts:
-                    session.model.shapes["ciphertext"].check(p)
+                    session.model.shapes["ciphertext"].check(p, session.key_tag)
+            except ForeignTag as exc:
+                raise ServeError(422, "bad_ciphertext", f"a ciphertext encrypted under another "
+                                 f"key than this session's: {exc}") from exc
+            except ShapeError as exc:
+                raise ServeError(400, "bad_ciphertext", str(exc)) from exc
+            try:
                 cts = [backend.ciphertext_from_bytes(p) for p in msg.parts]
-            except (ShapeError, backend.SerializationError, RuntimeError, MemoryError) as exc:
+            except (backend.SerializationError, RuntimeError, MemoryError) as exc:
                 raise ServeError(400, "bad_ciphertext", str(exc)) from exc
             t0 = time.perf_counter()
             try:

@@ -1,4 +1,5 @@
-"""Session secrets: X25519 key agreement, HKDF, bearer tokens and message MACs.
+"""Session secrets and identities: Ed25519 signatures, X25519 key agreement, HKDF, bearer
+tokens and message MACs.
 
 CKKS ciphertexts are malleable (anyone on the path can add to or scale an encrypted action),
 so every observation and action body carries an HMAC-SHA256 tag under a key only the drone
@@ -7,12 +8,19 @@ sends an ephemeral public value with its evaluation keys, the server answers wit
 and both derive the MAC key with HKDF over the shared secret and a transcript (a hash of the
 exact upload), so a passive eavesdropper learns neither the key nor how to forge a message.
 
-Threat model, honestly: without TLS, an *active* attacker present at session creation can
-run the exchange with each side and substitute its own evaluation keys; the MAC then protects
-only against attackers who arrive later. Run the server behind TLS (`uvicorn
---ssl-keyfile/--ssl-certfile`, `ciphernav serve --tls-key/--tls-cert`) to close that gap.
-X25519 (RFC 7748) and HKDF-SHA256 (RFC 5869) come from the `cryptography` package
-(constant-time, maintained); only the derivation's inputs and labels are ours.
+The exchange is authenticated with long-term Ed25519 identities (`serve.wire.identity`): the
+drone signs the head of its upload request, which names the SHA-256 of the whole upload
+(its X25519 value, evaluation keys, model and digest included), and the server signs its
+X25519 value together with that hash, the session id and the drone's name, under its own
+identity key, which the drone pinned at enrolment. An active attacker at session creation
+can therefore neither substitute keys or an X25519 value towards the server (the drone's
+signature fails) nor towards the drone (the server's signature fails); TLS stays available
+for confidentiality of the metadata.
+
+Ed25519 (RFC 8032), X25519 (RFC 7748) and HKDF-SHA256 (RFC 5869) come from the
+`cryptography` package (constant-time, maintained); only the signed statements, the
+derivation's inputs and the labels are ours. Every signature and MAC is domain-separated by a
+label naming the wire version (`ciphernav/v2 ...`).
 """
 
 from __future__ import annotations
@@ -21,21 +29,55 @@ import hashlib
 import hmac
 import secrets
 
+from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 MAC_BYTES = 32
 TOKEN_BYTES = 32
+SIGNATURE_BYTES = 64
+IDENTITY_KEY_BYTES = 32
+_RAW = serialization.Encoding.Raw
+
+
+def identity_keypair() -> tuple[bytes, bytes]:
+    """A fresh long-term Ed25519 (private, public) pair, 32 raw bytes each."""
+    private = Ed25519PrivateKey.generate()
+    return (private.private_bytes(_RAW, serialization.PrivateFormat.Raw,
+                                  serialization.NoEncryption()),
+            private.public_key().public_bytes(_RAW, serialization.PublicFormat.Raw))
+
+
+def identity_public(private: bytes) -> bytes:
+    """The Ed25519 public key of a raw 32-byte private key."""
+    return (Ed25519PrivateKey.from_private_bytes(private).public_key()
+            .public_bytes(_RAW, serialization.PublicFormat.Raw))
+
+
+def sign(private: bytes, label: bytes, data: bytes) -> bytes:
+    """Ed25519 signature of `label`, a zero byte, then `data`."""
+    return Ed25519PrivateKey.from_private_bytes(private).sign(label + b"\x00" + data)
+
+
+def verify_signature(public: bytes, label: bytes, data: bytes, signature: bytes) -> bool:
+    """Whether `signature` is `sign(private, label, data)` for the private key of `public`."""
+    if len(public) != IDENTITY_KEY_BYTES or len(signature) != SIGNATURE_BYTES:
+        return False
+    try:
+        Ed25519PublicKey.from_public_bytes(public).verify(signature, label + b"\x00" + data)
+    except InvalidSignature:
+        return False
+    return True
 
 
 def keypair() -> tuple[bytes, bytes]:
     """A fresh ephemeral X25519 (private, public) pair, 32 raw bytes each."""
     private = X25519PrivateKey.generate()
-    raw = serialization.Encoding.Raw
-    return (private.private_bytes(raw, serialization.PrivateFormat.Raw,
+    return (private.private_bytes(_RAW, serialization.PrivateFormat.Raw,
                                   serialization.NoEncryption()),
-            private.public_key().public_bytes(raw, serialization.PublicFormat.Raw))
+            private.public_key().public_bytes(_RAW, serialization.PublicFormat.Raw))
 
 
 def shared_secret(private: bytes, peer_public: bytes) -> bytes:
@@ -58,7 +100,7 @@ def derive_key(secret: bytes, salt: bytes, info: bytes, length: int = 32) -> byt
 
 def session_mac_key(shared: bytes, transcript: bytes, session_id: str) -> bytes:
     """The session's MAC key: bound to the shared secret, the upload's hash and the session."""
-    return derive_key(shared, transcript, b"ciphernav/v1 session mac " + session_id.encode())
+    return derive_key(shared, transcript, b"ciphernav/v2 session mac " + session_id.encode())
 
 
 def new_token() -> str:

@@ -3,7 +3,7 @@
 Layout, little-endian::
 
     0   4   magic  b"CNAV"
-    4   1   version (1)
+    4   1   version (2: enrolled drones, signed requests; 1 is refused)
     5   1   kind   (KEYS=1 drone->server, OBSERVATION=2 drone->server, ACTION=3
                     server->drone, PROGRAM=4 server->drone)
     6   2   n      number of parts (<= MAX_PARTS)
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from ciphernav.serve.wire import auth
 
 MAGIC = b"CNAV"
-VERSION = 1
+VERSION = 2
 MAX_PARTS = 4096
 _HEAD = struct.Struct("<4sBBHQ")
 TAG_BYTES = 32
@@ -65,7 +65,7 @@ class Message:
 
 
 def _label(kind: Kind, session_id: str) -> bytes:
-    return b"ciphernav/v1 " + kind.name.encode() + b" " + session_id.encode()
+    return b"ciphernav/v2 " + kind.name.encode() + b" " + session_id.encode()
 
 
 def seal_stream(kind: Kind, parts: list[bytes], *, seq: int = 0, key: bytes | None = None,
@@ -110,7 +110,9 @@ def peek(data: bytes) -> tuple[Kind, int]:
     if magic != MAGIC:
         raise EnvelopeError("not a ciphernav envelope (bad magic)")
     if version != VERSION:
-        raise EnvelopeError(f"envelope version {version} is not supported (this is {VERSION})")
+        raise EnvelopeError(f"envelope version {version} is not supported: this side speaks "
+                            f"wire version {VERSION} only; update the "
+                            f"{'drone' if version < VERSION else 'server'} software")
     try:
         return Kind(kind), seq
     except ValueError:
