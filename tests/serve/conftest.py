@@ -3,7 +3,7 @@
 `tiny` takes a (1, 4, 6) frame (ring 2^12: milliseconds per decision); `flight8` takes the
 (1, 8, 24) stacked frames of an 8-pixel camera, so whole flights stay fast. Both are a dense
 layer and a low-degree polynomial; `flight8` steers hard left so episodes end quickly.
-`enrolled` enrols drones D1 and D2 (one allow-list, one server identity) for every server.
+`enrolled` enrols drones D1 to D4 (one allow-list, one server identity) for every server.
 """
 
 from __future__ import annotations
@@ -22,26 +22,28 @@ from ciphernav.serve.drone.client import NavClient
 from ciphernav.serve.server.app import create_app
 from ciphernav.serve.wire.identity import DroneCredentials, enrol
 
+DRONES = ("D1", "D2", "D3", "D4")
 #: test servers let a drone send this many requests per second (flights take milliseconds)
 FAST = 10_000
 
 
 @dataclass(frozen=True)
 class Enrolled:
-    """An allow-list with drones D1 and D2, their credentials, and the server identity."""
+    """An allow-list with drones D1 to D4, their credentials, and the server identity."""
 
     drones: Path
     identity: Path
     creds: dict[str, DroneCredentials]
+    paths: dict[str, Path]
 
 
 @pytest.fixture(scope="session")
 def enrolled(tmp_path_factory) -> Enrolled:
     folder = tmp_path_factory.mktemp("enrolment")
     drones = folder / "drones.json"
-    creds = {name: DroneCredentials.load(enrol(name, drones, folder / name).credentials_path)
-             for name in ("D1", "D2")}
-    return Enrolled(drones, folder / "server_identity.json", creds)
+    paths = {name: enrol(name, drones, folder / name).credentials_path for name in DRONES}
+    return Enrolled(drones, folder / "server_identity.json",
+                    {n: DroneCredentials.load(p) for n, p in paths.items()}, paths)
 
 
 @pytest.fixture(scope="session")

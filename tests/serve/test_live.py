@@ -3,9 +3,11 @@ server that disappears mid-flight, and the `fly` / `demo` commands."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import threading
+import time
 
 import httpx
 import numpy as np
@@ -20,16 +22,26 @@ from ciphernav.serve.drone.demo import DemoError, best_model, run_demo
 from ciphernav.serve.drone.flight import fly
 from ciphernav.serve.server.process import ServerProcess
 from ciphernav.serve.wire.envelope import Kind, seal
+from ciphernav.serve.wire.identity import sign_request
 from ciphernav.sim.latency import Latency
 
-INSECURE = ["--allow-insecure-params"]
+#: test ring, and request rates and per-drone sessions that tests' fast flights need
+INSECURE = ["--allow-insecure-params", "--drone-rate", "10000", "--drone-burst", "10000",
+            "--max-sessions-per-drone", "8"]
 
 
 @pytest.fixture(scope="module")
-def live(models_dir, tmp_path_factory):
+def live(models_dir, enrolled, tmp_path_factory):
     log = tmp_path_factory.mktemp("live") / "server.log"
-    with ServerProcess(models_dir, extra_args=INSECURE, threads=1, log_path=log) as srv:
+    with ServerProcess(models_dir, drones=enrolled.drones, extra_args=INSECURE, threads=1,
+                       log_path=log) as srv:
         yield srv
+
+
+@pytest.fixture()
+def nav(live, enrolled):
+    """A client of the live server for drone D1."""
+    return lambda **kw: NavClient(live.url, credentials=enrolled.creds["D1"], **kw)
 
 
 def check_actions(session: DroneSession, steps: int, seed: int) -> None:
@@ -41,40 +53,39 @@ def check_actions(session: DroneSession, steps: int, seed: int) -> None:
 
 
 def _malformed(rng: np.random.Generator, i: int, good: DroneSession, upload: bytes,
-               obs: bytes) -> tuple[str, str, dict]:
-    """Request i of the fuzz: (method, path, httpx kwargs), cycling through kinds of fault."""
-    act = f"/v1/sessions/{good.session_id}/act"
-    auth = {"Authorization": f"Bearer {good.token}"}
+               obs: bytes) -> tuple[str, str, bytes, str | None, bool]:
+    """Request i of the fuzz: (method, path, body, bearer token, signed?), cycling through
+    kinds of fault."""
+    act, token = f"/v1/sessions/{good.session_id}/act", good.token
     kind = i % 10
     junk = rng.integers(0, 256, int(rng.integers(0, 4096))).astype(np.uint8).tobytes()
     if kind == 0:
-        return "POST", act, {"content": junk, "headers": auth}
+        return "POST", act, junk, token, True
     if kind == 1:
-        return "POST", act, {"content": obs[: int(rng.integers(0, len(obs)))], "headers": auth}
+        return "POST", act, obs[: int(rng.integers(0, len(obs)))], token, True
     if kind == 2:
         b = bytearray(obs)
         b[int(rng.integers(0, len(b)))] ^= int(rng.integers(1, 256))
-        return "POST", act, {"content": bytes(b), "headers": auth}
+        return "POST", act, bytes(b), token, True
     if kind == 3:
-        return "POST", act, {"content": obs, "headers": {"Authorization": "Bearer forged"}}
+        return "POST", act, obs, "forged", True
     if kind == 4:
-        return "POST", f"/v1/sessions/{junk[:8].hex() or 'x'}/act", {"content": obs,
-                                                                        "headers": auth}
+        return "POST", f"/v1/sessions/{junk[:8].hex() or 'x'}/act", obs, token, True
     if kind == 5:
-        return "POST", "/v1/sessions", {"content": junk}
+        return "POST", "/v1/sessions", junk, None, True
     if kind == 6:
         b = bytearray(upload)
         b[int(rng.integers(0, len(b)))] ^= int(rng.integers(1, 256))
-        return "POST", "/v1/sessions", {"content": bytes(b)}
+        return "POST", "/v1/sessions", bytes(b), None, True
     if kind == 7:
-        return "POST", "/v1/sessions", {"content": upload[: int(rng.integers(0, len(upload)))]}
+        return "POST", "/v1/sessions", upload[: int(rng.integers(0, len(upload)))], None, True
     if kind == 8:
-        return "POST", act, {"content": seal(Kind.KEYS, [junk]), "headers": auth}
-    return "DELETE", f"/v1/sessions/{good.session_id}", {"headers": {"Authorization": "x"}}
+        return "POST", act, seal(Kind.KEYS, [junk]), token, False
+    return "DELETE", f"/v1/sessions/{good.session_id}", b"", "x", True
 
 
-def test_fuzz_then_sessions_still_get_correct_actions(live):
-    client = NavClient(live.url)
+def test_fuzz_then_sessions_still_get_correct_actions(live, nav, enrolled):
+    client = nav()
     bystander = DroneSession.open(client, "tiny")
     check_actions(bystander, 1, 0)
     upload = seal(Kind.KEYS, [b'{"model": "tiny"}', b"ctx", b"pk", b"mk", b"rk"])
@@ -84,8 +95,12 @@ def test_fuzz_then_sessions_still_get_correct_actions(live):
     statuses: dict[int, int] = {}
     with httpx.Client(base_url=live.url, timeout=30) as http:
         for i in range(1200):
-            method, path, kw = _malformed(rng, i, bystander, upload, obs)
-            resp = http.request(method, path, **kw)
+            method, path, body, token, sign = _malformed(rng, i, bystander, upload, obs)
+            head = sign_request(enrolled.creds["D1"], method, path,
+                                hashlib.sha256(body).hexdigest(), len(body),
+                                time.time()) if sign else {}
+            auth = {"Authorization": f"Bearer {token}"} if token else {}
+            resp = http.request(method, path, content=body, headers={**head, **auth})
             statuses[resp.status_code] = statuses.get(resp.status_code, 0) + 1
             assert 400 <= resp.status_code < 500, (i, resp.status_code, resp.text[:200])
             assert resp.json()["error"]["message"]
@@ -97,13 +112,14 @@ def test_fuzz_then_sessions_still_get_correct_actions(live):
         s.close()
 
 
-def test_four_drones_fly_at_once(live):
+def test_four_drones_fly_at_once(live, nav, enrolled):
     errors: list[BaseException] = []
-    before = NavClient(live.url).health()["sessions"]
+    before = nav().health()["sessions"]
 
     def drone(k: int) -> None:
         try:
-            session = DroneSession.open(NavClient(live.url), "tiny")
+            client = NavClient(live.url, credentials=enrolled.creds[f"D{k + 1}"])
+            session = DroneSession.open(client, "tiny")
             check_actions(session, 6, 10 + k)
             session.close()
         except BaseException as exc:  # noqa: BLE001 - reported below
@@ -115,13 +131,16 @@ def test_four_drones_fly_at_once(live):
     for t in threads:
         t.join(timeout=300)
     assert not errors, errors
-    assert NavClient(live.url).health()["sessions"] == before
+    assert nav().health()["sessions"] == before
 
 
-def test_a_vanished_server_leaves_the_drone_flying_its_last_command(models_dir, flight_sim):
-    srv = ServerProcess(models_dir, extra_args=INSECURE, threads=1).start()
+def test_a_vanished_server_leaves_the_drone_flying_its_last_command(models_dir, flight_sim,
+                                                                     enrolled):
+    srv = ServerProcess(models_dir, drones=enrolled.drones, extra_args=INSECURE,
+                        threads=1).start()
     try:
-        session = DroneSession.open(NavClient(srv.url, timeout=10), "flight8")
+        session = DroneSession.open(NavClient(srv.url, timeout=10,
+                                              credentials=enrolled.creds["D1"]), "flight8")
 
         def pull_the_plug(rec) -> None:
             if rec.step == 3:
@@ -141,8 +160,8 @@ def test_a_vanished_server_leaves_the_drone_flying_its_last_command(models_dir, 
     assert result["faults"] == len(later) and "unreachable" in result["first_fault"]
 
 
-def test_a_measured_flight_advances_the_world_by_each_decisions_latency(live, flight_sim):
-    session = DroneSession.open(NavClient(live.url), "flight8")
+def test_a_measured_flight_advances_the_world_by_each_decisions_latency(nav, flight_sim):
+    session = DroneSession.open(nav(), "flight8")
     result = fly(session, 1, seed=0, sim=flight_sim)
     session.close()
     dt = flight_sim.dt
@@ -156,7 +175,7 @@ def test_a_measured_flight_advances_the_world_by_each_decisions_latency(live, fl
     assert result["sim_seconds"] == pytest.approx(result["steps"] * dt)
 
 
-def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim):
+def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim, enrolled):
     import ciphernav.serve.drone.flight as flight
 
     real = flight.fly
@@ -164,6 +183,7 @@ def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim)
         s, n, seed, sim=flight_sim, **kw))
     out, gif = tmp_path / "fly.json", tmp_path / "fly.gif"
     result = CliRunner().invoke(app, ["fly", "--server", live.url, "--model", "flight8",
+                                      "--credentials", str(enrolled.paths["D1"]),
                                       "--episodes", "2", "--json", str(out), "--gif", str(gif)])
     assert result.exit_code == 0, result.output
     figures = json.loads(out.read_text())
@@ -195,8 +215,8 @@ def test_demo_flies_real_camera_frames_encrypted(frame_models_dir, tmp_path):
     assert (tmp_path / "demo" / "demo.gif").stat().st_size > 0
 
 
-def test_a_spent_time_budget_stops_the_flight(live, flight_sim):
-    session = DroneSession.open(NavClient(live.url), "flight8")
+def test_a_spent_time_budget_stops_the_flight(nav, flight_sim):
+    session = DroneSession.open(nav(), "flight8")
     result = fly(session, 1, seed=0, sim=flight_sim, time_budget=0.0)
     session.close()
     episode = result["per_episode"][0]

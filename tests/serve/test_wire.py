@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 import pytest
 
 from ciphernav.serve.wire import auth, shapes
 from ciphernav.serve.wire.envelope import EnvelopeError, Kind, open_, peek, seal
-from ciphernav.serve.wire.shapes import ByteShape, ShapeError
+from ciphernav.serve.wire.shapes import ForeignTag, ShapeError
 
 KEY = b"k" * 32
 
@@ -71,32 +73,48 @@ def test_unauthenticated_kinds_catch_corruption():
         seal(Kind.OBSERVATION, [b"x"])
 
 
-def test_byte_shapes_pin_structure_and_free_data(monkeypatch):
+RING = 16
+
+
+def fake_serialisation(rng: np.random.Generator, tag: str, count: int = RING,
+                       params: bytes = b"moduli:0001") -> bytes:
+    """Wrapper checksum, structure, a tag, two coefficient arrays, structure between."""
+    def array() -> bytes:
+        return struct.pack("<Q", count) + rng.integers(1, 2**50, RING, dtype=np.uint64).tobytes()
+
+    return (b"CN" + rng.bytes(4) + b"head" + struct.pack("<Q", 32) + tag.encode() + params
+            + array() + b"--between--" + array() + b"--end")
+
+
+def test_skeletons_pin_structure_free_coefficients_and_bind_the_key_tag():
     rng = np.random.default_rng(0)
-    head, mid = b"HEADER--sizes:00000010", b"--more-structure--"
-
-    def sample() -> bytes:
-        return head + rng.bytes(40) + mid + rng.bytes(33)
-
-    monkeypatch.setattr(shapes, "CHUNK", 16)  # runs that cross chunk boundaries
-    shape = ByteShape.learn("thing", sample(), sample())
-    for _ in range(2):
-        shape = shape.refine(sample())
-    assert [b for _, b in shape.fixed] == [head, mid[1:]]
-    shape.check(sample())
-    crafted = bytearray(sample())
-    crafted[15] ^= 0x40
-    with pytest.raises(ShapeError, match="structure differs at byte 0"):
-        shape.check(bytes(crafted))
-    # a data word whose top byte has 2 random bits, then structure: that byte stays free
-    tops = iter([1, 1, 1, 1, 2])
-
-    def words() -> bytes:
-        return head + rng.bytes(4) + bytes([next(tops)]) + mid
-
-    shape = ByteShape.learn("words", words(), words())
-    for _ in range(2):
-        shape = shape.refine(words())
-    shape.check(words())
+    tags = ["a" * 32, "b" * 32, "c" * 32]
+    sk = shapes.Skeleton.learn("thing", fake_serialisation(rng, tags[0]),
+                               fake_serialisation(rng, tags[1]), ring_dim=RING,
+                               tags=(tags[0], tags[1]), checksum=(2, 6))
+    assert len(sk.arrays) == 2 and len(sk.tags) == 1
+    honest = fake_serialisation(rng, tags[2])
+    assert sk.check(honest) == tags[2]
+    assert sk.check(honest, tags[2]) == tags[2]
+    with pytest.raises(ForeignTag, match="another key"):
+        sk.check(honest, tags[0])
+    # a length field made huge (what made OpenFHE allocate gigabytes), or another context's
+    # moduli: structure differs; a longer or shorter serialisation: length differs
+    huge = fake_serialisation(rng, tags[2], count=2**40)
+    with pytest.raises(ShapeError, match="structure differs"):
+        sk.check(huge)
+    with pytest.raises(ShapeError, match="structure differs"):
+        sk.check(fake_serialisation(rng, tags[2], params=b"moduli:0002"))
     with pytest.raises(ShapeError, match="bytes, got"):
-        shape.check(sample() + b"\0")
+        sk.check(honest + b"\0")
+    with pytest.raises(ShapeError, match="hex digits"):
+        sk.check(fake_serialisation(rng, "Z" * 32))
+
+
+def test_a_skeleton_is_not_learned_from_samples_whose_structure_differs():
+    rng = np.random.default_rng(1)
+    a = fake_serialisation(rng, "a" * 32, params=b"moduli:0001")
+    b = fake_serialisation(rng, "b" * 32, params=b"moduli:0002")
+    with pytest.raises(ShapeError, match="differ in structure"):
+        shapes.Skeleton.learn("thing", a, b, ring_dim=RING, tags=("a" * 32, "b" * 32),
+                              checksum=(2, 6))
