@@ -130,9 +130,8 @@ def fly_cmd(
     moving on while each is computed."""
     lat = parse_latency(latency)
     from ciphernav.provenance import write_json
-    from ciphernav.serve.drone.client import DroneSession, NavClient
+    from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient
     from ciphernav.serve.drone.flight import fly
-    from ciphernav.serve.drone.client import IntegrityError
     from ciphernav.serve.wire.errors import ServeError
     from ciphernav.serve.wire.identity import DroneCredentials, IdentityError
 

@@ -1,14 +1,14 @@
 """The drone's side: keys, encryption, upload, authenticated requests, decryption.
 
-The secret key is made here and stays here (in this process, or in a 0600 file the user
-names); only the context, the public key and evaluation keys are uploaded. The drone is
-enrolled (`serve.wire.identity`): it signs the head of every POST and DELETE with its
-Ed25519 key, the head of the key upload naming the SHA-256 of the whole upload, and it
-verifies the server's signature over the session's key exchange against the server key it
-pinned at enrolment, so neither side can be handed substituted keys or X25519 values. The drone fetches
-the Program from the server, checks it against the advertised digest, and compiles it itself
-(the compile is deterministic), so it knows the input layout, the rotations to make keys for,
-and how to decode the output.
+The secret key is made here and stays here (in this process, or in a 0600 file the user names);
+only the context, the public key and evaluation keys are uploaded. The drone is enrolled
+(`serve.wire.identity`): it signs the head of every POST and DELETE with its Ed25519 key, the
+head of the key upload naming the SHA-256 of the whole upload, and it verifies the server's
+signature over the session's key exchange against the server key it pinned at enrolment, so
+neither side can be handed substituted keys or X25519 values. The drone fetches the Program from
+the server, checks it against the advertised digest, and compiles it itself (the compile is
+deterministic), so it knows the input layout, the rotations to make keys for, and how to decode
+the output.
 
 Faults the flight loop must survive are raised as distinct exceptions: `ServerUnavailable`
 (connection refused, reset, timed out: the server is gone), `IntegrityError` (a response that

@@ -1,11 +1,11 @@
 """`ciphernav demo`: one encrypted flight end to end on this machine.
 
 It enrols a drone of its own in a temporary folder (identity, allow-list, server identity:
-`serve.wire.identity.enrol`), starts a navigation server on loopback serving only that drone
-(a child process holding only public material), makes the drone's keys, uploads the public evaluation keys, flies one evaluation world with
-every action computed on ciphertexts, prints a line per step and a summary table, writes the
-GIF and the JSON, and stops the server. Without a shipped Program it stops with a clear
-message: no stand-in model is ever made up.
+`serve.wire.identity.enrol`), starts a navigation server on loopback serving only that drone (a
+child process holding only public material), makes the drone's keys, uploads the public
+evaluation keys, flies one evaluation world with every action computed on ciphertexts, prints a
+line per step and a summary table, writes the GIF and the JSON, and stops the server. Without a
+shipped Program it stops with a clear message: no stand-in model is ever made up.
 """
 
 from __future__ import annotations

@@ -34,9 +34,9 @@ from typing import Any
 
 from ciphernav.config import ServerConfig
 from ciphernav.fhe import backend, execute
+from ciphernav.serve.server.gate import Admission
 from ciphernav.serve.server.keycache import KeyCache, KeyTagInUse, KeyUploadError
 from ciphernav.serve.server.models import Model
-from ciphernav.serve.server.gate import Admission
 from ciphernav.serve.wire import auth, identity
 from ciphernav.serve.wire.envelope import EnvelopeError, Kind, open_, seal
 from ciphernav.serve.wire.errors import ServeError
