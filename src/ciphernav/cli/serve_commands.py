@@ -57,7 +57,12 @@ def serve_cmd(
     """Serve compiled Programs: drones upload public keys, send ciphertexts, get ciphertexts."""
     if (tls_key is None) != (tls_cert is None):
         raise typer.BadParameter("give both --tls-key and --tls-cert, or neither")
+    import logging
+
     import uvicorn
+
+    logging.basicConfig(level=logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
 
     from ciphernav.serve.server.app import create_app
     from ciphernav.serve.server.models import ModelError
