@@ -120,7 +120,7 @@ class Gate:
         if declared is None:
             raise ServeError(411, "length_required", "send a Content-Length (chunked bodies "
                              "are not accepted)")
-        if not declared.isdigit() or len(declared) > 15:
+        if not declared.isdigit():
             raise ServeError(400, "bad_length", "Content-Length is not a number")
         return int(declared)
 
