@@ -23,7 +23,7 @@ import pytest
 from ciphernav.fhe import backend, plain
 from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient, encode_observation
 from ciphernav.serve.server.process import ServerProcess
-from ciphernav.serve.wire import auth, identity
+from ciphernav.serve.wire import auth
 from ciphernav.serve.wire.envelope import Kind, seal
 from ciphernav.serve.wire.errors import ServeError
 from ciphernav.serve.wire.identity import DroneCredentials, sign_request
