@@ -202,6 +202,16 @@ def test_a_disconnect_mid_upload_frees_the_body_and_logs_one_line(hostile, enrol
     assert NavClient(hostile.url).health()["status"] == "ok"
 
 
+def test_an_upload_refused_before_its_body_is_read_is_told_why(hostile, enrolled):
+    client = NavClient(hostile.url, credentials=enrolled.creds["D3"])
+    held = [DroneSession.open(client, "tiny") for _ in range(2)]  # the per-drone cap of 2
+    with pytest.raises(ServeError) as exc:
+        DroneSession.open(client, "tiny")  # streams megabytes the server never reads
+    assert (exc.value.status, exc.value.code) == (429, "too_many_sessions")
+    for s in held:
+        s.close()
+
+
 # -- through the TestClient -----------------------------------------------------------------
 def test_unenrolled_forged_replayed_and_stale_heads_are_refused(server, enrolled):
     tc, client = server

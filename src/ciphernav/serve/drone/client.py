@@ -180,7 +180,7 @@ class KeyUpload:
     parts: dict[str, int] = field(default_factory=dict)
 
 
-def _digest(pieces: Iterator[bytes]) -> bytes:
+def transcript_digest(pieces: Iterator[bytes]) -> bytes:
     """SHA-256 of an envelope's pieces (the upload transcript), without joining them."""
     h = hashlib.sha256()
     for piece in pieces:
@@ -259,7 +259,7 @@ class DroneSession:
         sizes = {k: len(v) for k, v in parts.items()}
         envelope = [header, *parts.values()]
         total, pieces = seal_stream(Kind.KEYS, envelope)
-        transcript = _digest(pieces)
+        transcript = transcript_digest(pieces)
         say(f"uploading {total / 2**20:.1f} MiB of public evaluation keys "
             "(the secret key stays on the drone)")
         t0 = time.perf_counter()

@@ -22,7 +22,7 @@ from ciphernav.fhe import backend, execute
 from ciphernav.fhe import program as fprogram
 from ciphernav.fhe.compile import Plan, compile
 from ciphernav.serve.wire.bundle import program_bundle
-from ciphernav.serve.wire.shapes import Skeleton
+from ciphernav.serve.wire.shapes import ShapeError, Skeleton
 
 #: Security levels OpenFHE calls standard; anything else is a test-only ring.
 SECURE_LEVELS = ("HEStd_128_classic", "HEStd_192_classic", "HEStd_256_classic",
@@ -104,8 +104,13 @@ def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool,
         ctx.plaintext_budget = plaintext_cache_bytes
         if plaintext_cache_bytes > 0:
             execute.prepare(ctx, plan, max_bytes=plaintext_cache_bytes)
+    try:
+        shapes = learn_shapes(ctx, plan)
+    except ShapeError as exc:
+        raise ModelError(f"model {folder.name!r}: no exact byte skeleton of its keys can be "
+                         f"learned ({exc}); refusing to serve it unchecked") from exc
     return Model(folder.name, plan, bundle, hashlib.sha256(bundle).hexdigest(), ctx,
-                 backend.context_to_bytes(ctx), learn_shapes(ctx, plan))
+                 backend.context_to_bytes(ctx), shapes)
 
 
 def _sample(ctx: backend.Context, plan: Plan) -> tuple[str, dict[str, bytes]]:
