@@ -143,8 +143,12 @@ class Gate:
         return nonce
 
     def _remember(self, name: str, nonce: str) -> None:
+        """Record a verified head's nonce; refuse it if another request got there first."""
         now = self.wall()
         with self._lock:
+            if (name, nonce) in self._nonces:
+                raise ServeError(401, "replayed_request", "this request head was seen before "
+                                 "(replayed); sign every request afresh")
             self._nonces[(name, nonce)] = now
             horizon = now - 2 * self.config.clock_skew_seconds
             while self._nonces and next(iter(self._nonces.values())) < horizon:
