@@ -179,7 +179,10 @@ def test_bytes_in_flight_are_capped_across_drones(hostile, enrolled):
                  *(f"{k}: {v}" for k, v in head.items()), "", ""]
         sock.sendall("\r\n".join(lines).encode() + b"CNAV")
         socks.append(sock)
-    time.sleep(0.3)
+    deadline = time.monotonic() + 5
+    while NavClient(hostile.url).health()["bytes_in_flight"] < 4 * GIB:
+        assert time.monotonic() < deadline, "the two stalled uploads were not admitted"
+        time.sleep(0.02)
     assert raw_request(hostile, head_for(creds["D3"], path, GIB), path, GIB) == 429
     for sock in socks:
         assert int(sock.recv(4096).split()[1]) == 408  # the idle timeout frees them

@@ -2,7 +2,8 @@
 
 Endpoints (errors are JSON ``{"error": {"code", "message"}}`` with a 4xx status):
 
-- ``GET /healthz``: liveness, model and session counts.
+- ``GET /healthz``: liveness, model and session counts, bytes of bodies in flight, the wire
+  version and the server's public identity key.
 - ``GET /v1/models``: each model's name, digest, input shape and layout, CKKS parameters and
   the evaluation keys (relinearisation, rotation indices, bootstrapping slots) it needs.
 - ``GET /v1/models/{name}/program``: the Program (PROGRAM envelope) so the drone compiles the
@@ -126,7 +127,8 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
     @app.get("/healthz")
     def healthz() -> dict:
         return {"status": "ok", "models": len(models), "sessions": store.live(),
-                "wire_version": VERSION, "server_public_key": server.public_key.hex()}
+                "bytes_in_flight": gate.inflight_bytes(), "wire_version": VERSION,
+                "server_public_key": server.public_key.hex()}
 
     @app.get("/v1/models")
     def list_models() -> dict:
