@@ -21,7 +21,8 @@ The server's resident memory is sampled every 50 ms from /proc throughout; the r
 it stays below the stated bound (RSS after start-up plus `RSS_HEADROOM`), that the server
 process is the same one at the end, and that an enrolled drone that opened a session
 before the fuzz, and a fresh one after it, still get the plaintext oracle's actions (and,
-with shipped uploads, one encrypted decision of the shipped student at 128-bit). The JSON
+with shipped uploads, two encrypted decisions of the shipped student at 128-bit on an
+evaluation world's camera frames). The JSON
 has every kind's count and status histogram, the totals, the memory figures, the server
 log's disconnect and traceback counts, and the final checks.
 """
@@ -59,6 +60,8 @@ from ciphernav.serve.wire import auth
 from ciphernav.serve.wire.envelope import Kind, open_, seal
 from ciphernav.serve.wire.identity import DroneCredentials, enrol, sign_request
 from ciphernav.serve.wire.shapes import Skeleton
+from ciphernav.sim.evaluation import evaluation_seed
+from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
 GIB = 2**30
 #: the stated memory bound over the server's RSS after start-up: one 128-bit key upload being
@@ -67,6 +70,10 @@ RSS_HEADROOM = 2 * GIB
 PARTS = ("header", "context", "public_key", "eval_mult_keys", "rotation_keys")
 KEY_PARTS = PARTS[2:]
 SHIPPED = "student_fhe"
+#: |encrypted - plaintext| allowed: the service tests' bound on the test ring, and for the
+#: shipped student 50x its published flights' largest difference (bench/results/demo.json,
+#: fly_fhe_student.json: 1.2e-5 and 2.0e-5)
+TINY_ATOL, SHIPPED_ATOL = 1e-4, 1e-3
 
 
 # -- materials ------------------------------------------------------------------------------
@@ -418,17 +425,33 @@ class RSSSampler(threading.Thread):
             self.samples.append((time.monotonic() - t0, self.rss()))
 
 
-def check_actions(session: DroneSession, steps: int, seed: int, atol: float) -> float:
-    """Largest |encrypted - plaintext| over `steps` decisions; raises past `atol`."""
-    rng, worst = np.random.default_rng(seed), 0.0
-    for _ in range(steps):
-        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
+def check_actions(session: DroneSession, frames: list[np.ndarray], atol: float
+                  ) -> dict[str, Any]:
+    """Largest |encrypted - plaintext| over one decision per frame, and whether it is within
+    `atol`."""
+    worst = 0.0
+    for obs in frames:
         want = plain.run(session.program, encode_observation(obs, obs.shape)).output
-        got = session.act(obs).action
-        worst = max(worst, float(np.max(np.abs(got - want))))
-    if worst > atol:
-        raise AssertionError(f"encrypted actions differ from plaintext by {worst} > {atol}")
-    return worst
+        worst = max(worst, float(np.max(np.abs(session.act(obs).action - want))))
+    return {"decisions": len(frames), "max_abs_action_diff": worst, "atol": atol,
+            "correct": worst <= atol}
+
+
+def random_frames(shape: tuple[int, ...], n: int, seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [rng.integers(0, 256, shape).astype(np.uint8) for _ in range(n)]
+
+
+def camera_frames(n: int, seed: int) -> list[np.ndarray]:
+    """Camera stacks from an evaluation world (the shipped student's inputs are calibrated on
+    such frames; uniform noise drives its polynomials out of their intervals)."""
+    env = ObstacleNavEnv(None)
+    obs, _ = env.reset(seed=evaluation_seed(seed, 0))
+    frames = [obs]
+    while len(frames) < n:
+        obs, *_ = env.step(np.zeros(2, np.float32))
+        frames.append(obs)
+    return frames
 
 
 # -- the run --------------------------------------------------------------------------------
@@ -503,7 +526,7 @@ def fuzz(args: argparse.Namespace, srv: ServerProcess, creds: dict[str, DroneCre
          stranger: DroneCredentials, sampler: RSSSampler) -> dict[str, Any]:
     t0 = time.monotonic()
     bystander = DroneSession.open(NavClient(srv.url, credentials=creds["bystander"]), "tiny")
-    check_actions(bystander, 1, 0, 1e-4)
+    before = check_actions(bystander, random_frames((1, 4, 6), 1, 0), TINY_ATOL)
     fz = Fuzzer(srv, creds, stranger)
     workers = []
     for i in range(args.workers):
@@ -546,17 +569,19 @@ def fuzz(args: argparse.Namespace, srv: ServerProcess, creds: dict[str, DroneCre
                    np.random.default_rng(args.seed + 99))
         shipped_out = shipped_attacks(fz, w, args.shipped_uploads)
         session = DroneSession.open(client, SHIPPED)
-        shipped_check = {"max_abs_action_diff": check_actions(session, 1, 7, 1e-2),
-                         "atol": 1e-2}
+        shipped_check = check_actions(session, camera_frames(2, 7), SHIPPED_ATOL)
         session.close()
-    after = {"bystander_max_abs_action_diff": check_actions(bystander, 3, 1, 1e-4)}
     fresh = DroneSession.open(NavClient(srv.url, credentials=creds["fuzz0"]), "tiny")
-    after["fresh_session_max_abs_action_diff"] = check_actions(fresh, 3, 2, 1e-4)
+    after = {"bystander_before": before,
+             "bystander_after": check_actions(bystander, random_frames((1, 4, 6), 3, 1),
+                                              TINY_ATOL),
+             "fresh_session_after": check_actions(fresh, random_frames((1, 4, 6), 3, 2),
+                                                  TINY_ATOL)}
     return summarise(outcomes, shipped_out, fuzz_seconds, after, shipped_check, args)
 
 
 def summarise(outcomes: list[Outcome], shipped: list[Outcome], seconds: float,
-              after: dict[str, float], shipped_check: dict[str, Any],
+              after: dict[str, Any], shipped_check: dict[str, Any],
               args: argparse.Namespace) -> dict[str, Any]:
     every = outcomes + shipped
     by_kind: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)
