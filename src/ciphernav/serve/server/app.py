@@ -99,7 +99,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
             thread.join(timeout=5)
             store.close()
 
-    app = FastAPI(title="ciphernav navigation server", version="1", lifespan=lifespan)
+    app = FastAPI(title="ciphernav navigation server", version=str(VERSION), lifespan=lifespan)
     app.state.store = store
     app.state.gate = gate
     app.state.config = cfg
