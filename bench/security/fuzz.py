@@ -20,7 +20,8 @@ such keys must not crash the server) and deleted.
 The server's resident memory is sampled every 50 ms from /proc throughout; the run checks
 it stays below the stated bound (RSS after start-up plus `RSS_HEADROOM`), that the server
 process is the same one at the end, and that an enrolled drone that opened a session
-before the fuzz, and a fresh one after it, still get the plaintext oracle's actions (and,
+before the fuzz and decides every 3 s throughout it, and a fresh one after it, get the
+plaintext oracle's actions (and,
 with shipped uploads, two encrypted decisions of the shipped student at 128-bit on an
 evaluation world's camera frames). The JSON
 has every kind's count and status histogram, the totals, the memory figures, the server
@@ -32,6 +33,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import functools
 import hashlib
 import json
 import shutil
@@ -437,6 +439,39 @@ def check_actions(session: DroneSession, frames: list[np.ndarray], atol: float
             "correct": worst <= atol}
 
 
+def attempt(fn: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """`fn()`, or what went wrong (a final check must not lose the run's figures)."""
+    try:
+        return fn()
+    except Exception as exc:  # noqa: BLE001 - recorded in the results
+        return {"correct": False, "error": f"{type(exc).__name__}: {exc}"}
+
+
+class Bystander(threading.Thread):
+    """An honest enrolled drone deciding every `period` seconds while the fuzz runs."""
+
+    def __init__(self, session: DroneSession, period: float = 3.0) -> None:
+        super().__init__(daemon=True)
+        self.session, self.period = session, period
+        self.halt = threading.Event()
+        self.checks: list[dict[str, Any]] = []
+
+    def run(self) -> None:
+        k = 0
+        while not self.halt.wait(self.period):
+            k += 1
+            frames = random_frames((1, 4, 6), 1, 1000 + k)
+            self.checks.append(attempt(functools.partial(check_actions, self.session, frames,
+                                                         TINY_ATOL)))
+
+    def summary(self) -> dict[str, Any]:
+        good = [c for c in self.checks if c.get("correct")]
+        return {"decisions": len(self.checks), "correct": len(good),
+                "max_abs_action_diff": max((c["max_abs_action_diff"] for c in good),
+                                           default=None),
+                "errors": [c["error"] for c in self.checks if "error" in c][:5]}
+
+
 def random_frames(shape: tuple[int, ...], n: int, seed: int) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     return [rng.integers(0, 256, shape).astype(np.uint8) for _ in range(n)]
@@ -528,6 +563,8 @@ def fuzz(args: argparse.Namespace, srv: ServerProcess, creds: dict[str, DroneCre
     bystander = DroneSession.open(NavClient(srv.url, credentials=creds["bystander"]), "tiny")
     before = check_actions(bystander, random_frames((1, 4, 6), 1, 0), TINY_ATOL)
     fz = Fuzzer(srv, creds, stranger)
+    flying = Bystander(bystander)
+    flying.start()
     workers = []
     for i in range(args.workers):
         name = f"fuzz{i}"
@@ -561,6 +598,8 @@ def fuzz(args: argparse.Namespace, srv: ServerProcess, creds: dict[str, DroneCre
     with ThreadPoolExecutor(args.workers) as pool:
         list(pool.map(lane, range(args.workers)))
     fuzz_seconds = time.monotonic() - t0
+    flying.halt.set()
+    flying.join()
     shipped_out: list[Outcome] = []
     shipped_check: dict[str, Any] = {}
     if args.shipped_uploads:
@@ -568,15 +607,14 @@ def fuzz(args: argparse.Namespace, srv: ServerProcess, creds: dict[str, DroneCre
         w = Worker("shipped", key_material(client, SHIPPED), bystander,
                    np.random.default_rng(args.seed + 99))
         shipped_out = shipped_attacks(fz, w, args.shipped_uploads)
-        session = DroneSession.open(client, SHIPPED)
-        shipped_check = check_actions(session, camera_frames(2, 7), SHIPPED_ATOL)
-        session.close()
-    fresh = DroneSession.open(NavClient(srv.url, credentials=creds["fuzz0"]), "tiny")
-    after = {"bystander_before": before,
-             "bystander_after": check_actions(bystander, random_frames((1, 4, 6), 3, 1),
-                                              TINY_ATOL),
-             "fresh_session_after": check_actions(fresh, random_frames((1, 4, 6), 3, 2),
-                                                  TINY_ATOL)}
+        shipped_check = attempt(lambda: check_actions(
+            DroneSession.open(client, SHIPPED), camera_frames(2, 7), SHIPPED_ATOL))
+    after = {"bystander_before": before, "bystander_during": flying.summary(),
+             "bystander_after": attempt(lambda: check_actions(
+                 bystander, random_frames((1, 4, 6), 3, 1), TINY_ATOL)),
+             "fresh_session_after": attempt(lambda: check_actions(
+                 DroneSession.open(NavClient(srv.url, credentials=creds["fuzz0"]), "tiny"),
+                 random_frames((1, 4, 6), 3, 2), TINY_ATOL))}
     return summarise(outcomes, shipped_out, fuzz_seconds, after, shipped_check, args)
 
 
