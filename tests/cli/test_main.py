@@ -12,7 +12,7 @@ CHECK = ("import sys; from ciphernav.cli.main import build; build({!r}); "
 
 
 def test_the_server_and_drone_commands_load_neither_torch_nor_openfhe():
-    for command in ("serve", "fly", "demo"):
+    for command in ("serve", "enroll", "fly", "demo"):
         out = subprocess.run([sys.executable, "-c", CHECK.format(command)], check=True,
                              capture_output=True, text=True).stdout
         assert out.strip() == "[]", (command, out)
@@ -23,7 +23,8 @@ def test_every_command_is_in_one_group_and_the_full_app_has_them_all():
     assert len(names) == len(set(names))
     registered = {c.name for c in app.registered_commands}
     assert registered == set(names)
-    assert {c.name for c in build("fly").registered_commands} == {"serve", "fly", "demo"}
+    assert {c.name for c in build("fly").registered_commands} == {"serve", "enroll", "fly",
+                                                                  "demo"}
 
 
 def test_help_lists_every_command():
