@@ -120,8 +120,8 @@ def enroll_cmd(
 
 def fly_cmd(
     server: str = typer.Option(..., "--server", help="e.g. http://127.0.0.1:8765"),
-    credentials: Path = typer.Option(..., "--credentials", help="the drone's enrolment "
-                                     "(NAME.drone.json from `ciphernav enroll`)"),
+    credentials: Path = typer.Option(None, "--credentials", help="the drone's enrolment "
+                                     "(NAME.drone.json from `ciphernav enroll`; required)"),
     model: str = typer.Option(None, "--model", help="model name (default: the only one)"),
     episodes: int = typer.Option(1, min=1),
     seed: int = typer.Option(0, help="evaluation seed (worlds disjoint from training)"),
@@ -134,6 +134,10 @@ def fly_cmd(
     """Fly the built-in world with every decision computed encrypted on SERVER, the world
     moving on while each is computed."""
     lat = parse_latency(latency)
+    if credentials is None:
+        raise typer.BadParameter("the server serves enrolled drones only: give the drone's "
+                                 "credentials (`ciphernav enroll` writes NAME.drone.json)",
+                                 param_hint="--credentials")
     from ciphernav.provenance import write_json
     from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient
     from ciphernav.serve.drone.flight import fly
