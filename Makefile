@@ -12,8 +12,13 @@ $(PY):
 	$(PY310) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
+# PyFlyt goes in after its runtime (the pyflyt extra) without its own dependencies: its metadata
+# pins numpy<2 and would downgrade ours, but it runs on numpy 2 (see pyproject.toml).
+PYFLYT := pyflyt==0.29.0
+
 $(STAMP): $(PY) pyproject.toml
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -e ".[dev,pyflyt]"
+	$(PY) -m pip install --quiet --no-deps $(PYFLYT)
 	touch $(STAMP)
 
 setup: $(STAMP)

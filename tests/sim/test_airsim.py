@@ -24,9 +24,8 @@ from ciphernav.sim.airsim import (  # noqa: E402
     AirSimError,
     AirSimNavEnv,
     airsim_factory,
-    env_factory,
 )
-from ciphernav.sim.evaluation import BUILTIN, evaluate_policy, straight_policy  # noqa: E402
+from ciphernav.sim.evaluation import evaluate_policy, straight_policy  # noqa: E402
 from ciphernav.sim.frames import depth_to_uint8  # noqa: E402
 
 SIM = SimConfig()
@@ -296,10 +295,3 @@ def test_the_client_works_after_other_code_closed_this_threads_event_loop(fake):
     assert obs.shape == (1, 50, 150)
     env.close()
 
-
-def test_world_names_choose_the_built_in_world_or_airsim():
-    assert env_factory() is BUILTIN and BUILTIN.max_envs is None
-    airsim = env_factory("airsim", AirSimConfig(port=1234))
-    assert airsim.name == "airsim" and airsim.max_envs == 1
-    with pytest.raises(ValueError, match="unreal"):
-        env_factory("unreal")

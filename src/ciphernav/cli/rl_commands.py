@@ -16,14 +16,14 @@ from ciphernav.sim.latency import DEFAULT_LATENCIES, Latency, LatencyError
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
 if TYPE_CHECKING:
-    from ciphernav.sim.airsim import AirSimError
     from ciphernav.sim.evaluation import EnvFactory
 
 console = Console()
 
 # The world options, shared by train and evaluate.
-ENV = typer.Option("builtin", "--env", help="builtin (the obstacle world) or airsim (a running "
-                   "Cosys-AirSim simulator; needs the airsim extra)")
+ENV = typer.Option("builtin", "--env", help="builtin (the obstacle world), airsim (a running "
+                   "Cosys-AirSim simulator; needs the airsim extra) or pyflyt (the obstacle "
+                   "world in PyFlyt on PyBullet; needs the pyflyt extra)")
 AIRSIM_HOST = typer.Option(AirSimConfig.host, "--airsim-host", help="the simulator's address")
 AIRSIM_PORT = typer.Option(AirSimConfig.port, "--airsim-port", help="the simulator's RPC port")
 AIRSIM_VEHICLE = typer.Option(AirSimConfig.vehicle, "--airsim-vehicle",
@@ -33,16 +33,30 @@ AIRSIM_CAMERA = typer.Option(AirSimConfig.camera, "--airsim-camera",
 
 
 def _world(env: str, host: str, port: int, vehicle: str, camera: str) -> EnvFactory:
-    from ciphernav.sim.airsim import WORLDS, env_factory
+    from ciphernav.sim.pyflyt_nav import PyFlytError
+    from ciphernav.sim.worlds import WORLDS, env_factory
 
     if env not in WORLDS:
         raise typer.BadParameter(f"--env must be one of {', '.join(WORLDS)}, got {env!r}")
-    return env_factory(env, AirSimConfig(host=host, port=port, vehicle=vehicle, camera=camera))
+    try:
+        return env_factory(env, AirSimConfig(host=host, port=port, vehicle=vehicle,
+                                             camera=camera))
+    except PyFlytError as exc:
+        raise _unavailable(env, exc) from exc
 
 
-def _unavailable(exc: AirSimError) -> typer.Exit:
-    console.print(f"[red]cannot fly in AirSim:[/] {escape(str(exc))}")
+def _unavailable(env: str, exc: Exception) -> typer.Exit:
+    """A world whose simulator is missing or misbehaves: its message, exit status 1."""
+    console.print(f"[red]cannot fly in {env}:[/] {escape(str(exc))}")
     return typer.Exit(1)
+
+
+def _world_errors() -> tuple[type[Exception], ...]:
+    """What a world raises when its simulator cannot be flown."""
+    from ciphernav.sim.airsim import AirSimError
+    from ciphernav.sim.pyflyt_nav import PyFlytError
+
+    return AirSimError, PyFlytError
 
 
 def train_cmd(
@@ -61,7 +75,6 @@ def train_cmd(
 ) -> None:
     """Train the teacher with PPO; writes teacher.zip and train.json under OUT."""
     from ciphernav.rl.train import train
-    from ciphernav.sim.airsim import AirSimError
 
     world = _world(env, airsim_host, airsim_port, airsim_vehicle, airsim_camera)
     limit = world.max_envs
@@ -74,8 +87,8 @@ def train_cmd(
                     eval_episodes=eval_episodes)
     try:
         result = train(cfg, out, progress=sys.stdout.isatty(), world=world)
-    except AirSimError as exc:
-        raise _unavailable(exc) from exc
+    except _world_errors() as exc:
+        raise _unavailable(env, exc) from exc
     ev, base = result["evaluation"], result["straight_flight"]
     console.print(
         f"teacher: success {ev['success_rate']:.2f} over {ev['episodes']} episodes "
@@ -101,7 +114,6 @@ def evaluate_cmd(
     """Fly a policy over evaluation worlds: success rate, collisions, return, steps."""
     from ciphernav.provenance import write_json
     from ciphernav.rl.policies import load_batch_policy
-    from ciphernav.sim.airsim import AirSimError
     from ciphernav.sim.evaluation import evaluate_policy
 
     lat = _seconds(latency)
@@ -110,8 +122,8 @@ def evaluate_cmd(
     try:
         result = evaluate_policy(act, episodes, seed, SimConfig(difficulty=difficulty),
                                  world=world, latency=lat, in_flight=in_flight)
-    except AirSimError as exc:
-        raise _unavailable(exc) from exc
+    except _world_errors() as exc:
+        raise _unavailable(env, exc) from exc
     if json_out is not None:
         write_json(json_out, {**result, "policy": str(policy), "seed": seed,
                               "difficulty": difficulty, "world": world.name})

@@ -78,11 +78,10 @@ import gymnasium as gym
 import numpy as np
 
 from ciphernav.config import AirSimConfig, SimConfig, from_dict, to_dict
-from ciphernav.sim.evaluation import BUILTIN, EnvFactory
+from ciphernav.sim.evaluation import EnvFactory
 from ciphernav.sim.frames import FrameStack, depth_to_uint8
 from ciphernav.sim.rules import step_reward, validated_action
 
-WORLDS = ("builtin", "airsim")
 START_HINT = ("start the simulator (Cosys-AirSim: the Unreal project or a packaged binary with a "
               "multirotor in settings.json) or pass --airsim-host/--airsim-port")
 # The first image after start-up or reset can come back empty; a few more requests fix it.
@@ -347,11 +346,3 @@ def airsim_factory(airsim: AirSimConfig | None = None) -> EnvFactory:
     return EnvFactory("airsim", functools.partial(AirSimNavEnv, airsim=airsim or AirSimConfig()),
                       max_envs=1)
 
-
-def env_factory(world: str = "builtin", airsim: AirSimConfig | None = None) -> EnvFactory:
-    """The world a command flies, by name: `builtin` (the default) or `airsim`."""
-    if world == "builtin":
-        return BUILTIN
-    if world == "airsim":
-        return airsim_factory(airsim)
-    raise ValueError(f"unknown world {world!r}: choose one of {', '.join(WORLDS)}")
