@@ -67,6 +67,12 @@ def train_cmd(
     seed: int = typer.Option(PPOConfig.seed),
     difficulty: str = typer.Option(PPOConfig.difficulty, help="/".join(DIFFICULTIES)),
     eval_episodes: int = typer.Option(PPOConfig.eval_episodes),
+    validation_episodes: int = typer.Option(
+        PPOConfig.validation_episodes, min=1, help="worlds each checkpoint flies to pick the "
+        "teacher"),
+    checkpoint_every: int = typer.Option(
+        PPOConfig.checkpoint_every, min=1, help="steps between checkpoints (the teacher's "
+        "candidates)"),
     env: str = ENV,
     airsim_host: str = AIRSIM_HOST,
     airsim_port: int = AIRSIM_PORT,
@@ -84,7 +90,8 @@ def train_cmd(
         raise typer.BadParameter(f"the {world.name} world flies at most {limit} env(s) at once",
                                  param_hint="--n-envs")
     cfg = PPOConfig(timesteps=timesteps, n_envs=n_envs, seed=seed, difficulty=difficulty,
-                    eval_episodes=eval_episodes)
+                    eval_episodes=eval_episodes, validation_episodes=validation_episodes,
+                    checkpoint_every=checkpoint_every)
     try:
         result = train(cfg, out, progress=sys.stdout.isatty(), world=world)
     except _world_errors() as exc:

@@ -65,8 +65,10 @@ controller ticks (1/120 s).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import io
 import math
 from typing import Any
 
@@ -155,9 +157,10 @@ class PyFlytNavEnv(gym.Env):
         self.stack = FrameStack(self.cfg.stack, s, s)
         self.p, aviary = _simulator()
         start = np.array([[0.0, 0.0, self.cfg.start_height]])
-        self.aviary = aviary(start_pos=start, start_orn=np.zeros((1, 3)), drone_type="quadx",
-                             drone_options={"control_hz": CONTROL_HZ}, render=False,
-                             np_random=np.random.default_rng(0))
+        with contextlib.redirect_stdout(io.StringIO()):  # Aviary prints terminal escapes
+            self.aviary = aviary(start_pos=start, start_orn=np.zeros((1, 3)),
+                                 drone_type="quadx", drone_options={"control_hz": CONTROL_HZ},
+                                 render=False, np_random=np.random.default_rng(0))
         far = 2.0 * self.cfg.max_depth
         self._projection = self.aviary.computeProjectionMatrixFOV(
             fov=self.cfg.camera_fov_deg, aspect=1.0, nearVal=NEAR, farVal=far)
