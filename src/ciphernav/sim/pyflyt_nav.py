@@ -9,9 +9,13 @@ draws as ObstacleNav-v0): columns as PyBullet cylinders from floor to ceiling, b
 boxes standing on the floor or hanging from the ceiling, plus the floor (PyFlyt's plane at
 z = 0), a ceiling slab at z = `ceiling` and the corridor's side walls at |y| =
 `corridor_half_width`. The drone starts at (0, 0, `start_height`) already flying forward at
-`forward_speed` (as in the built-in world) and must reach x = `goal_distance` without touching
-anything. Install it with `pip install 'ciphernav[pyflyt]'`, then PyFlyt itself with
-`pip install --no-deps pyflyt==0.29.0` (`make setup` does both; see pyproject.toml).
+`forward_speed` (as in the built-in world), its pitch and its flight controller's velocity
+integrators set to what straight flight at that speed needs (found by flying 3 s straight when
+the environment is made, so an episode does not start with the drone sinking while they wind
+up; computed once per process for each speed, height and `dt`), and must reach x =
+`goal_distance` without touching anything. Install it with `pip install 'ciphernav[pyflyt]'`,
+then PyFlyt itself with `pip install --no-deps pyflyt==0.29.0` (`make setup` does both; see
+pyproject.toml).
 
 ## Action space
 `Box(-1, 1, (2,), float32)`, scaled as in the built-in world:
@@ -101,6 +105,11 @@ class Cruise:
     outputs: tuple[np.ndarray, ...]
 
 
+# Calibrated cruise states by (forward_speed, start_height, dt): the calibration is
+# deterministic (a fresh aviary, seeded generator), so one per process serves every env.
+_CRUISES: dict[tuple[float, float, float], Cruise] = {}
+
+
 class PyFlytError(RuntimeError):
     """The PyFlyt world cannot be flown: PyFlyt or PyBullet is not installed."""
 
@@ -165,7 +174,10 @@ class PyFlytNavEnv(gym.Env):
         self._projection = self.aviary.computeProjectionMatrixFOV(
             fov=self.cfg.camera_fov_deg, aspect=1.0, nearVal=NEAR, farVal=far)
         self._far = far
-        self._cruise = self._calibrate_cruise()
+        key = (self.cfg.forward_speed, self.cfg.start_height, self.cfg.dt)
+        if key not in _CRUISES:
+            _CRUISES[key] = self._calibrate_cruise()
+        self._cruise = _CRUISES[key]
         self.obstacles: Obstacles | None = None
         self._bodies: list[int] = []
         self._obs: np.ndarray | None = None
