@@ -11,7 +11,7 @@ import pytest
 
 from ciphernav.fhe import backend, execute, plain
 from ciphernav.serve.drone.client import DroneSession, IntegrityError, encode_observation
-from ciphernav.serve.drone.flight import _decide
+from ciphernav.serve.drone.flight import decide
 from ciphernav.serve.server.sessions import UPLOAD_PARTS
 from ciphernav.serve.wire.envelope import Kind, open_, seal
 from ciphernav.serve.wire.errors import ServeError
@@ -271,7 +271,7 @@ def test_a_tampered_action_is_rejected_and_brings_the_drone_no_command(server):
     s.post_observation = tampering
     with pytest.raises(IntegrityError, match="authentication failed"):
         s.act(obs_for(s))
-    rec = _decide(s, obs_for(s), 0, 0)
+    rec = decide(s, obs_for(s), 0, 0)
     assert rec.action == [] and "IntegrityError" in rec.fault   # the drone flies on what it has
     s.post_observation = real_post
     assert_correct(s)

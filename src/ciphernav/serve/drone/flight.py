@@ -84,7 +84,10 @@ def plain_action(program: Any, obs: np.ndarray) -> np.ndarray:
         return np.asarray(plain.run(program, x).output, float).reshape(-1)
 
 
-def _decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> StepRecord:
+def decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> StepRecord:
+    """One encrypted decision on `obs`, checked against the plaintext Program. A refused or
+    tampered answer becomes the record's `fault` with no action: the flight goes on with the
+    commands it already has."""
     reference = plain_action(session.program, obs)
     t0 = time.perf_counter()
     try:
@@ -142,7 +145,7 @@ def _label(ep: _Episode, cmd: Command, plan_steps: int) -> list[str]:
 
 def _ask(ep: _Episode, session: DroneSession, obs: np.ndarray, e: int, latency: Latency,
          on_step: Callable[[StepRecord], None] | None) -> None:
-    rec = _decide(session, obs, e, ep.drone.step)
+    rec = decide(session, obs, e, ep.drone.step)
     seconds = latency.of(rec.step_seconds)
     if rec.fault is None:
         plan = ep.drone.ask(np.clip(rec.action, -1.0, 1.0), seconds)

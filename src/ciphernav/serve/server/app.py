@@ -35,6 +35,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ciphernav.config import CKKSConfig, ServerConfig
+from ciphernav.serve.server import memory
 from ciphernav.serve.server.gate import ClientGone, Gate, check_length, read_body
 from ciphernav.serve.server.models import Model, load_models, shipped_models_dir
 from ciphernav.serve.server.sessions import SessionStore
@@ -76,7 +77,8 @@ def load_identities(cfg: ServerConfig) -> tuple[identity.AllowList, identity.Ser
 def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
                ckks: CKKSConfig | None = None) -> FastAPI:
     """The server for `config` (models folder, allow-list, identity, caps); `models`
-    overrides the folder."""
+    overrides the folder. It caps the process's malloc arenas first (`memory`)."""
+    memory.limit_arenas()
     cfg = config
     allow, server = load_identities(cfg)
     if models is None:
