@@ -54,10 +54,11 @@ def _bearer(request: Request) -> str | None:
     return token.strip() if scheme.lower() == "bearer" and token.strip() else None
 
 
-def _reaper(store: SessionStore, stop: threading.Event) -> None:
+def _reaper(store: SessionStore, trimmer: memory.Trimmer, stop: threading.Event) -> None:
     period = min(30.0, max(0.05, store.config.session_idle_seconds / 4))
     while not stop.wait(period):
-        store.reap()
+        if store.reap():
+            trimmer.note()
 
 
 def load_identities(cfg: ServerConfig) -> tuple[identity.AllowList, identity.ServerIdentity]:
@@ -87,18 +88,23 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
                              cfg.plaintext_cache_bytes)
     store = SessionStore(models, cfg, server)
     gate = Gate(allow, cfg)
+    trimmer = memory.Trimmer()
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         stop = threading.Event()
-        thread = threading.Thread(target=_reaper, args=(store, stop), daemon=True,
-                                  name="ciphernav-session-reaper")
-        thread.start()
+        threads = [threading.Thread(target=_reaper, args=(store, trimmer, stop), daemon=True,
+                                    name="ciphernav-session-reaper"),
+                   threading.Thread(target=trimmer.run, args=(stop,), daemon=True,
+                                    name="ciphernav-heap-trimmer")]
+        for thread in threads:
+            thread.start()
         try:
             yield
         finally:
             stop.set()
-            thread.join(timeout=5)
+            for thread in threads:
+                thread.join(timeout=5)
             store.close()
 
     app = FastAPI(title="ciphernav navigation server", version=str(VERSION), lifespan=lifespan)
@@ -150,11 +156,14 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
         admission = gate.admit(request)
         check_length(admission, cfg.max_key_upload_bytes)
         store.precheck(admission.drone, admission.length)
-        async with gate.upload_slot(admission.drone), \
-                gate.inflight(admission.drone, admission.length):
-            body = await read_body(request, admission, cfg)
-            created = await run_in_threadpool(store.create, body, admission)
-            del body
+        try:
+            async with gate.upload_slot(admission.drone), \
+                    gate.inflight(admission.drone, admission.length):
+                body = await read_body(request, admission, cfg)
+                created = await run_in_threadpool(store.create, body, admission)
+                del body
+        finally:
+            trimmer.note()
         return JSONResponse(created, status_code=201)
 
     @app.post("/v1/sessions/{sid}/act")
@@ -173,6 +182,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
         admission = gate.admit(request)
         session = store.authorize(sid, _bearer(request), admission.drone)
         await run_in_threadpool(store.delete, session)
+        trimmer.note()
         return {"deleted": sid}
 
     return app
