@@ -2,7 +2,7 @@
 
     nice -n 10 python bench/ops.py --json bench/results/ops_costs.json [--threads 2]
         [--program DIR ...]
-    python bench/ops.py --smoke --json OUT     (insecure ring 2^14, 2 repeats, 1 pass: tests)
+    python bench/ops.py --smoke CKKS_JSON --json OUT     (tests: 2 repeats, 1 pass)
 
 The Programs: every shipped one (src/ciphernav/assets/programs) and any `--program` folder
 (`ciphernav compile --out DIR` writes one, with the export settings it was asked for), each
@@ -12,13 +12,15 @@ compiled at its own parameters (128-bit, HEStd_128_classic). For each parameter 
 costs` and `ciphernav fhe-eval` predict from, and (`--in-situ`) each operation's mean seconds
 inside a few random frames of each Program beside its unit cost, with the load average before
 and after (the machine is shared), stamped with commit, command and machine. `--smoke`
-recompiles the Programs on the small insecure ring instead (and runs one frame in situ); its
-figures are for tests only.
+recompiles the Programs with the CKKS settings it is given as JSON (the tests pass their
+insecure ring, the `insecure_ckks` fixture) and runs one frame in situ; its figures are for
+tests only.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from importlib import resources
@@ -44,8 +46,6 @@ from ciphernav.fhe import program as prog  # noqa: E402
 from ciphernav.fhe.compile import Plan, compile  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
 
-SMOKE = CKKSConfig(security_level="HEStd_NotSet", ring_dim=4096)
-
 
 def shipped() -> list[Path]:
     """Every shipped Program folder."""
@@ -53,13 +53,13 @@ def shipped() -> list[Path]:
     return sorted(p for p in root.iterdir() if (p / "program.json").exists())
 
 
-def plans(folders: list[Path], smoke: bool) -> dict[str, Plan]:
-    """Each Program compiled at its parameters (smoke: recompiled on the insecure ring)."""
+def plans(folders: list[Path], smoke: CKKSConfig | None) -> dict[str, Plan]:
+    """Each Program compiled at its parameters (smoke: recompiled with those settings)."""
     programs = {str(f): prog.load(f) for f in folders}
-    if smoke:
+    if smoke is not None:
         for p in programs.values():
             p.ckks = None
-    return {name: compile(p, SMOKE if smoke else CKKSConfig()) for name, p in programs.items()}
+    return {name: compile(p, smoke or CKKSConfig()) for name, p in programs.items()}
 
 
 def main() -> None:
@@ -73,12 +73,14 @@ def main() -> None:
     ap.add_argument("--in-situ", type=int, default=3, metavar="FRAMES",
                     help="also time each operation inside FRAMES random frames of each "
                          "Program (0: skip)")
-    ap.add_argument("--smoke", action="store_true",
-                    help="insecure ring 2^14, 2 repeats, 1 pass (tests only)")
+    ap.add_argument("--smoke", type=json.loads, metavar="CKKS_JSON",
+                    help="recompile with these CKKSConfig fields, 2 repeats, 1 pass (tests "
+                    "only)")
     args = ap.parse_args()
-    compiled = plans(shipped() + args.program, args.smoke)
-    repeats, rounds = (2, 1) if args.smoke else (args.repeats, args.rounds)
-    frames = min(1, args.in_situ) if args.smoke else args.in_situ
+    smoke = None if args.smoke is None else CKKSConfig(**args.smoke)
+    compiled = plans(shipped() + args.program, smoke)
+    repeats, rounds = (2, 1) if smoke else (args.repeats, args.rounds)
+    frames = min(1, args.in_situ) if smoke else args.in_situ
     load_before = os.getloadavg()
     units, situ = [], []
     for params, needed in needed_units(compiled.values()).items():
@@ -90,7 +92,7 @@ def main() -> None:
         situ += [{"program": n, "frames": frames,
                   "operations": in_situ(compiled[n], frames, measured)}
                  for n in names if frames]
-    path = write_json(args.json, {"smoke": args.smoke, "repeats": repeats, "rounds": rounds,
+    path = write_json(args.json, {"smoke": smoke is not None, "repeats": repeats, "rounds": rounds,
                                   "omp_num_threads": os.environ["OMP_NUM_THREADS"],
                                   "load_before": list(load_before),
                                   "load_after": list(os.getloadavg()), "units": units,

@@ -1,5 +1,6 @@
 """bench/ops.py --smoke: unit costs for every (operation, level) the shipped Program uses."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -17,7 +18,8 @@ SHIPPED = ROOT / "src/ciphernav/assets/programs/student_fhe"
 
 def test_the_smoke_run_times_every_unit_the_shipped_program_needs(tmp_path, insecure_ckks):
     out = tmp_path / "ops.json"
-    done = subprocess.run([sys.executable, str(SCRIPT), "--smoke", "--json", str(out)],
+    ring = json.dumps(dataclasses.asdict(insecure_ckks))
+    done = subprocess.run([sys.executable, str(SCRIPT), "--smoke", ring, "--json", str(out)],
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     got = json.loads(out.read_text())

@@ -77,7 +77,9 @@ def test_the_models_counts_equal_the_openfhe_calls_of_every_step_kind(insecure_c
 def test_the_models_counts_equal_the_openfhe_calls_of_the_shipped_student(insecure_ckks):
     program = prog.load(SHIPPED)
     program.ckks = None  # recompiled on the insecure ring (ring 2^14: the frame's size)
-    _check(compile(program, insecure_ckks))
+    model = _check(compile(program, insecure_ckks))
+    ops = {op for c in model.steps for op, _ in c.counts}
+    assert {"hoisted_rotate", "rotate", "mult_plain", "rescale"} <= ops
 
 
 def _units(plan, seconds=1e-3):

@@ -97,6 +97,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
                                     name="ciphernav-session-reaper"),
                    threading.Thread(target=trimmer.run, args=(stop,), daemon=True,
                                     name="ciphernav-heap-trimmer")]
+        trimmer.note()  # start-up's throwaway key sets (skeleton learning) are garbage now
         for thread in threads:
             thread.start()
         try:
