@@ -1,16 +1,18 @@
 """Export gives the Programs and reports recorded before torch layers mapped to ops by a table.
 
-`data/export_baseline.json` was written by this file's recorder on the tree of commit aaf5afc
-(one isinstance chain in `export_layers`): a conv network with BatchNorms, ReLUs, tanhs,
-dropout and identity layers at two margin settings, a tanh fitted by Chebyshev interpolation
-and a trained polynomial activation, with one torch thread (float32 sums, hence the
-calibrated ranges, depend on the thread count). Arrays are compared by SHA-256, ranges as
-exact hex.
+`data/export_baseline.json` holds what `export_layers` gave on the tree of commit aaf5afc (one
+isinstance chain in `export_layers`), with one torch thread: a conv network with BatchNorms,
+ReLUs, tanhs, dropout and identity layers at two margin settings, a tanh fitted by Chebyshev
+interpolation and a trained polynomial activation. It first held SHA-256s of the arrays, which
+broke on another CPU: float32 sums (BatchNorm statistics, hence folded biases and calibrated
+ranges) differ there in the last bits. It now holds the values, recorded again from aaf5afc's
+tree on the new machine (2026-12-19), where they were bit for bit what today's tree gives.
+Structure (kinds, names, approximations, depths, comparator stages) must be equal; numbers
+within a relative 1e-5 (float32 rounding, not a change of method).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -25,8 +27,7 @@ from ciphernav.models.poly import PolyActivation
 BASELINE = json.loads((Path(__file__).parent / "data" / "export_baseline.json").read_text())
 
 
-def _sha(a: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
+RTOL, ATOL = 1e-5, 1e-7
 
 
 def _canon(obj):
@@ -36,9 +37,11 @@ def _canon(obj):
 def _record(program, report) -> dict:
     return {"input_shape": list(program.input_shape),
             "ops": [{"kind": op.kind, "name": op.name, "attrs": _canon(op.attrs),
-                     "arrays": {k: _sha(v) for k, v in op.arrays.items()},
+                     "arrays": {k: {"shape": list(np.shape(v)),
+                                    "values": np.asarray(v, np.float64).ravel().tolist()}
+                                for k, v in op.arrays.items()},
                      "input_range": None if op.input_range is None
-                     else [float(v).hex() for v in op.input_range]} for op in program.ops],
+                     else [float(v) for v in op.input_range]} for op in program.ops],
             "report": _canon(report.layers)}
 
 
@@ -80,4 +83,23 @@ def one_torch_thread():
 
 @pytest.mark.parametrize("case", sorted(BASELINE))
 def test_export_is_the_recorded_one(case, one_torch_thread):
-    assert _record(*_export(case)) == BASELINE[case]
+    _assert_close(_record(*_export(case)), BASELINE[case], case)
+
+
+def _assert_close(got, want, where: str) -> None:
+    """Equal structure and strings; numbers within RTOL/ATOL."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and sorted(got) == sorted(want), where
+        for k in want:
+            _assert_close(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), where
+        if want and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in want):
+            np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL, err_msg=where)
+        else:
+            for i, (g, w) in enumerate(zip(got, want)):
+                _assert_close(g, w, f"{where}[{i}]")
+    elif isinstance(want, float):
+        np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL, err_msg=where)
+    else:
+        assert got == want, where
