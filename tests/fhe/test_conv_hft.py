@@ -205,7 +205,9 @@ def test_paper_literal_transpose_path(hft_ctx):
     want = np.fft.fft2(np.pad(x[0], ((0, plan.nh - 6), (0, plan.n - 10))))
     want = want[F.bitrev(plan.nh)][:, F.bitrev(plan.n)]
     got = np.array([_cdec(ctx, keys, z)[:plan.n] for z in spec])
-    assert np.abs(got - want).max() < 1e-5
+    # CKKS's encryption noise is fresh each run (OpenFHE's sampler takes no seed): after this
+    # path's 10 levels it has reached 1.1e-05 on spectra of magnitude up to ~30
+    assert np.abs(got - want).max() < 3e-5
     out = [H.apply_filters(ctx, plan, spec, 0)]
     got = HP.decode_output(plan, [[_dec(ctx, keys, c) for c in g] for g in out])
     assert np.abs(got - correlate(x, w, b, (1, 1), (0, 0))).max() <= 1e-3
