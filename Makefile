@@ -17,7 +17,7 @@ $(PY):
 PYFLYT := pyflyt==0.29.0
 
 $(STAMP): $(PY) pyproject.toml
-	$(PY) -m pip install --quiet -e ".[dev,pyflyt]"
+	$(PY) -m pip install --quiet -e ".[dev,pyflyt,fleet]"
 	$(PY) -m pip install --quiet --no-deps $(PYFLYT)
 	touch $(STAMP)
 

@@ -331,6 +331,47 @@ class ServerConfig:
             raise ValueError(f"port must be in [0, 65535], got {self.port}")
 
 
+@dataclasses.dataclass(frozen=True)
+class FleetConfig:
+    """A fleet of server replicas under Ray Serve (`ciphernav serve --replicas N`).
+
+    `replicas` processes, each with its own OpenFHE context and `threads` OpenMP threads (and
+    as many Ray CPUs). `ray_address` "" starts a local Ray instance of `local_cpus` CPUs (0:
+    the machine's, at least replicas x threads) and `object_store_bytes` of shared memory, and
+    stops it on exit; an address ("HOST:PORT" of `ray start --head`) joins that cluster, which
+    must answer within `connect_timeout_seconds`. `key_store` is the session store's directory
+    ("" : `fleet_store/` beside the allow-list), shared by every replica (a shared filesystem
+    across machines); `store_key_file` the 0600 file of the key that seals its secrets ("" :
+    `fleet_store.key` beside the allow-list; made if absent). Ray checks each replica every
+    `health_check_period_seconds` and replaces one that fails or dies; a replica serves at
+    most `max_ongoing_requests` requests at once.
+    """
+
+    replicas: int = 2
+    threads: int = 1
+    ray_address: str = ""
+    local_cpus: int = 0
+    object_store_bytes: int = 256 * 2**20
+    key_store: str = ""
+    store_key_file: str = ""
+    connect_timeout_seconds: float = 5.0
+    health_check_period_seconds: float = 2.0
+    health_check_timeout_seconds: float = 10.0
+    max_ongoing_requests: int = 16
+
+    def __post_init__(self) -> None:
+        for name in ("replicas", "threads", "connect_timeout_seconds",
+                     "health_check_period_seconds", "health_check_timeout_seconds",
+                     "max_ongoing_requests"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.local_cpus < 0:
+            raise ValueError(f"local_cpus must be >= 0, got {self.local_cpus}")
+        if self.object_store_bytes < 80 * 2**20:
+            raise ValueError("object_store_bytes must be at least 80 MiB (Ray's minimum is "
+                             f"75 MiB), got {self.object_store_bytes}")
+
+
 AIRSIM_DEPTH_IMAGES = ("DepthPerspective", "DepthPlanar")
 
 

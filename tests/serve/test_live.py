@@ -141,6 +141,7 @@ def test_a_vanished_server_leaves_the_drone_flying_its_last_command(models_dir, 
     try:
         session = DroneSession.open(NavClient(srv.url, timeout=10,
                                               credentials=enrolled.creds["D1"]), "flight8")
+        session.retries = 0  # no fleet to fail over to: each step tries once
 
         def pull_the_plug(rec) -> None:
             if rec.step == 3:

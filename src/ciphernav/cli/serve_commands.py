@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from ciphernav.config import ServerConfig
+from ciphernav.config import FleetConfig, ServerConfig
 from ciphernav.sim.latency import Latency, LatencyError
 
 console = Console()
@@ -53,10 +53,25 @@ def serve_cmd(
                                 "set as OMP_NUM_THREADS before OpenFHE loads, cli.openmp)"),
     allow_insecure_params: bool = typer.Option(False, help="serve Programs compiled below "
                                                "128-bit security (tests only)"),
+    replicas: int = typer.Option(None, "--replicas", help="serve as a fleet of N Ray Serve "
+                                 "replicas over a shared key store (serve.fleet; needs the "
+                                 "fleet extra); --threads is then each replica's"),
+    ray_address: str = typer.Option(None, "--ray-address", help="join the Ray cluster at "
+                                    "HOST:PORT (`ray start --head`); default: a local Ray "
+                                    "instance, stopped on exit"),
+    key_store: Path = typer.Option(None, "--key-store", help="the fleet's session store "
+                                   "(default: fleet_store/ beside --drones; shared by all "
+                                   "replicas)"),
+    store_key: Path = typer.Option(None, "--store-key", help="0600 file of the key sealing "
+                                   "the store's secrets (default: fleet_store.key beside "
+                                   "--drones; made if absent)"),
 ) -> None:
     """Serve compiled Programs: drones upload public keys, send ciphertexts, get ciphertexts."""
     if (tls_key is None) != (tls_cert is None):
         raise typer.BadParameter("give both --tls-key and --tls-cert, or neither")
+    if replicas is None and (ray_address or key_store or store_key):
+        raise typer.BadParameter("--ray-address, --key-store and --store-key are fleet "
+                                 "options: give --replicas N as well")
     import logging
 
     import uvicorn
@@ -76,6 +91,12 @@ def serve_cmd(
                        max_key_upload_bytes=max_key_upload_bytes,
                        session_idle_seconds=idle_seconds,
                        allow_insecure_params=allow_insecure_params)
+    if replicas is not None:
+        serve_fleet(cfg, FleetConfig(replicas=replicas, threads=threads or 1,
+                                     ray_address=ray_address or "",
+                                     key_store=str(key_store or ""),
+                                     store_key_file=str(store_key or "")), tls_key, tls_cert)
+        return
     try:
         app = create_app(cfg)
     except (ModelError, IdentityError) as exc:
@@ -91,6 +112,33 @@ def serve_cmd(
     uvicorn.run(app, host=host, port=port, log_level="warning",
                 ssl_keyfile=str(tls_key) if tls_key else None,
                 ssl_certfile=str(tls_cert) if tls_cert else None, timeout_graceful_shutdown=5)
+
+
+def serve_fleet(cfg: ServerConfig, fleet_cfg: FleetConfig, tls_key: Path | None,
+                tls_cert: Path | None) -> None:
+    """`serve --replicas N`: start the fleet, serve until SIGINT or SIGTERM, stop it."""
+    import signal
+    import threading
+
+    from ciphernav.serve import fleet
+    from ciphernav.serve.server.app import load_identities
+    from ciphernav.serve.wire.identity import IdentityError
+
+    try:
+        _, server_key = load_identities(cfg)  # a bad allow-list stops us before Ray starts
+        running = fleet.start(cfg, fleet_cfg, tls_key, tls_cert)
+    except (fleet.FleetError, IdentityError) as exc:
+        console.print(f"[red]cannot serve:[/] {exc}")
+        raise typer.Exit(2) from exc
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    console.print(f"fleet of {fleet_cfg.replicas} replica(s) x {fleet_cfg.threads} thread(s) "
+                  f"serving on {running.url} (Ray "
+                  f"{fleet_cfg.ray_address or 'local instance'}); server identity "
+                  f"{server_key.public_key.hex()}")
+    done.wait()
+    running.stop()
 
 
 def enroll_cmd(

@@ -13,6 +13,13 @@ the output.
 Faults the flight loop must survive are raised as distinct exceptions: `ServerUnavailable`
 (connection refused, reset, timed out: the server is gone), `IntegrityError` (a response that
 fails its MAC: tampered on the way), `ServeError` (the server refused the request).
+
+A decision whose request fails in transport or with a 500/502/503/504 (a fleet replica that
+died mid-decision, `serve.fleet`) is retried a bounded number of times (`DroneSession.retries`,
+waits doubling from `retry_wait`): only that decision is re-sent, its observation sealed afresh
+under the next sequence number, so sequence numbers stay strictly increasing. Every request
+of a session names it in the `serve_multiplexed_model_id` header, the fleet's routing hint
+for session affinity (unsigned, ignored by a single server).
 """
 
 from __future__ import annotations
@@ -43,6 +50,10 @@ from ciphernav.serve.wire.errors import ServeError
 #: there; drones sharing one process make and serialise their keys one at a time.
 _KEYGEN_LOCK = threading.Lock()
 UPLOAD_CHUNK = 1 << 20
+#: the header Ray Serve's proxy routes multiplexed requests by (serve.fleet: the session id)
+ROUTE_HEADER = "serve_multiplexed_model_id"
+#: statuses after which a decision is re-sent (a replica or its proxy failing mid-request)
+RETRY_STATUSES = (500, 502, 503, 504)
 
 Progress = Callable[[int, int], None]
 
@@ -66,6 +77,7 @@ class StepResult:
     decrypt_seconds: float
     bytes_up: int
     bytes_down: int
+    retries: int = 0
 
     @property
     def step_seconds(self) -> float:
@@ -218,6 +230,8 @@ class DroneSession:
         self.mac_key = mac_key
         self.upload = upload
         self.seq = 0
+        self.retries = 2
+        self.retry_wait = 0.5
 
     @classmethod
     def open(cls, client: NavClient, model: str | None = None, *,
@@ -291,7 +305,7 @@ class DroneSession:
 
     @property
     def _auth(self) -> dict[str, str]:
-        return {"Authorization": f"Bearer {self.token}"}
+        return {"Authorization": f"Bearer {self.token}", ROUTE_HEADER: self.session_id}
 
     def seal_observation(self, x: np.ndarray) -> bytes:
         """Encrypt an encoded observation into the next OBSERVATION envelope."""
@@ -319,17 +333,29 @@ class DroneSession:
         return np.asarray(out, dtype=np.float64), meta
 
     def act(self, obs: np.ndarray) -> StepResult:
-        """One encrypted decision for a uint8 observation."""
-        t0 = time.perf_counter()
-        body = self.seal_observation(encode_observation(obs, self.program.input_shape))
-        t1 = time.perf_counter()
-        reply = self.post_observation(body)
+        """One encrypted decision for a uint8 observation (retried as the module says; the
+        time of failed tries counts as network time)."""
+        x = encode_observation(obs, self.program.input_shape)
+        start = time.perf_counter()
+        for attempt in range(self.retries + 1):
+            t0 = time.perf_counter()
+            body = self.seal_observation(x)
+            t1 = time.perf_counter()
+            try:
+                reply = self.post_observation(body)
+                break
+            except (ServerUnavailable, ServeError) as exc:
+                retry = (isinstance(exc, ServerUnavailable)
+                         or exc.status in RETRY_STATUSES)
+                if not retry or attempt == self.retries:
+                    raise
+                time.sleep(self.retry_wait * 2**attempt)
         t2 = time.perf_counter()
         action, meta = self.open_action(reply)
         t3 = time.perf_counter()
         server = float(meta["server_seconds"])
-        return StepResult(action, t1 - t0, max(0.0, t2 - t1 - server), server, t3 - t2,
-                          len(body), len(reply))
+        return StepResult(action, t1 - t0, max(0.0, t2 - start - (t1 - t0) - server), server,
+                          t3 - t2, len(body), len(reply), attempt)
 
     def close(self) -> None:
         """Delete the session on the server (best effort: a vanished server is fine)."""

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -73,17 +73,27 @@ def load_identities(cfg: ServerConfig) -> tuple[identity.AllowList, identity.Ser
     return allow, server
 
 
+#: makes the session store of an app: models, config, the server's identity
+StoreFactory = Callable[[dict[str, Model], ServerConfig, identity.ServerIdentity], SessionStore]
+
+
 def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
-               ckks: CKKSConfig | None = None) -> FastAPI:
+               ckks: CKKSConfig | None = None, sessions: StoreFactory = SessionStore,
+               resolve: Callable[[str], Awaitable[object]] | None = None) -> FastAPI:
     """The server for `config` (models folder, allow-list, identity, caps); `models`
-    overrides the folder."""
+    overrides the folder.
+
+    `sessions` makes the session store (the fleet's keeps sessions in a key store,
+    `serve.server.stored`); `resolve(session_id)` is awaited before a session is authorised
+    (default: the store's `ensure`, which loads a stored session this process lacks)."""
     cfg = config
     allow, server = load_identities(cfg)
     if models is None:
         folder = Path(cfg.models_dir) if cfg.models_dir else shipped_models_dir()
         models = load_models(folder, ckks, cfg.allow_insecure_params,
                              cfg.plaintext_cache_bytes)
-    store = SessionStore(models, cfg, server)
+    store = sessions(models, cfg, server)
+    ensure = resolve or store.ensure
     gate = Gate(allow, cfg)
 
     @asynccontextmanager
@@ -128,7 +138,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
     def healthz() -> dict:
         return {"status": "ok", "models": len(models), "sessions": store.live(),
                 "bytes_in_flight": gate.inflight_bytes(), "wire_version": VERSION,
-                "server_public_key": server.public_key.hex()}
+                "server_public_key": server.public_key.hex(), **store.health()}
 
     @app.get("/v1/models")
     def list_models() -> dict:
@@ -158,6 +168,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
     @app.post("/v1/sessions/{sid}/act")
     async def act(sid: str, request: Request) -> Response:
         admission = gate.admit(request)
+        await ensure(sid)
         session = store.authorize(sid, _bearer(request), admission.drone)
         check_length(admission, cfg.max_act_body_bytes)
         async with gate.inflight(admission.drone, admission.length):
@@ -169,6 +180,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
     @app.delete("/v1/sessions/{sid}")
     async def delete_session(sid: str, request: Request) -> dict:
         admission = gate.admit(request)
+        await ensure(sid)
         session = store.authorize(sid, _bearer(request), admission.drone)
         await run_in_threadpool(store.delete, session)
         return {"deleted": sid}

@@ -153,6 +153,13 @@ class SessionStore:
                 self._keys.remove(s.key_tag)
         return [s.id for s in old]
 
+    def health(self) -> dict[str, Any]:
+        """Fields this store adds to /healthz (none: the single process says it all)."""
+        return {}
+
+    async def ensure(self, sid: str) -> None:
+        """Make session `sid` usable in this process (every live session already is)."""
+
     # -- create ---------------------------------------------------------------------------
     def precheck(self, drone: str, length: int) -> None:
         """Refuse (429) a session the caps cannot take, from the declared body length alone."""
@@ -202,7 +209,9 @@ class SessionStore:
         key_bytes = len(mult_raw) + len(rot_raw)
         zero = self._install(model, tag, public, mult_raw, rot_raw)
         try:
-            return self._open(admission, model, tag, key_bytes, zero, peer)
+            return self._open(admission, model, tag, key_bytes, zero, peer,
+                              {"public_key": pk_raw, "eval_mult_keys": mult_raw,
+                               "rotation_keys": rot_raw})
         except BaseException:
             with self._fhe:
                 self._keys.remove(tag)
@@ -219,8 +228,8 @@ class SessionStore:
                              "fetch the Program again")
         return model
 
-    def _install(self, model: Model, tag: str, public: Any, mult_raw: memoryview,
-                 rot_raw: memoryview) -> Any:
+    def _install(self, model: Model, tag: str, public: Any, mult_raw: memoryview | bytes,
+                 rot_raw: memoryview | bytes) -> Any:
         """Load the session's evaluation keys; the exact zero under its public key."""
         with self._fhe:
             try:
@@ -235,8 +244,9 @@ class SessionStore:
                 raise ServeError(400, "bad_public_key", f"public key part: {exc}") from exc
 
     def _open(self, admission: Admission, model: Model, tag: str, key_bytes: int, zero: Any,
-              peer: bytes) -> dict[str, Any]:
-        """Agree the MAC key, sign the exchange, and enter the session in the table."""
+              peer: bytes, keys: dict[str, memoryview]) -> dict[str, Any]:
+        """Agree the MAC key, sign the exchange, and enter the session in the table (`keys`:
+        the checked key parts, for a store that keeps them)."""
         server_private, server_public = auth.keypair()
         try:
             shared = auth.shared_secret(server_private, peer)
@@ -247,16 +257,7 @@ class SessionStore:
         mac_key = auth.session_mac_key(shared, transcript, sid)
         session = Session(sid, admission.drone, model, auth.token_digest(token), mac_key, tag,
                           key_bytes, self.clock(), zero)
-        with self._table:
-            live = list(self._sessions.values())
-            full = (len(live) >= self.config.max_sessions
-                    or sum(s.drone == admission.drone for s in live)
-                    >= self.config.max_sessions_per_drone)
-            if not full:
-                self._sessions[sid] = session
-        if full:
-            raise ServeError(429, "too_many_sessions", "a session cap was reached while this "
-                             "session was being set up; retry after one ends")
+        self._enter(session, keys)
         confirm = auth.mac(mac_key, b"ciphernav/v2 session created",
                            transcript + sid.encode() + token.encode() + server_public)
         signature = identity.sign_session(self.server, identity.session_statement(
@@ -267,11 +268,34 @@ class SessionStore:
                 "idle_timeout_seconds": self.config.session_idle_seconds,
                 "confirm": confirm.hex()}
 
+    def _enter(self, session: Session, keys: dict[str, memoryview]) -> None:
+        """Enter a new session in the table, unless a cap was reached meanwhile (429)."""
+        with self._table:
+            live = list(self._sessions.values())
+            full = (len(live) >= self.config.max_sessions
+                    or sum(s.drone == session.drone for s in live)
+                    >= self.config.max_sessions_per_drone)
+            if not full:
+                self._sessions[session.id] = session
+        if full:
+            raise ServeError(429, "too_many_sessions", "a session cap was reached while this "
+                             "session was being set up; retry after one ends")
+
     # -- use ------------------------------------------------------------------------------
     def authorize(self, sid: str, token: str | None, drone: str) -> Session:
         """The live session `sid` if `token` is its bearer token and `drone` owns it (its idle
         clock is not reset here: only an authentic observation does that)."""
         self.reap()
+        session = self._find(sid)
+        if not token or not hmac.compare_digest(auth.token_digest(token),
+                                                session.token_digest):
+            raise ServeError(401, "bad_token", "missing or wrong bearer token for this session")
+        if session.drone != drone:
+            raise ServeError(403, "not_your_session", f"session {sid} belongs to another drone")
+        return session
+
+    def _find(self, sid: str) -> Session:
+        """The live session `sid`; 410 if it expired, 404 if there is none."""
         with self._table:
             session = self._sessions.get(sid)
             why = self._gone.get(sid)
@@ -280,11 +304,6 @@ class SessionStore:
                 raise ServeError(410, "session_expired", f"session {sid} expired after "
                                  f"{self.config.session_idle_seconds:.0f} s idle; open a new one")
             raise ServeError(404, "unknown_session", f"no live session {sid!r}")
-        if not token or not hmac.compare_digest(auth.token_digest(token),
-                                                session.token_digest):
-            raise ServeError(401, "bad_token", "missing or wrong bearer token for this session")
-        if session.drone != drone:
-            raise ServeError(403, "not_your_session", f"session {sid} belongs to another drone")
         return session
 
     def act(self, session: Session, body: bytes | bytearray) -> bytes:
@@ -300,10 +319,7 @@ class SessionStore:
             raise ServeError(422, "wrong_ciphertext_count", f"model {session.model.name!r} "
                              f"takes {n} ciphertext(s), got {len(msg.parts)}")
         with self._fhe:
-            if msg.seq <= session.last_seq:
-                raise ServeError(409, "replayed", f"sequence number {msg.seq} is not after "
-                                 f"{session.last_seq} (replayed or reordered observation)")
-            session.last_seq = msg.seq
+            self._advance(session, msg.seq)
             if not session.alive:
                 raise ServeError(410, "session_expired", f"session {session.id} ended")
             try:
@@ -334,6 +350,14 @@ class SessionStore:
         meta = json.dumps({"server_seconds": seconds, "step": session.steps}).encode()
         return seal(Kind.ACTION, [meta, *out], seq=msg.seq, key=session.mac_key,
                     session_id=session.id)
+
+    def _advance(self, session: Session, seq: int) -> None:
+        """Take `seq` as the session's last sequence number; 409 unless it is after the last
+        one (a replayed or reordered observation). Called under the FHE lock."""
+        if seq <= session.last_seq:
+            raise ServeError(409, "replayed", f"sequence number {seq} is not after "
+                             f"{session.last_seq} (replayed or reordered observation)")
+        session.last_seq = seq
 
     def delete(self, session: Session) -> None:
         """End a session and drop its keys."""
