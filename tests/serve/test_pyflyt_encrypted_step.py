@@ -17,12 +17,14 @@ from ciphernav.serve.server.app import create_app  # noqa: E402
 from ciphernav.sim.pyflyt_nav import PyFlytNavEnv  # noqa: E402
 
 
-def test_a_pyflyt_frame_flies_one_encrypted_decision(frame_models_dir):
+def test_a_pyflyt_frame_flies_one_encrypted_decision(frame_models_dir, enrolled):
     env = PyFlytNavEnv()
-    app = create_app(ServerConfig(models_dir=str(frame_models_dir), allow_insecure_params=True))
+    app = create_app(ServerConfig(models_dir=str(frame_models_dir), allow_insecure_params=True,
+                                  drones_file=str(enrolled.drones)))
     try:
         with TestClient(app) as http:
-            session = DroneSession.open(NavClient(http=http), "frame")
+            session = DroneSession.open(NavClient(http=http, credentials=enrolled.creds["D1"]),
+                                        "frame")
             obs, _ = env.reset(seed=0)
             decision = session.act(obs)
             want = plain.run(session.program, encode_observation(obs, obs.shape)).output

@@ -5,6 +5,8 @@ as when one dies and the next takes over."""
 from __future__ import annotations
 
 import errno
+import hashlib
+import time
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +22,7 @@ from ciphernav.serve.server.keystore import KeyStore, StoreKey
 from ciphernav.serve.server.stored import StoredSessions
 from ciphernav.serve.wire import auth
 from ciphernav.serve.wire.errors import ServeError
+from ciphernav.serve.wire.identity import sign_request
 
 
 class Replicas:
@@ -207,3 +210,17 @@ def test_an_idle_session_expires_fleet_wide(replicas):
     with pytest.raises(ServeError) as err:
         check_actions(session, 1, seed=7)
     assert err.value.status == 410 and err.value.code == "session_expired"
+
+
+def test_a_signed_head_one_replica_saw_is_refused_by_the_next(replicas, enrolled):
+    r = replicas()
+    r.start()
+    path = f"/v1/sessions/{'0' * 32}"
+    head = sign_request(enrolled.creds["D1"], "DELETE", path,
+                        hashlib.sha256(b"").hexdigest(), 0, time.time())
+    assert r.live is not None
+    assert r.live.delete(path, headers=head).status_code == 404  # admitted, no such session
+    r.start()
+    assert r.live is not None
+    again = r.live.delete(path, headers=head)
+    assert again.status_code == 401 and again.json()["error"]["code"] == "replayed_request"

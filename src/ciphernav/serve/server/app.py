@@ -94,7 +94,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
                              cfg.plaintext_cache_bytes)
     store = sessions(models, cfg, server)
     ensure = resolve or store.ensure
-    gate = Gate(allow, cfg)
+    gate = Gate(allow, cfg, claim=store.nonce_claim())
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:

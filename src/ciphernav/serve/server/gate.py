@@ -5,7 +5,8 @@ alone: the wire version, an enrolled drone, a time inside the clock window, a no
 inside that window, the drone's Ed25519 signature over method, path, body length, time,
 nonce and body hash, and the drone's request rate (a token bucket). A request failing any of
 these is refused before a byte of its body is read: 426 (old client), 401 (unsigned, stale,
-replayed, bad signature), 403 (not enrolled), 429 (rate).
+replayed, bad signature), 403 (not enrolled), 429 (rate). `claim` (the fleet's key store)
+makes the nonce memory fleet-wide: a head seen by any replica is refused by every other.
 
 `read_body` then streams the body in the chunks the transport delivers, never allocating from
 the declared Content-Length: it refuses a missing length (411) or one over the endpoint's cap
@@ -67,8 +68,10 @@ class Gate:
 
     def __init__(self, allow: identity.AllowList, config: ServerConfig,
                  wall: Callable[[], float] = time.time,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 claim: Callable[[str, str], None] | None = None) -> None:
         self.allow = allow
+        self.claim = claim
         self.config = config
         self.wall = wall
         self.clock = clock
@@ -153,6 +156,8 @@ class Gate:
             horizon = now - 2 * self.config.clock_skew_seconds
             while self._nonces and next(iter(self._nonces.values())) < horizon:
                 self._nonces.popitem(last=False)
+        if self.claim is not None:
+            self.claim(name, nonce)
 
     def _rate(self, name: str) -> None:
         rate, burst = self.config.drone_requests_per_second, self.config.drone_request_burst

@@ -16,6 +16,8 @@ a directory (on a shared filesystem across machines):
                                   meta.json, so a changed byte is refused at load)
     ROOT/sessions/SID/loaded/R    one empty file per replica R that loaded the session
     ROOT/gone/SID                 "deleted" or "expired": why a session is no longer here
+    ROOT/nonces/H                 one empty file per signed request head seen by any replica
+                                  (H: hash of drone and nonce), kept for twice the clock window
     ROOT/tmp/                     sessions being written; never counted, removed on failure
 
 A session is written whole into `tmp/` and renamed into `sessions/` under the store lock,
@@ -173,11 +175,12 @@ class KeyStore:
         self.sessions = self.root / "sessions"
         self.tombs = self.root / "gone"
         self.tmp = self.root / "tmp"
+        self.nonces = self.root / "nonces"
 
     def prepare(self) -> KeyStore:
         """Make the store's folders (a clear error when the root cannot hold them)."""
         try:
-            for d in (self.sessions, self.tombs, self.tmp):
+            for d in (self.sessions, self.tombs, self.tmp, self.nonces):
                 d.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise _write_error(exc, self.root) from exc
@@ -322,6 +325,27 @@ class KeyStore:
             with contextlib.suppress(OSError):
                 out[d.name] = sum(1 for _ in (d / "loaded").iterdir())
         return out
+
+    # -- signed heads seen anywhere in the fleet -------------------------------------------
+    def claim_nonce(self, drone: str, nonce: str) -> None:
+        """Note a signed head's nonce fleet-wide; 401 if any replica saw it already."""
+        name = hashlib.sha256(f"{drone}\0{nonce}".encode()).hexdigest()[:40]
+        try:
+            os.close(os.open(self.nonces / name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+        except FileExistsError:
+            raise ServeError(401, "replayed_request", "this request head was seen before "
+                             "(replayed); sign every request afresh") from None
+        except OSError as exc:
+            raise _write_error(exc, self.nonces) from exc
+
+    def purge_nonces(self, older_than: float) -> None:
+        """Forget nonces noted more than `older_than` seconds ago (outside the clock window,
+        their heads are refused as stale anyway)."""
+        horizon = self.wall() - older_than
+        for p in self.nonces.iterdir() if self.nonces.is_dir() else []:
+            with contextlib.suppress(OSError):
+                if p.stat().st_mtime < horizon:
+                    p.unlink()
 
     # -- decisions and endings ------------------------------------------------------------
     def advance(self, sid: str, seq: int) -> None:

@@ -157,6 +157,10 @@ class SessionStore:
         """Fields this store adds to /healthz (none: the single process says it all)."""
         return {}
 
+    def nonce_claim(self) -> Callable[[str, str], None] | None:
+        """Where the gate notes signed heads beyond its own memory (none: one process)."""
+        return None
+
     async def ensure(self, sid: str) -> None:
         """Make session `sid` usable in this process (every live session already is)."""
 

@@ -10,8 +10,9 @@ and a replica still holding it finds that out at its next decision (410). Ending
 drops only what it holds: the sessions stay in the store for the others.
 
 The caps on sessions and key bytes (in all and per drone) hold fleet-wide; a request body's
-size caps hold in every replica alike; bytes in flight, upload slots, request rates and the
-signed heads' nonce memory are per replica (`serve.server.gate`).
+size caps hold in every replica alike; a signed head's nonce is noted in the store, so a head
+one replica saw is refused by all; bytes in flight, upload slots and request rates are per
+replica (`serve.server.gate`).
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ class StoredSessions(SessionStore):
         self.replica = replica
         self.loaded_here = 0
         self._loading = threading.Lock()
+        self._purged = self.clock()
 
     @classmethod
     def factory(cls, keystore: KeyStore, replica: str
@@ -83,6 +85,9 @@ class StoredSessions(SessionStore):
                           "double_loads": sum(n - 1 for n in loads.values() if n > 1),
                           "loads_per_session": loads}}
 
+    def nonce_claim(self) -> Callable[[str, str], None]:
+        return self.keystore.claim_nonce
+
     def _evict(self, session: Session) -> None:
         """Drop a session's keys from this process only (the store keeps it)."""
         with self._table:
@@ -94,8 +99,13 @@ class StoredSessions(SessionStore):
 
     def reap(self) -> list[str]:
         """Drop the keys of sessions this replica has not used for the idle time (the store
-        expires sessions by their last use anywhere in the fleet)."""
+        expires sessions by their last use anywhere in the fleet); forget nonces older than
+        twice the clock window (at most once per window)."""
         now = self.clock()
+        window = self.config.clock_skew_seconds
+        if now - self._purged > window:
+            self._purged = now
+            self.keystore.purge_nonces(2 * window)
         with self._table:
             old = [s for s in self._sessions.values()
                    if now - s.last_used > self.config.session_idle_seconds]
