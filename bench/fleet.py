@@ -23,7 +23,8 @@ the replica that answered drone 1 last is killed (SIGKILL). Reported: the time f
 to drone 1's next action, the retries the drones needed, wrong actions (over the tolerance)
 and lost sessions (a decision that failed after its retries), and the store's count of
 double loads. The drones and the servers share the machine's 2 cores, and the machine may be
-running other jobs: the load average is recorded before and after.
+running other jobs: the load average is recorded before and after. The JSON is written after
+each fleet case too ("complete": false until the end), so a fault later keeps what was measured.
 """
 
 from __future__ import annotations
@@ -41,8 +42,8 @@ from typing import Any
 import numpy as np
 
 from ciphernav.config import CKKSConfig, FleetConfig, ServerConfig
+from ciphernav.fhe import backend, plain
 from ciphernav.fhe import compile as fcompile
-from ciphernav.fhe import plain
 from ciphernav.fhe import program as P
 from ciphernav.provenance import write_json
 from ciphernav.serve import fleet
@@ -179,9 +180,17 @@ def measure(url: str, creds: dict[str, DroneCredentials], model: str, atol: floa
                                                 if p.is_file())
         out["fleet_health"] = {k: v for k, v in drones[0].session.client.health()["fleet"]
                                .items() if k != "loads_per_session"}
+    close(drones)
+    return out
+
+
+def close(drones: list[Drone]) -> None:
+    """End the drones' sessions and free their keys here (OpenFHE keeps every evaluation key
+    made in this process in its global maps until they are cleared)."""
     for d in drones:
         d.session.close()
-    return out
+    if drones:
+        backend.clear_eval_keys(drones[0].session.ctx.cc)
 
 
 def failover(url: str, creds: dict[str, DroneCredentials], model: str, atol: float,
@@ -230,8 +239,7 @@ def failover(url: str, creds: dict[str, DroneCredentials], model: str, atol: flo
            "loads_per_session": {k: v for k, v in health["loads_per_session"].items()
                                  if k in ids},
            "double_loads_in_store": health["double_loads"]}
-    for d in drones:
-        d.session.close()
+    close(drones)
     return out
 
 
@@ -263,6 +271,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 print(f"{name}: failover", flush=True)
                 case["failover"] = failover(running.url, creds, model, atol, args)
             result["cases"][name] = case
+            write_json(args.json, {**result, "complete": False})  # what a later fault spares
         finally:
             running.stop()
     print("single: starting", flush=True)
@@ -274,6 +283,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                                      "start_seconds": time.perf_counter() - t0,
                                      **measure(srv.url, creds, model, atol, args)}
     result["load_average_after"] = os.getloadavg()
+    result["complete"] = True
     shutil.rmtree(tmp, ignore_errors=True)
     return result
 

@@ -166,3 +166,4 @@ def test_an_unreachable_ray_address_stops_the_command_at_once(enrolled, models_d
     assert proc.returncode == 2
     assert address in proc.stdout and "unreachable" in proc.stdout
     assert time.monotonic() - t0 < 20
+

@@ -1,0 +1,34 @@
+"""`ciphernav serve --replicas N` end to end, in a child process with its own local Ray
+instance (`serve.fleet`; the fleet's behaviour is tests/serve/test_fleet.py's)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ciphernav.fhe import plain
+from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation
+from ciphernav.serve.server.process import ServerProcess
+
+
+def check_actions(session: DroneSession, steps: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
+        want = plain.run(session.program, encode_observation(obs, obs.shape)).output
+        np.testing.assert_allclose(session.act(obs).action, want, atol=1e-4)
+
+
+def test_serve_replicas_runs_a_fleet_until_stopped(enrolled, models_dir, tmp_path):
+    """A fleet of one replica: a drone's decisions, its session in the store, and a clean
+    stop (Ray with it) on SIGTERM."""
+    store = tmp_path / "store"
+    with ServerProcess(models_dir, drones=enrolled.drones, threads=1,
+                       log_path=tmp_path / "fleet.log",
+                       extra_args=["--replicas", "1", "--key-store", str(store), "--store-key",
+                                   str(tmp_path / "key"), "--allow-insecure-params"]) as srv:
+        nav = NavClient(srv.url, credentials=enrolled.creds["D2"])
+        assert nav.health()["fleet"]["sessions_held"] == 0
+        session = DroneSession.open(nav, "tiny")
+        check_actions(session, 2, seed=11)
+        assert (store / "sessions" / session.session_id / "secrets.bin").is_file()
+    assert srv.proc is not None and srv.proc.returncode == 0
