@@ -103,9 +103,10 @@ def test_a_session_stays_on_the_replica_holding_it(running, enrolled):
     counts = Counter(seen.replicas[first:])
     loads = fleet_loads(nav)
     session.close()
-    # best effort routing, but the load-reporting replica takes nearly every request
-    assert counts.most_common(1)[0][1] >= 17, counts
-    assert loads[session.session_id] <= 2
+    # best effort routing, but the replica that reported the session takes nearly every
+    # request, and no other one needed its keys
+    assert counts.most_common(1)[0][1] >= 18, counts
+    assert loads[session.session_id] == 1
 
 
 def fleet_loads(nav: NavClient) -> dict[str, int]:

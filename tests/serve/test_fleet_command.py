@@ -22,13 +22,18 @@ def test_serve_replicas_runs_a_fleet_until_stopped(enrolled, models_dir, tmp_pat
     """A fleet of one replica: a drone's decisions, its session in the store, and a clean
     stop (Ray with it) on SIGTERM."""
     store = tmp_path / "store"
-    with ServerProcess(models_dir, drones=enrolled.drones, threads=1,
-                       log_path=tmp_path / "fleet.log",
-                       extra_args=["--replicas", "1", "--key-store", str(store), "--store-key",
-                                   str(tmp_path / "key"), "--allow-insecure-params"]) as srv:
+    srv = ServerProcess(models_dir, drones=enrolled.drones, threads=1,
+                        log_path=tmp_path / "fleet.log",
+                        extra_args=["--replicas", "1", "--key-store", str(store), "--store-key",
+                                    str(tmp_path / "key"), "--allow-insecure-params"]).start()
+    assert srv.proc is not None
+    try:
         nav = NavClient(srv.url, credentials=enrolled.creds["D2"])
         assert nav.health()["fleet"]["sessions_held"] == 0
         session = DroneSession.open(nav, "tiny")
         check_actions(session, 2, seed=11)
         assert (store / "sessions" / session.session_id / "secrets.bin").is_file()
-    assert srv.proc is not None and srv.proc.returncode == 0
+        srv.proc.terminate()
+        assert srv.proc.wait(timeout=120) == 0  # Ray's shutdown is slow on a busy machine
+    finally:
+        srv.kill()

@@ -85,7 +85,8 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
 
     `sessions` makes the session store (the fleet's keeps sessions in a key store,
     `serve.server.stored`); `resolve(session_id)` is awaited before a session is authorised
-    (default: the store's `ensure`, which loads a stored session this process lacks)."""
+    and after one is created (default: the store's `ensure`, which loads a stored session
+    this process lacks; the fleet's also tells Ray's router the replica holds it)."""
     cfg = config
     allow, server = load_identities(cfg)
     if models is None:
@@ -163,6 +164,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
             body = await read_body(request, admission, cfg)
             created = await run_in_threadpool(store.create, body, admission)
             del body
+        await ensure(created["session_id"])  # a fleet's replica reports it holds the session
         return JSONResponse(created, status_code=201)
 
     @app.post("/v1/sessions/{sid}/act")
