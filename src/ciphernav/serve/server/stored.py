@@ -91,9 +91,9 @@ class StoredSessions(SessionStore):
     def _evict(self, session: Session) -> None:
         """Drop a session's keys from this process only (the store keeps it)."""
         with self._table:
+            session.alive = False
             if self._sessions.pop(session.id, None) is None:
                 return
-            session.alive = False
         with self._fhe:
             self._keys.remove(session.key_tag)
 
@@ -186,17 +186,13 @@ class StoredSessions(SessionStore):
         session.last_seq = seq
 
     def act(self, session: Session, body: bytes | bytearray) -> bytes:
+        """One decision (the base's); a session the store says has ended leaves this
+        replica."""
         try:
             return super().act(session, body)
         finally:
             if not session.alive:
-                self._evict_dead(session)
-
-    def _evict_dead(self, session: Session) -> None:
-        with self._table:
-            self._sessions.pop(session.id, None)
-        with self._fhe:
-            self._keys.remove(session.key_tag)
+                self._evict(session)
 
     def delete(self, session: Session) -> None:
         """End a session fleet-wide: out of the store, and its keys out of this replica."""
