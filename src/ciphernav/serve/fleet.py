@@ -44,8 +44,9 @@ from ray import serve
 
 from ciphernav.config import FleetConfig, ServerConfig
 from ciphernav.serve.server.app import create_app
-from ciphernav.serve.server.keystore import KeyStore, StoreKey
+from ciphernav.serve.server.keystore import KeyStore, StoreKey, StoreKeyError
 from ciphernav.serve.server.stored import StoredSessions
+from ciphernav.serve.wire.errors import ServeError
 
 log = logging.getLogger("ciphernav.serve")
 
@@ -181,9 +182,8 @@ def start(server: ServerConfig, fleet: FleetConfig, tls_key: Path | None = None,
     store; returns when every replica has compiled its models and answers."""
     root, key_file = store_paths(server, fleet)
     try:
-        StoreKey.load_or_create(key_file)
         KeyStore(root, StoreKey.load_or_create(key_file), server.session_idle_seconds).prepare()
-    except Exception as exc:
+    except (StoreKeyError, ServeError, OSError) as exc:
         raise FleetError(f"the key store {root} cannot be used: {exc}") from exc
     owns = _connect(fleet)
     try:
