@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -75,10 +75,20 @@ def load_identities(cfg: ServerConfig) -> tuple[identity.AllowList, identity.Ser
     return allow, server
 
 
+#: makes the session store of an app: models, config, the server's identity
+StoreFactory = Callable[[dict[str, Model], ServerConfig, identity.ServerIdentity], SessionStore]
+
+
 def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
-               ckks: CKKSConfig | None = None) -> FastAPI:
+               ckks: CKKSConfig | None = None, sessions: StoreFactory = SessionStore,
+               resolve: Callable[[str], Awaitable[object]] | None = None) -> FastAPI:
     """The server for `config` (models folder, allow-list, identity, caps); `models`
-    overrides the folder. It caps the process's malloc arenas first (`memory`)."""
+    overrides the folder. It caps the process's malloc arenas first (`memory`).
+
+    `sessions` makes the session store (the fleet's keeps sessions in a key store,
+    `serve.server.stored`); `resolve(session_id)` is awaited before a session is authorised
+    and after one is created (default: the store's `ensure`, which loads a stored session
+    this process lacks; the fleet's also tells Ray's router the replica holds it)."""
     memory.limit_arenas()
     cfg = config
     allow, server = load_identities(cfg)
@@ -86,8 +96,9 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
         folder = Path(cfg.models_dir) if cfg.models_dir else shipped_models_dir()
         models = load_models(folder, ckks, cfg.allow_insecure_params,
                              cfg.plaintext_cache_bytes)
-    store = SessionStore(models, cfg, server)
-    gate = Gate(allow, cfg)
+    store = sessions(models, cfg, server)
+    ensure = resolve or store.ensure
+    gate = Gate(allow, cfg, claim=store.nonce_claim())
     trimmer = memory.Trimmer()
 
     @asynccontextmanager
@@ -137,7 +148,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
     def healthz() -> dict:
         return {"status": "ok", "models": len(models), "sessions": store.live(),
                 "bytes_in_flight": gate.inflight_bytes(), "wire_version": VERSION,
-                "server_public_key": server.public_key.hex()}
+                "server_public_key": server.public_key.hex(), **store.health()}
 
     @app.get("/v1/models")
     def list_models() -> dict:
@@ -165,11 +176,13 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
                 del body
         finally:
             trimmer.note()
+        await ensure(created["session_id"])  # a fleet's replica reports it holds the session
         return JSONResponse(created, status_code=201)
 
     @app.post("/v1/sessions/{sid}/act")
     async def act(sid: str, request: Request) -> Response:
         admission = gate.admit(request)
+        await ensure(sid)
         session = store.authorize(sid, _bearer(request), admission.drone)
         check_length(admission, cfg.max_act_body_bytes)
         async with gate.inflight(admission.drone, admission.length):
@@ -181,6 +194,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
     @app.delete("/v1/sessions/{sid}")
     async def delete_session(sid: str, request: Request) -> dict:
         admission = gate.admit(request)
+        await ensure(sid)
         session = store.authorize(sid, _bearer(request), admission.drone)
         await run_in_threadpool(store.delete, session)
         trimmer.note()
