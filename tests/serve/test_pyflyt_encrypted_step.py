@@ -1,6 +1,6 @@
 """One encrypted decision on a PyFlyt camera frame: the drone encrypts what PyFlytNav-v0's
 camera sees, the server evaluates a (1, 50, 150) Program on it (insecure test ring), the
-drone decrypts the command and PyFlyt flies it."""
+drone decrypts the command and PyFlyt flies it; and a short encrypted flight there."""
 
 from __future__ import annotations
 
@@ -10,11 +10,13 @@ from fastapi.testclient import TestClient
 
 pytest.importorskip("PyFlyt", reason="PyFlyt is not installed: `make setup` installs it")
 
-from ciphernav.config import ServerConfig  # noqa: E402
+from ciphernav.config import ServerConfig, SimConfig  # noqa: E402
 from ciphernav.fhe import plain  # noqa: E402
 from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation  # noqa: E402
+from ciphernav.serve.drone.flight import fly  # noqa: E402
 from ciphernav.serve.server.app import create_app  # noqa: E402
-from ciphernav.sim.pyflyt_nav import PyFlytNavEnv  # noqa: E402
+from ciphernav.sim.latency import Latency  # noqa: E402
+from ciphernav.sim.pyflyt_nav import PyFlytNavEnv, pyflyt_factory  # noqa: E402
 
 
 def test_a_pyflyt_frame_flies_one_encrypted_decision(frame_models_dir):
@@ -33,3 +35,20 @@ def test_a_pyflyt_frame_flies_one_encrypted_decision(frame_models_dir):
             assert decision.bytes_up > 0 and decision.bytes_down > 0
     finally:
         env.close()
+
+
+def test_an_encrypted_flight_in_pyflyt_records_its_world_and_a_gif(frame_models_dir, tmp_path):
+    app = create_app(ServerConfig(models_dir=str(frame_models_dir), allow_insecure_params=True))
+    gif = tmp_path / "pyflyt.gif"
+    with TestClient(app) as http:
+        session = DroneSession.open(NavClient(http=http), "frame")
+        result = fly(session, 1, seed=0, sim=SimConfig(max_steps=3), gif=gif,
+                     latency=Latency(0.0), world=pyflyt_factory())
+        session.close()
+    episode = result["per_episode"][0]
+    assert result["world"] == "pyflyt" and result["faults"] == 0
+    assert episode["steps"] == episode["decisions"] <= 3  # lockstep: one decision a step
+    assert result["max_action_diff"] < 1e-3
+    # the same Program in plaintext flew the same PyFlyt world: a 3-step truncation both times
+    assert episode["plaintext_steps"] == episode["steps"]
+    assert gif.stat().st_size > 0

@@ -12,8 +12,9 @@ pytest.importorskip("PyFlyt", reason="PyFlyt is not installed: `make setup` inst
 
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
+from ciphernav.config import SimConfig  # noqa: E402
 from ciphernav.sim import PYFLYT_ENV_ID  # noqa: E402
-from ciphernav.sim.evaluation import evaluate_policy, straight_policy  # noqa: E402
+from ciphernav.sim.evaluation import evaluate_policy, record_frames, straight_policy  # noqa: E402
 from ciphernav.sim.latency import Latency  # noqa: E402
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv  # noqa: E402
 from ciphernav.sim.pyflyt_nav import PyFlytNavEnv, body_z_axis, pyflyt_factory  # noqa: E402
@@ -150,3 +151,28 @@ def test_evaluation_flies_it_in_lockstep_and_under_latency():
     # At 0.3 s a decision is asked every third step: fewer decisions than steps flown.
     assert late["decisions"] < 2 * late["mean_steps"] and late["held_steps"] > 0
     assert lockstep["decisions"] == 2 * lockstep["mean_steps"]
+
+
+def test_the_rendered_view_shows_the_trail_and_the_predicted_plan():
+    made = PyFlytNavEnv(render_mode="rgb_array")
+    try:
+        made.reset(seed=0)
+        for _ in range(3):
+            made.step(np.array([0.5, 0.0], np.float32))
+        path = made.predict_path(np.array([[1.0, 0.0]] * 4))
+        assert path.shape == (4, 3) and len(made.trail) == 4
+        cfg = made.cfg
+        step = np.array([cfg.forward_speed, cfg.max_lateral_speed, 0.0]) * cfg.dt
+        np.testing.assert_allclose(path[-1], made.pos + 4 * step)  # commanded velocities
+        view, plain = made.render(path), made.render()
+        assert view is not None and plain is not None and view.dtype == np.uint8
+        assert view.shape == plain.shape and view.shape[2] == 3
+        assert (view != plain).any()  # the plan's dots
+    finally:
+        made.close()
+
+
+def test_frames_are_recorded_in_pyflyt_for_calibration():
+    frames = record_frames(straight_policy, [100_000, 100_001], every=2,
+                           config=SimConfig(max_steps=5), world=pyflyt_factory())
+    assert frames.shape == (2 * 3, 1, 50, 150) and frames.dtype == np.uint8  # steps 0, 2, 4

@@ -11,10 +11,12 @@ from rich.console import Console
 from rich.table import Table
 
 from ciphernav.cli.output import LOG, evaluate_with_bar
+from ciphernav.cli.worlds import ENV, unavailable, world_errors, world_named
 from ciphernav.config import CKKSConfig, DistillConfig, ExportConfig
 from ciphernav.pipeline.evaluation import MemorySettings
 from ciphernav.pipeline.export import compile_model
 from ciphernav.pipeline.frames import HeldOut
+from ciphernav.sim.evaluation import BUILTIN, EnvFactory
 
 console = Console()
 
@@ -43,6 +45,7 @@ def collect_cmd(
                                       "where the drone is when an answer asked now lands "
                                       "(--plan)"),
     threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
+    env: str = ENV,
 ) -> None:
     """Fly the teacher (or a student, DAgger) on training worlds; store frames and the
     teacher's outputs there (its action, or with --plan its K-step plan)."""
@@ -56,8 +59,15 @@ def collect_cmd(
     cfg = _cfg(collect_seed=seed, holdout_fraction=holdout, torch_threads=threads)
     if plan == 0 and (teacher is not None or latencies != [0.0] or every != 1 or from_arrival):
         raise typer.BadParameter("--teacher, --latency and --every label plans: give --plan K")
+    world = world_named(env)
+    if plan > 0 and world.name != "builtin":
+        raise typer.BadParameter("plans are labelled on copies of the built-in world only: "
+                                 "collect plans with --env builtin", param_hint="--plan")
     if plan == 0:
-        ds = run_collect(policy, steps, out, cfg, progress=sys.stderr.isatty())
+        try:
+            ds = run_collect(policy, steps, out, cfg, progress=sys.stderr.isatty(), world=world)
+        except world_errors() as exc:
+            raise unavailable(env, exc) from exc
     else:
         try:
             ds = run_collect_plans(teacher or policy, policy, plan, latencies, every, steps,
@@ -125,6 +135,7 @@ def distill_fhe_cmd(
                                 "this latency (seconds)"),
     init: Path = typer.Option(None, "--init", help="start from this FHE-aware student (its "
                               "head grown to the plan) instead of a fresh network"),
+    env: str = ENV,
 ) -> None:
     """Distil only the FHE-aware student: OUT/student_fhe.pt, its Program OUT/program and
     OUT/distill.json."""
@@ -138,18 +149,23 @@ def distill_fhe_cmd(
     cfg = _cfg(steps=steps, fhe_epochs=epochs, fhe_filters=filters, fhe_hidden=hidden,
                fhe_action_weight=action_weight, eval_episodes=episodes, torch_threads=threads,
                fhe_plan=plan, eval_latency=eval_latency, fhe_init=str(init) if init else None)
+    world = world_named(env)
     try:
-        result = run_distill_fhe(teacher, out, cfg, data, progress=sys.stderr.isatty())
+        result = run_distill_fhe(teacher, out, cfg, data, progress=sys.stderr.isatty(),
+                                 world=world)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
+    except world_errors() as exc:
+        raise unavailable(env, exc) from exc
     _print_summary(result, out)
-    _compile_fhe_student(out)
+    _compile_fhe_student(out, world)
 
 
-def _compile_fhe_student(out: Path) -> None:
+def _compile_fhe_student(out: Path, world: EnvFactory = BUILTIN) -> None:
     """The FHE-aware student's Program beside it (OUT/program), as `ciphernav compile` writes
-    it: one leveled Program, the action included."""
-    compile_model(out / "student_fhe.pt", out / "program", ExportConfig(), CKKSConfig(), log=LOG)
+    it: one leveled Program, the action included, calibrated in `world`."""
+    compile_model(out / "student_fhe.pt", out / "program", ExportConfig(), CKKSConfig(), log=LOG,
+                  world=world)
 
 
 def _print_summary(result: dict, out: Path) -> None:

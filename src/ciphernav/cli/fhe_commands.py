@@ -23,6 +23,7 @@ from ciphernav.cli.options import (
     export_config,
 )
 from ciphernav.cli.output import LOG, console, evaluate_with_bar
+from ciphernav.cli.worlds import ENV, unavailable, world_errors, world_named
 from ciphernav.config import CKKSConfig, to_dict
 from ciphernav.fhe import backend
 from ciphernav.fhe.compile import compile as compile_program
@@ -57,14 +58,19 @@ def compile_cmd(
     plan: int = typer.Option(0, "--plan", min=0, help="the model must answer a plan of K "
                              "commands (checked before anything is written; 0: no check)"),
     units: Path = UNITS,
+    env: str = ENV,
 ) -> None:
-    """Export a model to a Program (BN folded, activations as polynomials) and compile it;
-    list each step's OpenFHE operations and predicted seconds."""
+    """Export a model to a Program (BN folded, activations as polynomials, calibrated on the
+    frames it sees in training-side worlds of --env) and compile it; list each step's OpenFHE
+    operations and predicted seconds."""
     ckks, export = ckks_config(max_ring), export_config(relu_mae, tanh_margin)
+    world = world_named(env)
     try:
-        compiled = compile_model(model, out, export, ckks, head, LOG, plan)
+        compiled = compile_model(model, out, export, ckks, head, LOG, plan, world)
     except PipelineError as e:
         raise typer.BadParameter(str(e), param_hint="--plan") from None
+    except world_errors() as exc:
+        raise unavailable(env, exc) from exc
     _print_costs(cost_table(compiled, units, backend.set_threads(0)))
 
 

@@ -4,60 +4,26 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
-from rich.markup import escape
 
+from ciphernav.cli.worlds import (
+    AIRSIM_CAMERA,
+    AIRSIM_HOST,
+    AIRSIM_PORT,
+    AIRSIM_VEHICLE,
+    ENV,
+    unavailable,
+    world_errors,
+    world_named,
+)
 from ciphernav.config import DIFFICULTIES, AirSimConfig, PPOConfig, SimConfig
 from ciphernav.sim.latency import DEFAULT_LATENCIES, Latency, LatencyError
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
-if TYPE_CHECKING:
-    from ciphernav.sim.evaluation import EnvFactory
-
 console = Console()
-
-# The world options, shared by train and evaluate.
-ENV = typer.Option("builtin", "--env", help="builtin (the obstacle world), airsim (a running "
-                   "Cosys-AirSim simulator; needs the airsim extra) or pyflyt (the obstacle "
-                   "world in PyFlyt on PyBullet; needs the pyflyt extra)")
-AIRSIM_HOST = typer.Option(AirSimConfig.host, "--airsim-host", help="the simulator's address")
-AIRSIM_PORT = typer.Option(AirSimConfig.port, "--airsim-port", help="the simulator's RPC port")
-AIRSIM_VEHICLE = typer.Option(AirSimConfig.vehicle, "--airsim-vehicle",
-                              help="vehicle name in settings.json (empty: the default one)")
-AIRSIM_CAMERA = typer.Option(AirSimConfig.camera, "--airsim-camera",
-                             help="depth camera name in settings.json")
-
-
-def _world(env: str, host: str, port: int, vehicle: str, camera: str) -> EnvFactory:
-    from ciphernav.sim.pyflyt_nav import PyFlytError
-    from ciphernav.sim.worlds import WORLDS, env_factory
-
-    if env not in WORLDS:
-        raise typer.BadParameter(f"--env must be one of {', '.join(WORLDS)}, got {env!r}")
-    try:
-        return env_factory(env, AirSimConfig(host=host, port=port, vehicle=vehicle,
-                                             camera=camera))
-    except PyFlytError as exc:
-        raise _unavailable(env, exc) from exc
-
-
-def _unavailable(env: str, exc: Exception) -> typer.Exit:
-    """A world whose simulator is missing or misbehaves: its message, exit status 1."""
-    console.print(f"[red]cannot fly in {env}:[/] {escape(str(exc))}")
-    return typer.Exit(1)
-
-
-def _world_errors() -> tuple[type[Exception], ...]:
-    """What a world raises when its simulator cannot be flown."""
-    from ciphernav.sim.airsim import AirSimError
-    from ciphernav.sim.pyflyt_nav import PyFlytError
-
-    return AirSimError, PyFlytError
-
 
 def train_cmd(
     out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
@@ -94,7 +60,8 @@ def train_cmd(
     """Train the teacher with PPO; writes teacher.zip and train.json under OUT."""
     from ciphernav.rl.train import train
 
-    world = _world(env, airsim_host, airsim_port, airsim_vehicle, airsim_camera)
+    world = world_named(env, AirSimConfig(host=airsim_host, port=airsim_port,
+                                        vehicle=airsim_vehicle, camera=airsim_camera))
     limit = world.max_envs
     if n_envs is None:
         n_envs = PPOConfig.n_envs if limit is None else min(PPOConfig.n_envs, limit)
@@ -114,8 +81,8 @@ def train_cmd(
         raise typer.BadParameter(str(exc)) from exc
     try:
         result = train(cfg, out, progress=sys.stdout.isatty(), world=world)
-    except _world_errors() as exc:
-        raise _unavailable(env, exc) from exc
+    except world_errors() as exc:
+        raise unavailable(env, exc) from exc
     ev, base = result["evaluation"], result["straight_flight"]
     console.print(
         f"teacher: success {ev['success_rate']:.2f} over {ev['episodes']} episodes "
@@ -144,13 +111,14 @@ def evaluate_cmd(
     from ciphernav.sim.evaluation import evaluate_policy
 
     lat = _seconds(latency)
-    world = _world(env, airsim_host, airsim_port, airsim_vehicle, airsim_camera)
+    world = world_named(env, AirSimConfig(host=airsim_host, port=airsim_port,
+                                        vehicle=airsim_vehicle, camera=airsim_camera))
     act = load_batch_policy(policy)
     try:
         result = evaluate_policy(act, episodes, seed, SimConfig(difficulty=difficulty),
                                  world=world, latency=lat, in_flight=in_flight)
-    except _world_errors() as exc:
-        raise _unavailable(env, exc) from exc
+    except world_errors() as exc:
+        raise unavailable(env, exc) from exc
     if json_out is not None:
         write_json(json_out, {**result, "policy": str(policy), "seed": seed,
                               "difficulty": difficulty, "world": world.name})

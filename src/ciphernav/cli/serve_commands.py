@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from ciphernav.cli.worlds import ENV, unavailable, world_errors, world_named
 from ciphernav.config import ServerConfig
 from ciphernav.sim.latency import Latency, LatencyError
 
@@ -130,14 +131,16 @@ def fly_cmd(
     secret_key: Path = typer.Option(None, help="also keep the secret key in this file (0600)"),
     ca_cert: Path = typer.Option(None, help="CA certificate to trust for an https:// server"),
     latency: str = LATENCY,
+    env: str = ENV,
 ) -> None:
-    """Fly the built-in world with every decision computed encrypted on SERVER, the world
-    moving on while each is computed."""
+    """Fly a world (--env: the built-in one by default) with every decision computed
+    encrypted on SERVER, the world moving on while each is computed."""
     lat = parse_latency(latency)
     if credentials is None:
         raise typer.BadParameter("the server serves enrolled drones only: give the drone's "
                                  "credentials (`ciphernav enroll` writes NAME.drone.json)",
                                  param_hint="--credentials")
+    world = world_named(env)
     from ciphernav.provenance import write_json
     from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient
     from ciphernav.serve.drone.flight import fly
@@ -171,14 +174,16 @@ def fly_cmd(
     try:
         with console.status("flying encrypted") as status:
             result = fly(session, episodes, seed, gif=gif, on_episode=episode_line,
-                         latency=lat, on_step=lambda r: status.update(
+                         latency=lat, world=world, on_step=lambda r: status.update(
                              f"episode {r.episode + 1}/{episodes}, step {r.step + 1}: "
                              f"decision took {r.step_seconds or float('nan'):.2f} s"))
+    except world_errors() as exc:
+        raise unavailable(env, exc) from exc
     finally:
         session.close()
         client.close()
     write_json(json_out, {**result, "server": server})
-    keys = ("latency", "plan_steps", "success_rate", "plaintext_success_rate",
+    keys = ("world", "latency", "plan_steps", "success_rate", "plaintext_success_rate",
             "plaintext_at_latency_success_rate", "median_latency_seconds",
             "p95_latency_seconds", "median_server_seconds", "decisions", "dropped_plans",
             "late_plans", "held_steps", "max_action_diff", "bytes_up_per_step",

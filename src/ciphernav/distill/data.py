@@ -1,6 +1,7 @@
 """Distillation data: observations from the teacher's flights and the teacher's outputs on them.
 
-The teacher flies `collect_envs` training worlds in lockstep (world seeds `collect_seed + e`
+The teacher flies `collect_envs` training worlds (of the built-in world, or another `EnvFactory`
+such as PyFlyt's, at most its `max_envs` at once) in lockstep (world seeds `collect_seed + e`
 for episode e, far below the reserved evaluation seeds). Each episode draws a noise level from
 `noise_levels` (Gaussian noise added to the executed action) and, at every step, may start a
 burst of `burst_min..burst_max` steps of one random action; so a share of the steps lies off
@@ -28,8 +29,7 @@ from rich.progress import Progress
 
 from ciphernav.config import DistillConfig, SimConfig, to_dict
 from ciphernav.models.student import ConvPolicyNet
-from ciphernav.sim.evaluation import EVAL_SEED_BASE
-from ciphernav.sim.obstacle_nav import ObstacleNavEnv
+from ciphernav.sim.evaluation import BUILTIN, EVAL_SEED_BASE, EnvFactory
 
 DATA_VERSION = 1
 
@@ -134,16 +134,17 @@ def training_world(cfg: DistillConfig, episode: int) -> int:
 
 def collect(
     teacher: ConvPolicyNet, steps: int, cfg: DistillConfig | None = None,
-    sim: SimConfig | None = None, progress: bool = True,
+    sim: SimConfig | None = None, progress: bool = True, world: EnvFactory = BUILTIN,
 ) -> Dataset:
-    """Fly `teacher` until `steps` observations are stored; see the module docstring."""
+    """Fly `teacher` in `world` until `steps` observations are stored; see the module
+    docstring."""
     cfg = cfg or DistillConfig()
     sim = sim or SimConfig(difficulty=cfg.difficulty)
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     rng = np.random.default_rng(cfg.collect_seed)
-    n_envs = max(1, min(cfg.collect_envs, steps))
-    envs = [ObstacleNavEnv(sim) for _ in range(n_envs)]
+    n_envs = max(1, min(cfg.collect_envs, steps, world.max_envs or steps))
+    envs = [world.make(sim) for _ in range(n_envs)]
     next_episode = 0
     ep_id = np.zeros(n_envs, np.int64)
     shake = Perturbation(cfg, rng, n_envs)
@@ -183,6 +184,8 @@ def collect(
                 if term or trunc:
                     start(e)
             bar.update(task, completed=n)
+    for env in envs:
+        env.close()
     holdout, n_hold = holdout_episodes(out_ep, cfg.holdout_fraction, rng)
     meta = {
         "data_version": DATA_VERSION, "steps": int(steps),
@@ -190,7 +193,7 @@ def collect(
         "holdout_episodes": int(n_hold), "holdout_steps": int(holdout.sum()),
         "perturbed_share": float(out_pert.mean()), "collect_seed": cfg.collect_seed,
         "noise_levels": list(cfg.noise_levels), "burst_prob": cfg.burst_prob,
-        "burst_len": [cfg.burst_min, cfg.burst_max], "sim": to_dict(sim),
+        "burst_len": [cfg.burst_min, cfg.burst_max], "sim": to_dict(sim), "world": world.name,
     }
     return Dataset(out_obs, out_feat, out_lat, out_act, out_ep, out_pert, holdout, meta)
 

@@ -34,7 +34,7 @@ from ciphernav.models.size import count_macs, count_params
 from ciphernav.models.student import ConvPolicyNet
 from ciphernav.provenance import write_json
 from ciphernav.rl.policies import head_path_for, load_batch_policy, load_model_policy
-from ciphernav.sim.evaluation import evaluate_policy
+from ciphernav.sim.evaluation import BUILTIN, EnvFactory, evaluate_policy
 from ciphernav.sim.latency import Latency
 
 console = Console(stderr=True)
@@ -46,11 +46,12 @@ def data_paths(data: str | Path | Sequence[str | Path]) -> list[Path]:
 
 
 def run_collect(policy: str | Path, steps: int, out: str | Path,
-                cfg: DistillConfig | None = None, progress: bool = True) -> Dataset:
+                cfg: DistillConfig | None = None, progress: bool = True,
+                world: EnvFactory = BUILTIN) -> Dataset:
     cfg = cfg or DistillConfig()
     torch.set_num_threads(cfg.torch_threads)
     teacher = load_teacher_net(policy)
-    ds = collect(teacher, steps, cfg, SimConfig(difficulty=cfg.difficulty), progress)
+    ds = collect(teacher, steps, cfg, SimConfig(difficulty=cfg.difficulty), progress, world)
     ds.meta["policy"] = str(policy)
     save_dataset(ds, out)
     write_json(Path(out).with_suffix(".json"), {"data": str(out), **ds.meta})
@@ -97,17 +98,19 @@ def model_cost(net: torch.nn.Module, head: torch.nn.Module | None = None) -> dic
 
 
 def _episodes_policy(path: Path, head: bool | None, cfg: DistillConfig, sim: SimConfig,
-                     latency: float = 0.0) -> dict[str, Any]:
+                     latency: float = 0.0, world: EnvFactory = BUILTIN) -> dict[str, Any]:
     act, info = load_model_policy(path, head=head)
-    res = evaluate_policy(act, cfg.eval_episodes, cfg.seed, sim, latency=Latency(latency))
+    res = evaluate_policy(act, cfg.eval_episodes, cfg.seed, sim, latency=Latency(latency),
+                          world=world)
     return {**res, "action_from": info["action_from"]}
 
 
 def figures_for(
     name: str, path: Path, hold: Dataset, cfg: DistillConfig, sim: SimConfig,
-    closed_loop: bool = True,
+    closed_loop: bool = True, world: EnvFactory = BUILTIN,
 ) -> dict[str, Any]:
-    """Cost, held-out action fidelity vs the teacher and closed-loop success of one saved model."""
+    """Cost, held-out action fidelity vs the teacher and closed-loop success of one saved model
+    (flown in `world`)."""
     net, info = load_model(path)
     hp = head_path_for(path)
     head = load_model(hp, kind="action_head")[0] if hp.is_file() else None
@@ -122,12 +125,13 @@ def figures_for(
                                                              actions(net, hold.obs, head))
     if closed_loop and cfg.eval_episodes > 0:
         t = time.perf_counter()
-        fig["closed_loop"] = _episodes_policy(path, True, cfg, sim)
+        fig["closed_loop"] = _episodes_policy(path, True, cfg, sim, world=world)
         if head is not None and cfg.eval_library_action:
-            fig["closed_loop_library_action"] = _episodes_policy(path, False, cfg, sim)
+            fig["closed_loop_library_action"] = _episodes_policy(path, False, cfg, sim,
+                                                                 world=world)
         if cfg.eval_latency > 0:
             fig["closed_loop_at_latency"] = _episodes_policy(path, True, cfg, sim,
-                                                             cfg.eval_latency)
+                                                             cfg.eval_latency, world)
         fig["closed_loop_seconds"] = round(time.perf_counter() - t, 1)
         console.print(f"{name}: success {fig['closed_loop']['success_rate']:.2f} "
                       f"({fig['closed_loop']['action_from']})")
@@ -162,6 +166,7 @@ def choose_student2(candidates: list[dict[str, Any]], r2_target: float) -> dict[
 def _prepare(
     teacher_path: str | Path, out: Path, cfg: DistillConfig,
     data: str | Path | Sequence[str | Path] | None, progress: bool,
+    world: EnvFactory = BUILTIN,
 ) -> tuple[ConvPolicyNet, dict[str, Any], list[Path], Dataset, Dataset]:
     """The run folder, its config, the exported teacher and the data (collected if not given)
     as its training and held-out parts."""
@@ -173,7 +178,7 @@ def _prepare(
                         {"from": str(teacher_path)})
     if not data:
         data = out / "data.npz"
-        ds = run_collect(teacher_path, cfg.steps, data, cfg, progress)
+        ds = run_collect(teacher_path, cfg.steps, data, cfg, progress, world)
         train, hold = ds.split(False), ds.split(True)
         del ds
     else:
@@ -191,11 +196,13 @@ def _data_record(paths: list[Path], train: Dataset, hold: Dataset) -> dict[str, 
 
 
 def _model_figures(result: dict[str, Any], models: list[tuple[str, str]], out: Path,
-                   hold: Dataset, cfg: DistillConfig, closed_loop: bool) -> None:
-    """Each saved model's figures into `result`, and the students' success gap to the teacher."""
+                   hold: Dataset, cfg: DistillConfig, closed_loop: bool,
+                   world: EnvFactory = BUILTIN) -> None:
+    """Each saved model's figures into `result` (flown in `world`), and the students' success
+    gap to the teacher."""
     sim = SimConfig(difficulty=cfg.difficulty)
     for name, file in models:
-        result[name] = figures_for(name, out / file, hold, cfg, sim, closed_loop)
+        result[name] = figures_for(name, out / file, hold, cfg, sim, closed_loop, world)
     if closed_loop and cfg.eval_episodes > 0:
         base = result["teacher"]["closed_loop"]["success_rate"]
         result["success_gap_vs_teacher"] = {
@@ -206,10 +213,11 @@ def _model_figures(result: dict[str, Any], models: list[tuple[str, str]], out: P
 def run_distill_fhe(
     teacher_path: str | Path, out: str | Path, cfg: DistillConfig | None = None,
     data: str | Path | Sequence[str | Path] | None = None, progress: bool = True,
-    closed_loop: bool = True,
+    closed_loop: bool = True, world: EnvFactory = BUILTIN,
 ) -> dict[str, Any]:
     """Only the FHE-aware student (`distill.fhe`) from the teacher: student_fhe.pt and a
-    distill.json with the teacher's and its figures, as `run_distill --fhe-aware` writes them."""
+    distill.json with the teacher's and its figures, as `run_distill --fhe-aware` writes them;
+    the closed-loop figures (and data collected here) are of `world`."""
     from ciphernav.distill.fhe import train_and_save_fhe_student
     from ciphernav.models.fhe_student import FHEStudent
 
@@ -218,14 +226,19 @@ def run_distill_fhe(
                action_dim=2 * cfg.fhe_plan)  # a bad shape: no files
     out = Path(out)
     t0 = time.perf_counter()
-    teacher, _, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress)
+    teacher, _, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress, world)
     labelled = train.action.shape[1] // 2
     if labelled < cfg.fhe_plan:
         raise ValueError(f"the data labels {labelled}-command plans, the student is to make "
                          f"{cfg.fhe_plan}: collect with --plan {cfg.fhe_plan} or more (or "
                          f"train with --plan {labelled} or less)")
+    flown = train.meta.get("world", BUILTIN.name)
+    if flown != world.name:
+        raise ValueError(f"the data was collected in the {flown} world and the student is to "
+                         f"be checked in {world.name}: collect with --env {world.name} (or "
+                         f"distil with --env {flown})")
     train, hold = (ds.first_commands(cfg.fhe_plan) for ds in (train, hold))
-    result: dict[str, Any] = {"teacher_source": str(teacher_path),
+    result: dict[str, Any] = {"teacher_source": str(teacher_path), "world": world.name,
                               "data": _data_record(paths, train, hold),
                               "config": to_dict(cfg)}
     timings = {"data": time.perf_counter() - t0}
@@ -235,7 +248,7 @@ def run_distill_fhe(
     timings["fhe_student"] = time.perf_counter() - t
     t = time.perf_counter()
     _model_figures(result, [("teacher", "teacher.pt"), ("fhe_student", "student_fhe.pt")], out,
-                   hold, cfg, closed_loop)
+                   hold, cfg, closed_loop, world)
     timings["figures"] = time.perf_counter() - t
     result["seconds"] = {k: round(v, 1) for k, v in timings.items()}
     result["seconds"]["total"] = round(time.perf_counter() - t0, 1)

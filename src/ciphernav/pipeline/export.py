@@ -28,6 +28,7 @@ from ciphernav.pipeline.frames import calibration_frames
 from ciphernav.pipeline.log import SILENT, Log
 from ciphernav.provenance import write_json
 from ciphernav.rl.networks import load_network
+from ciphernav.sim.evaluation import BUILTIN, EnvFactory
 
 
 @dataclass(frozen=True)
@@ -58,11 +59,13 @@ def export_program(layers: Sequence[nn.Module], input_shape: Sequence[int],
                          tanh_margin=config.tanh_margin)
 
 
-def export_model(model: Path, config: ExportConfig, head: bool = True) -> ExportedModel:
-    """The Program of a model file, calibrated on the frames it sees in training-side worlds."""
+def export_model(model: Path, config: ExportConfig, head: bool = True,
+                 world: EnvFactory = BUILTIN) -> ExportedModel:
+    """The Program of a model file, calibrated on the frames it sees in training-side worlds
+    of `world`."""
     layers, info = server_network(model, head)
-    program, report = export_program(layers, INPUT_SHAPE, calibration_frames(model, config),
-                                     config)
+    program, report = export_program(layers, INPUT_SHAPE,
+                                     calibration_frames(model, config, world), config)
     return ExportedModel(program, report, layers, info)
 
 
@@ -89,18 +92,20 @@ def check_plan(program: prog.Program, plan: Plan, commands: int) -> int:
 
 
 def compile_model(model: Path, out: Path, config: ExportConfig, ckks: CKKSConfig,
-                  head: bool = True, log: Log = SILENT, commands: int = 0) -> Plan:
+                  head: bool = True, log: Log = SILENT, commands: int = 0,
+                  world: EnvFactory = BUILTIN) -> Plan:
     """The model's Program saved in `out` with export.json (its export settings, activation
-    choices and the compiled plan's summary); returns the plan. With `commands` > 0 the model
-    must answer a plan of that many commands (`check_plan`), else nothing is written."""
-    log.info(f"exporting {model} (calibrating on training-side worlds)")
-    exported = export_model(model, config, head)
+    choices, the world it was calibrated in and the compiled plan's summary); returns the plan.
+    With `commands` > 0 the model must answer a plan of that many commands (`check_plan`),
+    else nothing is written."""
+    log.info(f"exporting {model} (calibrating on training-side worlds of {world.name})")
+    exported = export_model(model, config, head, world)
     plan = compile_program(exported.program, ckks)
     if commands > 0:
         check_plan(exported.program, plan, commands)
     prog.save(exported.program, out)
     write_json(out / "export.json", {"model": str(model), "kind": exported.info["kind"],
-                                     **to_dict(config),
+                                     "calibration_world": world.name, **to_dict(config),
                                      "activations": exported.report.layers,
                                      "plan": plan.summary()})
     log.info(f"Program -> {out}: {plan_line(plan)}")

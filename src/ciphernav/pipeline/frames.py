@@ -19,7 +19,7 @@ from ciphernav.config import ExportConfig
 from ciphernav.distill.data import load_dataset
 from ciphernav.pipeline.errors import PipelineError
 from ciphernav.rl.policies import load_batch_policy
-from ciphernav.sim.evaluation import evaluation_seed, record_frames
+from ciphernav.sim.evaluation import BUILTIN, EnvFactory, evaluation_seed, record_frames
 
 #: the first training-side world calibration flies (the collection's seeds start here too)
 CALIBRATION_SEED = 100_000
@@ -45,10 +45,13 @@ def calibration_seeds(config: ExportConfig) -> list[int]:
     return list(range(CALIBRATION_SEED, CALIBRATION_SEED + config.calibration_episodes))
 
 
-def calibration_frames(model: Path, config: ExportConfig) -> np.ndarray:
-    """Frames (N, 1, 50, 150) in [0, 1] that the model sees flying `calibration_seeds`."""
+def calibration_frames(model: Path, config: ExportConfig,
+                       world: EnvFactory = BUILTIN) -> np.ndarray:
+    """Frames (N, 1, 50, 150) in [0, 1] that the model sees flying `calibration_seeds` of
+    `world`."""
     policy = load_batch_policy(model)
-    return record_frames(policy, calibration_seeds(config), config.calibration_every) / 255.0
+    return record_frames(policy, calibration_seeds(config), config.calibration_every,
+                         world=world) / 255.0
 
 
 def held_out_pool(model: Path, worlds: int, source: HeldOut) -> np.ndarray:

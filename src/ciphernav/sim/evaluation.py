@@ -178,12 +178,16 @@ def record_frames(
     seeds: list[int],
     every: int = 1,
     config: SimConfig | None = None,
+    world: EnvFactory = BUILTIN,
 ) -> np.ndarray:
-    """Observations (N, 1, 50, 150) uint8 that `policy` sees flying the worlds `seeds` in
-    lockstep (a plan's first command), keeping one step in `every`."""
+    """Observations (N, 1, 50, 150) uint8 that `policy` sees flying the worlds `seeds` of
+    `world` in lockstep (a plan's first command), keeping one step in `every`."""
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
-    envs = [ObstacleNavEnv(config) for _ in seeds]
+    if world.max_envs is not None and len(seeds) > world.max_envs:
+        raise ValueError(f"the {world.name} world flies at most {world.max_envs} env(s) at "
+                         f"once, {len(seeds)} worlds were asked for")
+    envs = [world.make(config) for _ in seeds]
     obs = np.stack([env.reset(seed=s)[0] for env, s in zip(envs, seeds)])
     alive = np.ones(len(seeds), bool)
     frames, step = [], 0

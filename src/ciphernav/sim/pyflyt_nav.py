@@ -82,6 +82,7 @@ import numpy as np
 from ciphernav.config import SimConfig, from_dict, to_dict
 from ciphernav.sim.evaluation import EnvFactory
 from ciphernav.sim.frames import FrameStack, depth_to_uint8
+from ciphernav.sim.render import render_view
 from ciphernav.sim.rules import step_reward, validated_action
 from ciphernav.sim.world import COLUMN, Obstacles, clearance, generate
 
@@ -181,7 +182,9 @@ class PyFlytNavEnv(gym.Env):
         self.obstacles: Obstacles | None = None
         self._bodies: list[int] = []
         self._obs: np.ndarray | None = None
+        self._depth: np.ndarray | None = None
         self.pos: np.ndarray = np.zeros(3)
+        self.trail: list[np.ndarray] = []
         self.last_action = np.zeros(2)
         self.steps = 0
 
@@ -202,6 +205,7 @@ class PyFlytNavEnv(gym.Env):
         self.aviary.register_all_new_bodies()
         self._start_cruising(self._cruise)
         self.pos = np.array(self._drone.state[3], dtype=np.float64)
+        self.trail = [self.pos.copy()]
         self.last_action = np.zeros(2)
         self.steps = 0
         self._obs = self.stack.reset(self._frame())
@@ -218,6 +222,7 @@ class PyFlytNavEnv(gym.Env):
         touched = self._fly(wanted)
         x_before = self.pos[0]
         self.pos = np.array(self._drone.state[3], dtype=np.float64)
+        self.trail.append(self.pos.copy())
         self.steps += 1
 
         clear = clearance(self.obstacles, self.pos, cfg.clearance_distance)
@@ -234,11 +239,25 @@ class PyFlytNavEnv(gym.Env):
         return self._obs, float(reward), terminated, truncated, self._info(success, collision,
                                                                            out, clear)
 
-    def render(self) -> np.ndarray | None:
-        """The stacked depth frames as a grey RGB image: what the policy sees."""
-        if self.render_mode != "rgb_array" or self._obs is None:
+    def predict_path(self, commands: np.ndarray) -> np.ndarray:
+        """Positions (n, 3) the drone would pass flying `commands` (n, 2) from now if it
+        tracked each commanded velocity exactly (what the flight controller aims at), with no
+        collisions: what a plan predicts."""
+        cfg, pos, path = self.cfg, self.pos.copy(), []
+        for a in np.asarray(commands, np.float64).reshape(-1, 2):
+            a = np.clip(a, -1.0, 1.0)
+            pos = pos + cfg.dt * np.array([cfg.forward_speed, a[0] * cfg.max_lateral_speed,
+                                           a[1] * cfg.max_vertical_speed])
+            path.append(pos)
+        return np.array(path).reshape(-1, 3)
+
+    def render(self, plan_path: np.ndarray | None = None) -> np.ndarray | None:
+        """The built-in world's view: the current depth frame (coloured) beside the top-down
+        map of the obstacle field, the drone's trail and `plan_path` if given."""
+        if self.render_mode != "rgb_array" or self.obstacles is None or self._depth is None:
             return None
-        return np.repeat(self._obs[0][:, :, None], 3, axis=2)
+        return render_view(self.cfg, self.obstacles, self._depth, np.array(self.trail),
+                           plan_path)
 
     def close(self) -> None:
         """Disconnect the PyBullet client (once)."""
@@ -335,7 +354,8 @@ class PyFlytNavEnv(gym.Env):
             renderer=self.p.ER_TINY_RENDERER, flags=self.p.ER_NO_SEGMENTATION_MASK,
             shadow=0)
         z = np.asarray(zbuffer, np.float64).reshape(s, s)
-        return depth_to_uint8(planar_depth(z, NEAR, self._far), self.cfg.max_depth)
+        self._depth = np.minimum(planar_depth(z, NEAR, self._far), self.cfg.max_depth)
+        return depth_to_uint8(self._depth, self.cfg.max_depth)
 
     def _info(self, success: bool, collision: bool, out: bool, clear: float) -> dict[str, Any]:
         return {

@@ -1,5 +1,6 @@
-"""Encrypted flights: the drone flies the built-in world with every decision computed on the
-server, in a world that keeps moving while it waits (`sim.latency`).
+"""Encrypted flights: the drone flies a world (the built-in one, or another `EnvFactory` such as
+PyFlyt's) with every decision computed on the server, in a world that keeps moving while it
+waits (`sim.latency`).
 
 With `latency` measured (the default) simulated time advances by what each decision measured
 end to end (encrypt, upload, server, download, decrypt): the drone sends the camera's frames at
@@ -24,7 +25,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, cast
 
 import imageio.v2 as imageio
 import numpy as np
@@ -38,10 +39,28 @@ from ciphernav.serve.drone.client import (
     encode_observation,
 )
 from ciphernav.serve.wire.errors import ServeError
-from ciphernav.sim.evaluation import evaluate_policy, evaluation_seed
+from ciphernav.sim.evaluation import BUILTIN, EnvFactory, evaluate_policy, evaluation_seed
 from ciphernav.sim.latency import COMMAND_SIZE, Command, Drone, Latency, as_plan
-from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 from ciphernav.sim.render import labelled
+
+
+class FlownWorld(Protocol):
+    """What an encrypted flight needs of a world beyond gymnasium's API (ObstacleNav-v0 and
+    PyFlytNav-v0 have it): its settings, the path a plan predicts, the labelled view."""
+
+    cfg: SimConfig
+
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]: ...
+
+    def step(self, action: np.ndarray
+             ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]: ...
+
+    def predict_path(self, commands: np.ndarray) -> np.ndarray: ...
+
+    def render(self, plan_path: np.ndarray | None = None) -> np.ndarray | None: ...
+
+    def close(self) -> None: ...
 
 
 @dataclass
@@ -106,11 +125,11 @@ def program_policy(program: Any) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def fly_plain(program: Any, seed: int, episode: int, sim: SimConfig | None = None,
-              latency: float = 0.0) -> dict[str, Any]:
-    """Evaluation episode `episode` of seed `seed` with every decision from the plaintext
-    Program (`fhe.plain`), at a fixed `latency` (0: lockstep)."""
+              latency: float = 0.0, world: EnvFactory = BUILTIN) -> dict[str, Any]:
+    """Evaluation episode `episode` of seed `seed` of `world` with every decision from the
+    plaintext Program (`fhe.plain`), at a fixed `latency` (0: lockstep)."""
     r = evaluate_policy(program_policy(program), 1, seed, sim, latency=Latency(latency),
-                        first_episode=episode)
+                        first_episode=episode, world=world)
     return {"success": r["success_rate"] == 1.0, "steps": int(r["mean_steps"])}
 
 
@@ -118,7 +137,7 @@ def fly_plain(program: Any, seed: int, episode: int, sim: SimConfig | None = Non
 class _Episode:
     """The live state of one encrypted episode."""
 
-    env: ObstacleNavEnv
+    env: FlownWorld
     drone: Drone
     records: list[StepRecord]
     frames: list[np.ndarray] | None
@@ -157,8 +176,9 @@ def _ask(ep: _Episode, session: DroneSession, obs: np.ndarray, e: int, latency: 
 
 def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None,
                  latency: Latency, record_gif: bool, deadline: float | None,
-                 on_step: Callable[[StepRecord], None] | None) -> tuple[_Episode, dict, bool]:
-    env = ObstacleNavEnv(sim, render_mode="rgb_array" if record_gif else None)
+                 on_step: Callable[[StepRecord], None] | None, world: EnvFactory = BUILTIN
+                 ) -> tuple[_Episode, dict, bool]:
+    env = cast(FlownWorld, world.make(sim, render_mode="rgb_array" if record_gif else None))
     ep = _Episode(env, Drone(env.cfg.dt), [], [] if record_gif else None)
     plan_steps = int(np.prod(session.program.shapes()[-1])) // COMMAND_SIZE
     obs, info = env.reset(seed=evaluation_seed(seed, e))
@@ -179,6 +199,7 @@ def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None
         ep.drone.advance()
         total += reward
         done = term or trunc
+    env.close()
     return ep, {**info, "return": total}, stopped
 
 
@@ -186,8 +207,8 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
         gif: Path | None = None, on_step: Callable[[StepRecord], None] | None = None,
         time_budget: float | None = None,
         on_episode: Callable[[dict[str, Any]], None] | None = None,
-        latency: Latency | None = None) -> dict[str, Any]:
-    """Fly `episodes` evaluation worlds encrypted; the figures (JSON-ready).
+        latency: Latency | None = None, world: EnvFactory = BUILTIN) -> dict[str, Any]:
+    """Fly `episodes` evaluation worlds of `world` encrypted; the figures (JSON-ready).
 
     `latency` defaults to measured. `gif` records the first episode (camera view beside the
     top-down map with the plan's predicted path, each frame labelled). With `time_budget`
@@ -206,29 +227,30 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
     frames: list[np.ndarray] = []
     for e in range(episodes):
         ep, info, stopped = _fly_episode(session, e, seed, sim, latency,
-                                         gif is not None and e == 0, deadline, on_step)
+                                         gif is not None and e == 0, deadline, on_step, world)
         records += ep.records
         frames += ep.frames or []
-        summaries.append(_episode_summary(session, ep, info, stopped, e, seed, sim))
+        summaries.append(_episode_summary(session, ep, info, stopped, e, seed, sim, world))
         if on_episode is not None:
             on_episode(summaries[-1])
     if gif is not None:
         gif.parent.mkdir(parents=True, exist_ok=True)
         imageio.mimsave(gif, [np.asarray(f) for f in frames], duration=0.1, loop=0)
     result = summarise(session, summaries, records, seed)
-    return {**result, "latency": str(latency), "plan_steps": int(np.prod(out_shape)) //
-            COMMAND_SIZE, "wall_seconds": time.monotonic() - start}
+    return {**result, "world": world.name, "latency": str(latency),
+            "plan_steps": int(np.prod(out_shape)) // COMMAND_SIZE,
+            "wall_seconds": time.monotonic() - start}
 
 
 def _episode_summary(session: DroneSession, ep: _Episode, info: dict[str, Any], stopped: bool,
-                     e: int, seed: int, sim: SimConfig | None) -> dict[str, Any]:
-    world = evaluation_seed(seed, e)
+                     e: int, seed: int, sim: SimConfig | None, world: EnvFactory = BUILTIN
+                     ) -> dict[str, Any]:
     ok = [s for s in ep.records if s.fault is None]
     median_latency = _median([s.latency_seconds for s in ok])
-    lockstep = fly_plain(session.program, seed, e, sim)
-    delayed = fly_plain(session.program, seed, e, sim, median_latency or 0.0)
+    lockstep = fly_plain(session.program, seed, e, sim, world=world)
+    delayed = fly_plain(session.program, seed, e, sim, median_latency or 0.0, world)
     return {
-        "episode": e, "world_seed": world, "steps": ep.drone.step,
+        "episode": e, "world_seed": evaluation_seed(seed, e), "steps": ep.drone.step,
         "decisions": len(ep.records), "sim_seconds": ep.drone.step * ep.env.cfg.dt,
         "success": bool(info["is_success"]) and not stopped,
         "stopped_by_time_budget": stopped, "collision": bool(info["collision"]),
