@@ -4,6 +4,7 @@ from typer.testing import CliRunner
 
 from ciphernav.cli.main import app
 from ciphernav.rl.demo import shipped_teacher
+from ciphernav.sim.evaluation import evaluate_policy, straight_policy
 
 runner = CliRunner()
 
@@ -31,3 +32,15 @@ def test_evaluate_command_refuses_a_file_that_is_not_a_policy(tmp_path):
     result = runner.invoke(app, ["evaluate", "--policy", str(bogus), "--episodes", "1"])
     assert result.exit_code != 0
     assert "not a ciphernav" in str(result.exception) + result.output
+
+
+def test_evaluate_straight_flies_the_baseline_that_never_steers(tmp_path):
+    out = tmp_path / "straight.json"
+    result = runner.invoke(app, ["evaluate", "--policy", "straight", "--episodes", "6",
+                                 "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(out.read_text())
+    assert figures["policy"] == "straight" and figures["episodes"] == 6
+    want = evaluate_policy(straight_policy, 6, 0)
+    assert figures["success_rate"] == want["success_rate"]
+    assert figures["mean_steps"] == want["mean_steps"]

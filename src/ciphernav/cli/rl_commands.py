@@ -25,6 +25,8 @@ ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
 console = Console()
 
+STRAIGHT_NAME = "straight"  # `evaluate --policy straight`: no model, never steer
+
 def train_cmd(
     out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
     timesteps: int = typer.Option(PPOConfig.timesteps, help="PPO environment steps"),
@@ -91,7 +93,8 @@ def train_cmd(
 
 
 def evaluate_cmd(
-    policy: Path = typer.Option(..., "--policy", help="a model file (teacher.zip, student*.pt)"),
+    policy: Path = typer.Option(..., "--policy", help="a model file (teacher.zip, student*.pt), "
+                                f"or '{STRAIGHT_NAME}' (the baseline that never steers)"),
     episodes: int = typer.Option(100),
     seed: int = typer.Option(0, help="evaluation seed (worlds disjoint from training)"),
     difficulty: str = typer.Option(SimConfig.difficulty, help="/".join(DIFFICULTIES)),
@@ -108,12 +111,12 @@ def evaluate_cmd(
     """Fly a policy over evaluation worlds: success rate, collisions, return, steps."""
     from ciphernav.provenance import write_json
     from ciphernav.rl.policies import load_batch_policy
-    from ciphernav.sim.evaluation import evaluate_policy
+    from ciphernav.sim.evaluation import evaluate_policy, straight_policy
 
     lat = _seconds(latency)
     world = world_named(env, AirSimConfig(host=airsim_host, port=airsim_port,
                                         vehicle=airsim_vehicle, camera=airsim_camera))
-    act = load_batch_policy(policy)
+    act = straight_policy if str(policy) == STRAIGHT_NAME else load_batch_policy(policy)
     try:
         result = evaluate_policy(act, episodes, seed, SimConfig(difficulty=difficulty),
                                  world=world, latency=lat, in_flight=in_flight)
