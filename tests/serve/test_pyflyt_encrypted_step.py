@@ -19,12 +19,19 @@ from ciphernav.sim.latency import Latency  # noqa: E402
 from ciphernav.sim.pyflyt_nav import PyFlytNavEnv, pyflyt_factory  # noqa: E402
 
 
-def test_a_pyflyt_frame_flies_one_encrypted_decision(frame_models_dir):
+def _app(models_dir, enrolled):
+    """An in-process server of the test ring that serves the enrolled drones."""
+    return create_app(ServerConfig(models_dir=str(models_dir), allow_insecure_params=True,
+                                   drones_file=str(enrolled.drones)))
+
+
+def test_a_pyflyt_frame_flies_one_encrypted_decision(frame_models_dir, enrolled):
     env = PyFlytNavEnv()
-    app = create_app(ServerConfig(models_dir=str(frame_models_dir), allow_insecure_params=True))
+    app = _app(frame_models_dir, enrolled)
     try:
         with TestClient(app) as http:
-            session = DroneSession.open(NavClient(http=http), "frame")
+            session = DroneSession.open(NavClient(http=http, credentials=enrolled.creds["D1"]),
+                                        "frame")
             obs, _ = env.reset(seed=0)
             decision = session.act(obs)
             want = plain.run(session.program, encode_observation(obs, obs.shape)).output
@@ -37,11 +44,13 @@ def test_a_pyflyt_frame_flies_one_encrypted_decision(frame_models_dir):
         env.close()
 
 
-def test_an_encrypted_flight_in_pyflyt_records_its_world_and_a_gif(frame_models_dir, tmp_path):
-    app = create_app(ServerConfig(models_dir=str(frame_models_dir), allow_insecure_params=True))
+def test_an_encrypted_flight_in_pyflyt_records_its_world_and_a_gif(frame_models_dir, enrolled,
+                                                                   tmp_path):
+    app = _app(frame_models_dir, enrolled)
     gif = tmp_path / "pyflyt.gif"
     with TestClient(app) as http:
-        session = DroneSession.open(NavClient(http=http), "frame")
+        session = DroneSession.open(NavClient(http=http, credentials=enrolled.creds["D1"]),
+                                    "frame")
         result = fly(session, 1, seed=0, sim=SimConfig(max_steps=3), gif=gif,
                      latency=Latency(0.0), world=pyflyt_factory())
         session.close()

@@ -42,6 +42,12 @@ heading: `frame_size` x `frame_size` pixels, `camera_fov_deg` field of view, the
 turned into planar depth (near 0.05 m), clipped at `max_depth` and scaled so 0 is at the camera
 and 255 is far. At reset the stack holds the first frame three times.
 
+## Rendering
+`render_mode="rgb_array"`: `render(plan_path)` is the built-in world's view (the current depth
+frame coloured, beside the top-down map of the obstacle field with the drone's trail and
+`plan_path`, if given). `predict_path(commands)` is the path a plan predicts: each commanded
+velocity (what the flight controller tracks) integrated over `dt`, with no collisions.
+
 ## Rewards
 The built-in world's terms: `progress_reward` per metre flown along +x, `-collision_penalty` on
 a collision or on leaving the corridor, `+goal_bonus` on reaching `goal_distance`,
@@ -354,8 +360,9 @@ class PyFlytNavEnv(gym.Env):
             renderer=self.p.ER_TINY_RENDERER, flags=self.p.ER_NO_SEGMENTATION_MASK,
             shadow=0)
         z = np.asarray(zbuffer, np.float64).reshape(s, s)
-        self._depth = np.minimum(planar_depth(z, NEAR, self._far), self.cfg.max_depth)
-        return depth_to_uint8(self._depth, self.cfg.max_depth)
+        depth = np.minimum(planar_depth(z, NEAR, self._far), self.cfg.max_depth)
+        self._depth = depth
+        return depth_to_uint8(depth, self.cfg.max_depth)
 
     def _info(self, success: bool, collision: bool, out: bool, clear: float) -> dict[str, Any]:
         return {
