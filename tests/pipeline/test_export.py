@@ -39,13 +39,14 @@ def test_compile_model_saves_the_program_with_its_export_settings(tmp_path: Path
     save_model(model, FHEStudent(), "fhe_student")
     rng = np.random.default_rng(0)
     monkeypatch.setattr(E, "calibration_frames",
-                        lambda model, config: rng.random((4, 1, 50, 150)))
+                        lambda model, config, world: rng.random((4, 1, 50, 150)))
     lines: list[str] = []
     config = ExportConfig(calibration_episodes=1)
     plan = E.compile_model(model, tmp_path / "program", config, insecure_ckks,
                            log=Log(info=lines.append))
     written = json.loads((tmp_path / "program" / "export.json").read_text())
     assert written["kind"] == "fhe_student" and written["calibration_episodes"] == 1
+    assert written["calibration_world"] == "builtin"
     assert written["relu_target_mae"] == config.relu_target_mae
     assert written["plan"] == json.loads(json.dumps(plan.summary()))
     assert P.load(tmp_path / "program").input_shape == (1, 50, 150)

@@ -20,15 +20,15 @@ def test_calibration_flies_the_first_training_side_worlds_of_the_config():
 def test_calibration_frames_keep_every_nth_frame_in_the_unit_range(monkeypatch):
     seen = {}
 
-    def record(policy, seeds, every):
-        seen.update(seeds=seeds, every=every)
+    def record(policy, seeds, every, world):
+        seen.update(seeds=seeds, every=every, world=world.name)
         return np.full((3, 1, 50, 150), 255, dtype=np.uint8)
 
     monkeypatch.setattr(F, "load_batch_policy", lambda model: "policy")
     monkeypatch.setattr(F, "record_frames", record)
     got = F.calibration_frames(Path("m.pt"), ExportConfig(calibration_episodes=3,
                                                           calibration_every=4))
-    assert seen == {"seeds": [100_000, 100_001, 100_002], "every": 4}
+    assert seen == {"seeds": [100_000, 100_001, 100_002], "every": 4, "world": "builtin"}
     assert got.max() == 1.0
 
 
