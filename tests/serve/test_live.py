@@ -201,6 +201,22 @@ def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim,
     assert figures["provenance"]["commit"] and gif.stat().st_size > 0
 
 
+def test_a_lockstep_flight_reports_its_latency_as_zero(live, tmp_path, monkeypatch, flight_sim,
+                                                       enrolled):
+    import ciphernav.serve.drone.flight as flight
+
+    real = flight.fly
+    monkeypatch.setattr(flight, "fly", lambda s, n, seed, **kw: real(
+        s, n, seed, sim=flight_sim, **kw))
+    out = tmp_path / "fly.json"
+    result = CliRunner().invoke(app, ["fly", "--server", live.url, "--model", "flight8",
+                                      "--credentials", str(enrolled.paths["D1"]),
+                                      "--latency", "0", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    assert json.loads(out.read_text())["median_latency_seconds"] == 0.0
+    assert "median latency 0.00 s" in " ".join(result.output.split())
+
+
 def test_demo_flies_real_camera_frames_encrypted(frame_models_dir, tmp_path):
     console = Console(record=True, width=120)
     result = run_demo(tmp_path / "demo", 0, console, frame_models_dir, threads=1,

@@ -164,11 +164,12 @@ def fly_cmd(
         console.print(f"[red]session refused by the drone:[/] {exc}")
         raise typer.Exit(1) from exc
     def episode_line(e: dict) -> None:
+        lat = e["median_latency_seconds"]  # 0 in lockstep, None when no decision succeeded
         console.print(f"episode {e['episode'] + 1}/{episodes}: "
                       f"{'success' if e['success'] else 'failed'} in {e['steps']} steps "
                       f"(plaintext: {'success' if e['plaintext_success'] else 'failed'}), "
                       f"{e['decisions']} decisions (median latency "
-                      f"{e['median_latency_seconds'] or float('nan'):.2f} s), "
+                      f"{float('nan') if lat is None else lat:.2f} s), "
                       f"{e['faults']} faults")
 
     try:
