@@ -125,15 +125,15 @@ def serve_fleet(cfg: ServerConfig, fleet_cfg: FleetConfig, tls_key: Path | None,
     from ciphernav.serve.server.app import load_identities
     from ciphernav.serve.wire.identity import IdentityError
 
+    done = threading.Event()  # set by SIGINT/SIGTERM, also while the fleet starts
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
     try:
         _, server_key = load_identities(cfg)  # a bad allow-list stops us before Ray starts
         running = fleet.start(cfg, fleet_cfg, tls_key, tls_cert)
     except (fleet.FleetError, IdentityError) as exc:
         console.print(f"[red]cannot serve:[/] {exc}")
         raise typer.Exit(2) from exc
-    done = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
     console.print(f"fleet of {fleet_cfg.replicas} replica(s) x {fleet_cfg.threads} thread(s) "
                   f"serving on {running.url} (Ray "
                   f"{fleet_cfg.ray_address or 'local instance'}); server identity "

@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
+import threading
 from collections.abc import Awaitable, Callable, MutableMapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -176,6 +178,21 @@ def _connect(fleet: FleetConfig) -> bool:
     return True
 
 
+def keeping_signal_handlers(connect: Callable[[FleetConfig], bool], fleet: FleetConfig
+                             ) -> bool:
+    """`connect(fleet)`, then the caller's SIGINT and SIGTERM handlers back: `ray.init`
+    replaces them with its own (`sys.exit(signum)`), so a signal that came while the fleet
+    was starting would end the process without stopping the fleet."""
+    if threading.current_thread() is not threading.main_thread():
+        return connect(fleet)
+    kept = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return connect(fleet)
+    finally:
+        for sig, handler in kept.items():
+            signal.signal(sig, handler)
+
+
 def start(server: ServerConfig, fleet: FleetConfig, tls_key: Path | None = None,
           tls_cert: Path | None = None) -> Fleet:
     """Start the fleet: Ray, the HTTP proxy on `server.host:port`, N replicas over the key
@@ -185,7 +202,7 @@ def start(server: ServerConfig, fleet: FleetConfig, tls_key: Path | None = None,
         KeyStore(root, StoreKey.load_or_create(key_file), server.session_idle_seconds).prepare()
     except (StoreKeyError, ServeError, OSError) as exc:
         raise FleetError(f"the key store {root} cannot be used: {exc}") from exc
-    owns = _connect(fleet)
+    owns = keeping_signal_handlers(_connect, fleet)
     try:
         http: dict[str, Any] = {"host": server.host, "port": server.port}
         if tls_key is not None and tls_cert is not None:
