@@ -182,9 +182,12 @@ class DistillConfig:
     head_epochs: int = 30
     head_range: float = 1.8
     head_range_weight: float = 1.0
-    # FHE-aware student
+    # FHE-aware student (models.fhe_student): its conv, fc1 width and whether it has fc2 + act3
     fhe_filters: int = 20
+    fhe_kernel: int = 8
+    fhe_stride: int = 4
     fhe_hidden: int = 64
+    fhe_fc2: bool = True
     fhe_epochs: int = 16
     fhe_action_weight: float = 5.0
     fhe_range_weight: float = 0.1

@@ -1,5 +1,6 @@
 import json
 
+import pytest
 import torch
 from typer.testing import CliRunner
 
@@ -50,16 +51,28 @@ def test_distill_fhe_refuses_a_convolution_too_wide_for_one_ciphertext_and_write
     assert not (tmp_path / "run").exists()
 
 
-def test_distill_fhe_writes_the_student_and_its_compiled_program(tmp_path):
+def test_distill_fhe_without_fc2_refuses_a_hidden_width_other_than_the_latent(tmp_path):
+    res = runner.invoke(app, ["distill-fhe", "--teacher", str(tmp_path / "t.pt"), "--out",
+                              str(tmp_path / "run"), "--no-fc2", "--hidden", "32"])
+    assert res.exit_code == 2
+    assert "must equal latent" in " ".join(res.output.replace("│", " ").split())
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(("shape", "depth"), [
+    (["--hidden", "8", "--filters", "4"], 8),
+    (["--hidden", "64", "--filters", "4", "--kernel", "6", "--no-fc2"], 5)])
+def test_distill_fhe_writes_the_student_and_its_compiled_program(tmp_path, shape, depth):
     torch.manual_seed(0)
     save_model(tmp_path / "t.pt", ConvPolicyNet().eval(), "teacher-export")
     res = runner.invoke(app, ["distill-fhe", "--teacher", str(tmp_path / "t.pt"), "--out",
                               str(tmp_path / "run"), "--steps", "60", "--epochs", "1",
-                              "--hidden", "8", "--filters", "4", "--episodes", "1"])
+                              "--episodes", "1", *shape])
     assert res.exit_code == 0, res.output
     run = tmp_path / "run"
     assert (run / "student_fhe.pt").is_file() and (run / "distill.json").is_file()
     assert (run / "program" / "program.json").is_file()
     plan = json.loads((run / "program" / "export.json").read_text())["plan"]
     assert plan["params"]["security_level"] == "HEStd_128_classic"
+    assert plan["params"]["depth"] == depth
     assert not any(s["step"] == "bootstrap" for s in plan["steps"])

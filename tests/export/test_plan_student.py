@@ -2,6 +2,7 @@
 leveled Program, and runs encrypted on the insecure ring as its plaintext oracle does."""
 
 import numpy as np
+import pytest
 import torch
 
 from ciphernav.export.to_program import export_layers, leaf_layers
@@ -15,11 +16,12 @@ SHAPE = (1, 12, 36)
 K = 6
 
 
+@pytest.mark.parametrize(("fc2", "kernel", "depth"), [(True, 8, 8), (False, 6, 5)])
 def test_a_plan_student_compiles_leveled_and_its_encrypted_plan_matches_the_oracle(
-        insecure_ckks):
+        insecure_ckks, fc2, kernel, depth):
     torch.manual_seed(0)
-    net = FHEStudent(filters=2, kernel=8, stride=4, hidden=8, latent=8, action_dim=2 * K,
-                     input_shape=SHAPE, slots=2048)
+    net = FHEStudent(filters=2, kernel=kernel, stride=4, hidden=8, latent=8, action_dim=2 * K,
+                     input_shape=SHAPE, slots=2048, fc2=fc2)
     net.train()
     with torch.no_grad():
         net(torch.rand(64, *SHAPE))  # BatchNorm statistics
@@ -29,7 +31,7 @@ def test_a_plan_student_compiles_leveled_and_its_encrypted_plan_matches_the_orac
     assert program.shapes()[-1] == (2 * K,)
     plan = C.compile(program, insecure_ckks)
     assert not any(row["step"] == "bootstrap" for row in plan.summary()["steps"])
-    assert plan.depth == net.depth() == 8
+    assert plan.depth == net.depth() == depth
     ctx = E.make_context(plan)
     keys = E.make_keys(ctx, plan)
     x = np.random.default_rng(1).random(SHAPE)

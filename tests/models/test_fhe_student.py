@@ -35,3 +35,22 @@ def test_fhe_student_has_only_plain_layers_and_polynomials():
 def test_too_many_filters_for_the_slots_are_refused():
     with pytest.raises(ValueError, match="does not fit 8192 slots"):
         FHEStudent(filters=32)
+
+
+def test_fhe_student_without_fc2_is_depth_five_and_its_latent_is_act2():
+    net = FHEStudent(filters=16, kernel=6, stride=4, hidden=64, fc2=False).eval()
+    assert net.n_flatten == 16 * 12 * 37 == 7104
+    assert net.depth() == 5
+    assert net.spec()["layers"] == ["conv", "bn1", "act1", "flatten", "fc1", "bn2", "act2",
+                                    "head"]
+    assert not hasattr(net, "fc2") and not hasattr(net, "act3")
+    x = torch.rand(3, 1, 50, 150)
+    with torch.no_grad():
+        z = net.act2(net.bn2(net.fc1(net.flatten(net.act1(net.bn1(net.conv(x)))))))
+        torch.testing.assert_close(net.latent(x), z)
+    assert net(x).shape == (3, 2)
+
+
+def test_fhe_student_without_fc2_needs_hidden_equal_to_latent():
+    with pytest.raises(ValueError, match="hidden .32. must equal latent .64."):
+        FHEStudent(hidden=32, fc2=False)

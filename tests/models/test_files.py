@@ -37,9 +37,12 @@ def test_half_storage_loads_as_float32_close_to_the_original(tmp_path):
 
 
 def test_every_kind_round_trips(tmp_path):
-    for kind, net in (("action_head", ActionHead()), ("fhe_student", FHEStudent())):
+    for kind, net in (("action_head", ActionHead()), ("fhe_student", FHEStudent()),
+                      ("fhe_student", FHEStudent(16, 6, 4, 64, fc2=False))):
         save_model(tmp_path / f"{kind}.pt", net, kind)
-        assert load_model(tmp_path / f"{kind}.pt", kind=kind)[1]["kind"] == kind
+        back, info = load_model(tmp_path / f"{kind}.pt", kind=kind)
+        assert info["kind"] == kind
+        assert [n for n, _ in back.named_parameters()] == [n for n, _ in net.named_parameters()]
 
 
 def test_wrong_kind_is_refused_with_both_kinds_named(tmp_path):

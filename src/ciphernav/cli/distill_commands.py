@@ -123,7 +123,12 @@ def distill_fhe_cmd(
     epochs: int = typer.Option(DistillConfig.fhe_epochs, min=1, help="training epochs"),
     filters: int = typer.Option(DistillConfig.fhe_filters, min=1, help="filters of its conv "
                                 "(its flattened output must fit one ciphertext)"),
+    kernel: int = typer.Option(DistillConfig.fhe_kernel, min=1, help="kernel size of its conv"),
+    stride: int = typer.Option(DistillConfig.fhe_stride, min=1, help="stride of its conv"),
     hidden: int = typer.Option(DistillConfig.fhe_hidden, min=1, help="width of its fc1 layer"),
+    fc2: bool = typer.Option(DistillConfig.fhe_fc2, "--fc2/--no-fc2", help="a second hidden "
+                             "layer fc2 with an odd cubic (depth 8); --no-fc2: the latent is "
+                             "act2's output (depth 5, --hidden equal to the teacher's latent)"),
     action_weight: float = typer.Option(DistillConfig.fhe_action_weight, min=0.0,
                                         help="weight of the action loss beside the cosine "
                                         "loss on the latent"),
@@ -146,7 +151,8 @@ def distill_fhe_cmd(
         eval_latency = Latency.parse(latency).of(None)
     except LatencyError as e:
         raise typer.BadParameter(str(e), param_hint="--latency") from None
-    cfg = _cfg(steps=steps, fhe_epochs=epochs, fhe_filters=filters, fhe_hidden=hidden,
+    cfg = _cfg(steps=steps, fhe_epochs=epochs, fhe_filters=filters, fhe_kernel=kernel,
+               fhe_stride=stride, fhe_hidden=hidden, fhe_fc2=fc2,
                fhe_action_weight=action_weight, eval_episodes=episodes, torch_threads=threads,
                fhe_plan=plan, eval_latency=eval_latency, fhe_init=str(init) if init else None)
     world = world_named(env)

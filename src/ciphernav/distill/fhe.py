@@ -30,8 +30,8 @@ def initial_student(cfg: DistillConfig, outputs: int) -> FHEStudent:
     `cfg.fhe_init` with its head grown to `outputs`: every plan step starts as its action
     (a plan that holds the current command), every other layer as trained."""
     if not cfg.fhe_init:
-        return FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden,
-                          action_dim=outputs)
+        return FHEStudent(cfg.fhe_filters, cfg.fhe_kernel, cfg.fhe_stride, cfg.fhe_hidden,
+                          action_dim=outputs, fc2=cfg.fhe_fc2)
     base, info = load_model(cfg.fhe_init, kind="fhe_student")
     assert isinstance(base, FHEStudent)
     old = base.head.out_features

@@ -222,8 +222,8 @@ def run_distill_fhe(
     from ciphernav.models.fhe_student import FHEStudent
 
     cfg = cfg or DistillConfig()
-    FHEStudent(cfg.fhe_filters, cfg.kernel, cfg.stride, cfg.fhe_hidden,
-               action_dim=2 * cfg.fhe_plan)  # a bad shape: no files
+    FHEStudent(cfg.fhe_filters, cfg.fhe_kernel, cfg.fhe_stride, cfg.fhe_hidden,
+               action_dim=2 * cfg.fhe_plan, fc2=cfg.fhe_fc2)  # a bad shape: no files
     out = Path(out)
     t0 = time.perf_counter()
     teacher, _, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress, world)

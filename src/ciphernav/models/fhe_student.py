@@ -20,12 +20,20 @@ coefficient and shift are folded into the neighbouring layers; the cubic 2), so 
 2^14 at 128-bit security with no bootstrapping. With F=20, kernel 8, stride 4 the flattened
 convolution output is 20 x 11 x 36 = 7920 values: one 8192-slot ciphertext.
 
+`fc2=False` drops fc2 and act3: the latent is act2's output (so `hidden` must equal `latent`)
+and the head reads it directly. Depth 5 instead of 8: the same ring 2^14 with a modulus chain
+of 6 primes instead of 9, so every operation before the last layers is about a third cheaper,
+and two linear steps fewer. The cost model chose this shape for the real-time student (F=16,
+kernel 6, stride 4, hidden 64: 16 x 12 x 37 = 7104 values, one ciphertext;
+bench/results/student_shapes.json).
+
 The library's clip to [-1, 1] is left to the client after decryption (the environment clips too).
 
 Forward contract: images in [0, 1], (B, 1, 50, 150) -> unclipped action (B, 2). `latent(x)`
-gives act3's output (trained to follow the teacher's 64-d latent). The polynomials' coefficients
-(`coeffs`), intervals (`interval`) and observed input ranges (`observed`) are in each
-PolyActivation's state (see `models.poly`); `spec()` lists everything an exporter needs.
+gives act3's output, act2's without fc2 (trained to follow the teacher's 64-d latent). The
+polynomials' coefficients (`coeffs`), intervals (`interval`) and observed input ranges
+(`observed`) are in each PolyActivation's state (see `models.poly`); `spec()` lists everything
+an exporter needs.
 """
 
 from __future__ import annotations
@@ -57,14 +65,19 @@ class FHEStudent(nn.Module):
         latent_degree: int = 3,
         slots: int = CKKS_SLOTS_2_14,
         input_shape: Sequence[int] = INPUT_SHAPE,
+        fc2: bool = True,
     ) -> None:
         super().__init__()
+        if not fc2 and hidden != latent:
+            raise ValueError(f"without fc2 the latent is act2's output: hidden ({hidden}) must "
+                             f"equal latent ({latent})")
         self.arch: dict[str, Any] = {
             "filters": int(filters), "kernel": int(kernel), "stride": int(stride),
             "hidden": int(hidden), "latent": int(latent), "action_dim": int(action_dim),
             "conv_radius": float(conv_radius), "hidden_radius": float(hidden_radius),
             "latent_radius": float(latent_radius), "latent_degree": int(latent_degree),
             "slots": int(slots), "input_shape": [int(v) for v in input_shape],
+            "fc2": bool(fc2),
         }
         c, h, w = conv_output_shape(input_shape, ((filters, kernel, stride),))
         self.conv_shape = (c, h, w)
@@ -79,8 +92,9 @@ class FHEStudent(nn.Module):
         self.fc1 = nn.Linear(self.n_flatten, hidden)
         self.bn2 = nn.BatchNorm1d(hidden)
         self.act2 = quadratic_relu(hidden_radius)
-        self.fc2 = nn.Linear(hidden, latent)
-        self.act3 = odd_tanh(latent_degree, latent_radius)
+        if fc2:
+            self.fc2 = nn.Linear(hidden, latent)
+            self.act3 = odd_tanh(latent_degree, latent_radius)
         self.head = nn.Linear(latent, action_dim)
 
     @property
@@ -89,13 +103,14 @@ class FHEStudent(nn.Module):
 
     def layers(self) -> list[tuple[str, nn.Module]]:
         """The server's computation in order (name, module)."""
-        return [(n, getattr(self, n)) for n in
-                ("conv", "bn1", "act1", "flatten", "fc1", "bn2", "act2", "fc2", "act3", "head")]
+        names = ("conv", "bn1", "act1", "flatten", "fc1", "bn2", "act2")
+        names += ("fc2", "act3", "head") if self.arch["fc2"] else ("head",)
+        return [(n, getattr(self, n)) for n in names]
 
     def latent(self, x: torch.Tensor) -> torch.Tensor:
         y = self.act1(self.bn1(self.conv(x)))
         y = self.act2(self.bn2(self.fc1(self.flatten(y))))
-        return self.act3(self.fc2(y))
+        return self.act3(self.fc2(y)) if self.arch["fc2"] else y
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.head(self.latent(x))
