@@ -103,7 +103,7 @@ class FHEStudent(nn.Module):
 
     def layers(self) -> list[tuple[str, nn.Module]]:
         """The server's computation in order (name, module)."""
-        names = ("conv", "bn1", "act1", "flatten", "fc1", "bn2", "act2")
+        names: tuple[str, ...] = ("conv", "bn1", "act1", "flatten", "fc1", "bn2", "act2")
         names += ("fc2", "act3", "head") if self.arch["fc2"] else ("head",)
         return [(n, getattr(self, n)) for n in names]
 
