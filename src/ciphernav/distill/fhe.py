@@ -1,10 +1,14 @@
 """Training of the FHE-aware student (`models.fhe_student.FHEStudent`) from the teacher.
 
-Loss: 1 - cos(latent, teacher latent) + w_a * mean_j MSE_j(clip(action), teacher action) / var_j
+Loss: 1 - cos(P latent, teacher latent) + w_a * mean_j MSE_j(clip(action), teacher action) / var_j
 + w_r * (sum over the polynomial activations of the mean squared distance of their inputs
 outside their intervals) + w_r * mean(relu(|action| - 2)^2). The polynomials' coefficients are
-trained with the weights. After training a calibration pass in eval mode records each
-activation's observed input range and the fraction of inputs outside its interval (held-out).
+trained with the weights. P is the identity where the student has fc2 (its latent is the odd
+cubic's output, signed as the teacher's tanh latent); without fc2 the latent is a quadratic's
+output, mostly of one sign, so P is a linear probe trained beside the network and dropped
+after training (it is not part of the network or its file). After training a calibration pass
+in eval mode records each activation's observed input range and the fraction of inputs outside
+its interval (held-out).
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import Dataset
@@ -54,6 +59,8 @@ def train_fhe_student(
     torch.manual_seed(cfg.seed)
     net = initial_student(cfg, int(train.action.shape[1]))
     z_t = torch.as_tensor(train.latent)
+    probe = None if net.arch["fc2"] else nn.Linear(net.latent_dim, z_t.shape[1])
+    params = list(net.parameters()) + (list(probe.parameters()) if probe is not None else [])
     a_t = torch.as_tensor(train.action)
     var = a_t.var(dim=0).clamp_min(1e-6)
     wa, wr = cfg.fhe_action_weight, cfg.fhe_range_weight
@@ -62,14 +69,17 @@ def train_fhe_student(
         net.train()
         z = net.latent(images(train, idx))
         a = net.head(z)
-        loss = cosine_loss(z, z_t[idx]) + wa * normalized_mse(torch.clamp(a, -1, 1), a_t[idx], var)
+        zp = z if probe is None else probe(z)
+        loss = cosine_loss(zp, z_t[idx]) + wa * normalized_mse(torch.clamp(a, -1, 1), a_t[idx],
+                                                                var)
         return loss + wr * (range_penalty(net) + (torch.relu(a.abs() - 2.0) ** 2).mean())
 
-    hist = fit(list(net.parameters()), len(train), step, epochs or cfg.fhe_epochs,
+    hist = fit(params, len(train), step, epochs or cfg.fhe_epochs,
                cfg.batch_size, cfg.learning_rate, "fhe student", cfg.seed, progress,
                cfg.weight_decay)
     return net.eval(), {"loss_history": hist,
-                        "loss": f"1 - cos(latent, teacher latent) + {wa} * mean_j "
+                        "loss": f"1 - cos({'latent' if probe is None else 'P latent'}, "
+                                f"teacher latent) + {wa} * mean_j "
                                 f"MSE_j(clip(action), teacher action) / var_j + {wr} * range "
                                 "penalties"}
 
