@@ -1,10 +1,15 @@
 """The FHE-aware student's shape chosen by the cost model: predicted seconds per decision of
 candidate shapes, before any of them is trained.
 
-    .venv/bin/python bench/ops.py --json bench/results/ops_costs_shapes.json \
-        --program <a depth-5 Program> --in-situ 0
+    .venv/bin/python bench/student_shapes.py --programs runs/shapes \
+        --json bench/results/student_shapes_ops.json
+    .venv/bin/python bench/ops.py --json bench/results/ops_costs_shapes.json --in-situ 0 \
+        $(for p in runs/shapes/*; do echo --program $p; done)
     .venv/bin/python bench/student_shapes.py --units bench/results/ops_costs_shapes.json \
         --json bench/results/student_shapes.json
+
+(the first run saves each candidate's Program, so that bench/ops.py measures the unit costs of
+every chain they use; without `--units` the rows have operations but no seconds).
 
 Each candidate `F,k,s,h,fc2` is an `FHEStudent(filters=F, kernel=k, stride=s, hidden=h,
 fc2=...)` with seeded random weights and BatchNorm statistics, its activations calibrated on
@@ -31,7 +36,9 @@ import torch
 
 from ciphernav.config import CKKSConfig, ExportConfig
 from ciphernav.export.networks import server_layers
+from ciphernav.fhe import program as prog
 from ciphernav.fhe.compile import compile as compile_program
+from ciphernav.fhe.costs import counts_to_json
 from ciphernav.models.fhe_student import FHEStudent
 from ciphernav.models.teacher import INPUT_SHAPE
 from ciphernav.pipeline.costs import cost_table
@@ -70,23 +77,36 @@ class Shape:
         return net.eval()
 
 
-def price(shape: Shape, units: Path, threads: int, seed: int) -> dict[str, Any]:
-    """One candidate's row: its chain and its cost table's seconds."""
+    def name(self) -> str:
+        return f"{self.filters}-{self.kernel}-{self.stride}-{self.hidden}-" + (
+            "fc2" if self.fc2 else "no_fc2")
+
+
+def price(shape: Shape, units: Path | None, threads: int, seed: int,
+          programs: Path | None = None) -> dict[str, Any]:
+    """One candidate's row: its chain and its cost table's seconds (with `units`); its Program
+    saved under `programs` when given."""
     net = shape.network(seed)
     calib = np.random.default_rng(seed).random((64, *INPUT_SHAPE)).astype(np.float32)
     program, _ = export_program(server_layers(net), INPUT_SHAPE, calib, ExportConfig())
+    if programs is not None:
+        prog.save(program, programs / shape.name())
     plan = compile_program(program, CKKSConfig())
-    table = cost_table(plan, units, threads)
+    table = cost_table(plan, units or Path("/nonexistent/units.json"), threads)
+    note = table.note if units is not None else "no --units: operations only"
     return {"shape": vars(shape), "flattened": net.n_flatten, "depth": net.depth(),
             "ring_dim": plan.params.ring_dim, "scaling_bits": plan.params.scaling_bits,
             "predicted_seconds": table.total("predicted"),
-            "lower_bound_seconds": table.total("bound"), "note": table.note,
-            "steps": {r.name: r.predicted for r in table.rows}}
+            "lower_bound_seconds": table.total("bound"), "note": note,
+            "steps": {r.name: {"predicted_seconds": r.predicted,
+                               "operations": counts_to_json(r.operations)}
+                      for r in table.rows}}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--units", type=Path, required=True, help="bench/ops.py's JSON")
+    ap.add_argument("--units", type=Path, help="bench/ops.py's JSON (else no seconds)")
+    ap.add_argument("--programs", type=Path, help="save each candidate's Program here")
     ap.add_argument("--json", type=Path, required=True, help="where the table goes")
     ap.add_argument("--threads", type=int, default=2, help="threads the units were measured at")
     ap.add_argument("--seed", type=int, default=0)
@@ -96,7 +116,7 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     for shape in args.candidates:
-        row = price(shape, args.units, args.threads, args.seed)
+        row = price(shape, args.units, args.threads, args.seed, args.programs)
         rows.append(row)
         print(f"{shape}: depth {row['depth']}, predicted {row['predicted_seconds']} s "
               f"{row['note']}", flush=True)

@@ -36,7 +36,7 @@ import numpy as np
 
 from ciphernav.fhe import backend
 from ciphernav.fhe.compile import Plan
-from ciphernav.fhe.costs import UnitCosts, counts_to_json, params_key, plan_costs
+from ciphernav.fhe.costs import UnitCosts, counts_to_json, lower_bound, params_key, plan_costs
 from ciphernav.fhe.execute import encrypt_input, make_context, make_keys, prepare, run
 from ciphernav.fhe.tally import OPERATIONS
 
@@ -47,11 +47,13 @@ PLAINTEXTS = 256
 
 
 def needed_units(plans: Iterable[Plan]) -> dict[backend.CKKSParams, set[tuple[str, int]]]:
-    """The (operation, level) pairs each parameter set's plans use."""
+    """The (operation, level) pairs each parameter set's plans use, and their lower bounds
+    (which may hoist a rotation the plan does not)."""
     out: dict[backend.CKKSParams, set[tuple[str, int]]] = {}
     for plan in plans:
+        costs = plan_costs(plan)
         out.setdefault(plan.params, set()).update(
-            k for k, n in plan_costs(plan).total().items() if n)
+            k for c in (costs, lower_bound(plan, costs)) for k, n in c.total().items() if n)
     return out
 
 
