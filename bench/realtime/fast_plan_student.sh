@@ -25,31 +25,32 @@ for s in 4500000 4600000; do
     --seed $s --out "$OUT/plan_r0_$s.npz"
 done
 R0=(plan_r0_4500000 plan_r0_4600000)
-# 3. DAgger states for the plan (each flown by a student at latency, labelled by the teacher):
+# 3. DAgger: states a plan student visits flying under latency, labelled by the teacher.
+#    states POLICY LATENCIES NAME SEED...: 12,000 states per seed -> $OUT/NAME_SEED.npz
+states() {
+  local policy=$1 lat=$2 name=$3; shift 3
+  for s in "$@"; do
+    ciphernav collect --policy "$OUT/$policy/student_fhe.pt" --teacher $T --plan 20 \
+      --latency "$lat" --every 2 --steps 12000 --seed "$s" --out "$OUT/${name}_$s.npz"
+  done
+}
+#    student NAME INIT EPOCHS LATENCY DATA...: the plan student grown from / trained on from INIT
+student() {
+  local name=$1 init=$2 epochs=$3 lat=$4; shift 4
+  ciphernav distill-fhe --teacher $T --out "$OUT/$name" $(plans "$@") --plan 20 \
+    --init "$OUT/$init/student_fhe.pt" --epochs "$epochs" --latency "$lat" --episodes 100 \
+    --threads 2
+}
 #    two rounds of the first line (p0, p1, grown from a_probe), one of the second (q1, from a2)
-ciphernav distill-fhe --teacher $T --out "$OUT/p0" $(plans "${R0[@]}") --plan 20 \
-  --init "$OUT/a_probe/student_fhe.pt" --epochs 8 --latency 0.6 --episodes 100 --threads 2
-for s in 4700000 4800000; do
-  ciphernav collect --policy "$OUT/p0/student_fhe.pt" --teacher $T --plan 20 \
-    --latency 0.5,0.75 --every 2 --steps 12000 --seed $s --out "$OUT/plan_r1_$s.npz"
-done
+student p0 a_probe 8 0.6 "${R0[@]}"
+states p0 0.5,0.75 plan_r1 4700000 4800000
 R1=("${R0[@]}" plan_r1_4700000 plan_r1_4800000)
-ciphernav distill-fhe --teacher $T --out "$OUT/p1" $(plans "${R1[@]}") --plan 20 \
-  --init "$OUT/p0/student_fhe.pt" --epochs 6 --latency 0.6 --episodes 100 --threads 2
-for s in 4900000 5000000; do
-  ciphernav collect --policy "$OUT/p1/student_fhe.pt" --teacher $T --plan 20 \
-    --latency 0.5,0.75 --every 2 --steps 12000 --seed $s --out "$OUT/plan_r2_$s.npz"
-done
+student p1 p0 6 0.6 "${R1[@]}"
+states p1 0.5,0.75 plan_r2 4900000 5000000
 R2=("${R1[@]}" plan_r2_4900000 plan_r2_5000000)
-ciphernav distill-fhe --teacher $T --out "$OUT/q1" $(plans "${R2[@]}") --plan 20 \
-  --init "$OUT/a2/student_fhe.pt" --epochs 8 --latency 0.6 --episodes 100 --threads 2
-for s in 5100000 5200000; do
-  ciphernav collect --policy "$OUT/q1/student_fhe.pt" --teacher $T --plan 20 \
-    --latency 0.4,0.6 --every 2 --steps 12000 --seed $s --out "$OUT/plan_q1_$s.npz"
-done
-ciphernav distill-fhe --teacher $T --out "$OUT/q2" \
-  $(plans "${R2[@]}" plan_q1_5100000 plan_q1_5200000) --plan 20 \
-  --init "$OUT/q1/student_fhe.pt" --epochs 6 --latency 0.5 --episodes 100 --threads 2
+student q1 a2 8 0.6 "${R2[@]}"
+states q1 0.4,0.6 plan_q1 5100000 5200000
+student q2 q1 6 0.5 "${R2[@]}" plan_q1_5100000 plan_q1_5200000
 # 4. the choice, on validation worlds (seed 9, 200 of them) at 0.5 s
 mkdir -p "$OUT/sel"
 for m in p1 q1 q2; do cp "$OUT/$m/student_fhe.pt" "$OUT/sel/$m.pt"; done
