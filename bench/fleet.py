@@ -2,8 +2,9 @@
 
     python bench/fleet.py --json bench/results/fleet.json
 
-Serves the shipped FHE-aware student at 128-bit security (ring 2^14; `--tiny` serves a
-(1, 4, 6) Program on the insecure test ring instead, for a quick trial) three ways on this
+Serves the shipped FHE-aware student at 128-bit security (ring 2^14; `--tiny CKKS_JSON` serves
+a (1, 4, 6) Program instead, for a quick trial, on the ring of those CKKSConfig fields: the
+`insecure_ckks` fixture's in tests/conftest.py) three ways on this
 machine, one after another:
 
 - `fleet_1x2`: `serve --replicas 1 --threads 2` (one Ray Serve replica with 2 OpenMP threads);
@@ -41,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from ciphernav.bench.tiny import ring_label, tiny_ckks, tiny_program
 from ciphernav.config import CKKSConfig, FleetConfig, ServerConfig
 from ciphernav.fhe import backend, plain
 from ciphernav.fhe import compile as fcompile
@@ -61,22 +63,11 @@ DRONES = ("D1", "D2", "D3", "D4")
 TINY_ATOL, SHIPPED_ATOL = 1e-4, 1e-3
 
 
-def tiny_program(seed: int) -> P.Program:
-    rng = np.random.default_rng(seed)
-    return P.Program((1, 4, 6), [
-        P.flatten("flat"),
-        P.dense("fc1", rng.normal(0, 0.2, (4, 24)), rng.normal(0, 0.1, 4)),
-        P.poly("act", [0.0, 1.0, 0.0, -0.2], (-2.0, 2.0), replaces="tanh"),
-        P.dense("fc2", rng.normal(0, 0.3, (2, 4)), np.asarray([0.1, -0.1])),
-        P.output(),
-    ])
-
-
-def models_folder(tmp: Path, tiny: bool) -> Path:
+def models_folder(tmp: Path, tiny: CKKSConfig | None) -> Path:
     models = tmp / "models"
-    if tiny:
+    if tiny is not None:
         program = tiny_program(0)
-        fcompile.compile(program, CKKSConfig(security_level="HEStd_NotSet", ring_dim=4096))
+        fcompile.compile(program, tiny)
         P.save(program, models / "tiny")
     else:
         shutil.copytree(shipped_models_dir() / SHIPPED, models / SHIPPED)
@@ -246,13 +237,13 @@ def failover(url: str, creds: dict[str, DroneCredentials], model: str, atol: flo
 def run(args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="ciphernav-fleet-bench-"))
     models = models_folder(tmp, args.tiny)
-    model, atol = ("tiny", TINY_ATOL) if args.tiny else (SHIPPED, SHIPPED_ATOL)
+    model, atol = ("tiny", TINY_ATOL) if args.tiny is not None else (SHIPPED, SHIPPED_ATOL)
     drones_file = tmp / "drones.json"
     creds = {n: DroneCredentials.load(enrol(n, drones_file, tmp / "drones").credentials_path)
              for n in DRONES}
-    insecure = args.tiny
+    insecure = args.tiny is not None
     result: dict[str, Any] = {
-        "model": model, "ring": "ring 2^12, HEStd_NotSet (test ring)" if args.tiny else
+        "model": model, "ring": ring_label(args.tiny) if args.tiny is not None else
         "ring 2^14, HEStd_128_classic", "decisions_per_drone": args.decisions,
         "load_average_before": os.getloadavg(), "cases": {}}
     for name, replicas, threads in (("fleet_1x2", 1, 2), ("fleet_2x1", 2, 1)):
@@ -293,7 +284,9 @@ def main() -> None:
     ap.add_argument("--json", default="bench/results/fleet.json")
     ap.add_argument("--decisions", type=int, default=6, help="timed decisions per drone")
     ap.add_argument("--failover-after", type=int, default=3)
-    ap.add_argument("--tiny", action="store_true", help="the insecure test ring (a trial)")
+    ap.add_argument("--tiny", type=tiny_ckks, metavar="CKKS_JSON",
+                    help="serve the tiny Program on this ring instead (a trial; the tests' "
+                    "insecure_ckks fixture's CKKSConfig fields)")
     args = ap.parse_args()
     print(write_json(args.json, run(args)))
 

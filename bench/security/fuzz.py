@@ -1,9 +1,11 @@
 """Hostile requests against one `ciphernav serve` process on loopback, with its memory sampled.
 
-    python bench/security/fuzz.py --json bench/results/security_fuzz.json
+    python bench/security/fuzz.py --json bench/results/security_fuzz.json --tiny CKKS_JSON
+
+(CKKS_JSON: the CKKSConfig fields of the `insecure_ckks` fixture in tests/conftest.py, as JSON.)
 
 One server process is started (and never restarted) serving `tiny`, a (1, 4, 6) Program on the
-insecure test ring (ring 2^12, HEStd_NotSet: fast enough for thousands of key uploads), and,
+ring `--tiny` names (the tests' insecure ring: fast enough for thousands of key uploads), and,
 with `--shipped-uploads N`, the shipped FHE-aware student at 128-bit security (ring 2^14,
 347 MiB of evaluation keys per upload), for N key-upload attacks at full size. Drones are
 enrolled in a temporary folder. The fuzzing drones then send `--requests` hostile requests of
@@ -50,6 +52,7 @@ from urllib.parse import urlparse
 import httpx
 import numpy as np
 
+from ciphernav.bench.tiny import ring_label, tiny_ckks, tiny_program
 from ciphernav.config import CKKSConfig
 from ciphernav.fhe import backend, execute, plain
 from ciphernav.fhe import compile as fcompile
@@ -79,17 +82,6 @@ TINY_ATOL, SHIPPED_ATOL = 1e-4, 1e-3
 
 
 # -- materials ------------------------------------------------------------------------------
-def tiny_program(seed: int) -> P.Program:
-    rng = np.random.default_rng(seed)
-    return P.Program((1, 4, 6), [
-        P.flatten("flat"),
-        P.dense("fc1", rng.normal(0, 0.2, (4, 24)), rng.normal(0, 0.1, 4)),
-        P.poly("act", [0.0, 1.0, 0.0, -0.2], (-2.0, 2.0), replaces="tanh"),
-        P.dense("fc2", rng.normal(0, 0.3, (2, 4)), np.asarray([0.1, -0.1])),
-        P.output(),
-    ])
-
-
 @dataclasses.dataclass
 class KeyMaterial:
     """One key pair's upload parts for a model, the skeletons an attacker learns from two
@@ -490,10 +482,10 @@ def camera_frames(n: int, seed: int) -> list[np.ndarray]:
 
 
 # -- the run --------------------------------------------------------------------------------
-def build_models(folder: Path, shipped: bool) -> Path:
+def build_models(folder: Path, shipped: bool, tiny: CKKSConfig) -> Path:
     models = folder / "models"
     program = tiny_program(0)
-    fcompile.compile(program, CKKSConfig(security_level="HEStd_NotSet", ring_dim=4096))
+    fcompile.compile(program, tiny)
     P.save(program, models / "tiny")
     if shipped:
         shutil.copytree(shipped_models_dir() / SHIPPED, models / SHIPPED)
@@ -518,7 +510,7 @@ def shipped_attacks(fz: Fuzzer, w: Worker, n: int) -> list[Outcome]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="ciphernav-fuzz-"))
-    models = build_models(tmp, args.shipped_uploads > 0)
+    models = build_models(tmp, args.shipped_uploads > 0, args.tiny)
     drones = tmp / "drones.json"
     names = ["bystander", *(f"fuzz{i}" for i in range(args.workers)), "shipped"]
     creds = {n: DroneCredentials.load(enrol(n, drones, tmp / "drones").credentials_path)
@@ -631,7 +623,7 @@ def summarise(outcomes: list[Outcome], shipped: list[Outcome], seconds: float,
         "requests": len(every), "requests_insecure_ring": len(outcomes),
         "requests_shipped_128bit": len(shipped), "workers": args.workers, "seed": args.seed,
         "fuzz_seconds_insecure_ring": seconds,
-        "rings": {"tiny": "ring 2^12, HEStd_NotSet (test ring)",
+        "rings": {"tiny": ring_label(args.tiny),
                   SHIPPED: "ring 2^14, HEStd_128_classic (shipped)"},
         "status_histogram": dict(sorted(statuses.items())),
         "server_errors_5xx": server_errors,
@@ -653,6 +645,9 @@ def main() -> None:
     parser.add_argument("--shipped-uploads", type=int, default=0,
                         help="key-upload attacks on the shipped student at 128-bit")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tiny", type=tiny_ckks, required=True, metavar="CKKS_JSON",
+                        help="the tiny Program's ring: the tests' insecure_ckks fixture's "
+                        "CKKSConfig fields (fast enough for thousands of key uploads)")
     args = parser.parse_args()
     result = run(args)
     path = write_json(args.json, result)
