@@ -26,19 +26,10 @@ import sys
 from importlib import resources
 from pathlib import Path
 
-
-def _threads_from_argv(argv: list[str]) -> str:
-    for i, a in enumerate(argv):
-        if a == "--threads" and i + 1 < len(argv):
-            return argv[i + 1]
-        if a.startswith("--threads="):
-            return a.split("=", 1)[1]
-    return "2"
-
+from ciphernav import openmp
 
 # OpenMP reads these once, when openfhe loads it: set them before any ciphernav.fhe import
-os.environ["OMP_NUM_THREADS"] = _threads_from_argv(sys.argv)
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+openmp.configure(sys.argv, default_threads="2")
 
 from ciphernav.bench.units import in_situ, measure_units, needed_units  # noqa: E402
 from ciphernav.config import CKKSConfig  # noqa: E402

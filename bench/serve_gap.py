@@ -15,7 +15,7 @@ One `ciphernav serve` process (the shipped Programs, `--threads T`) and one enro
 
 Only one of them computes at a time (the others wait on a socket; OpenMP waits passively),
 so the three see the same machine. This process must run OpenMP as `ciphernav` commands do
-(`cli.openmp`): OMP_WAIT_POLICY=PASSIVE, and OMP_NUM_THREADS equal to `--threads` (default 2).
+(`ciphernav.openmp`): OMP_WAIT_POLICY=PASSIVE, and OMP_NUM_THREADS equal to `--threads` (default 2).
 Without PASSIVE, here on a busy machine, `local_main` took 18-55 s a decision against 2.3-2.8 s
 for `local_worker`: spinning OpenMP threads. The wire carries no per-step seconds, so
 the comparison is whole-decision. `bench/results/serve_gap.json` has each median, every

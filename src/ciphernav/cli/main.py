@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import sys
 
-from ciphernav.cli import openmp
+from ciphernav import openmp
 
-openmp.configure(sys.argv)  # before a command module loads OpenFHE (see cli.openmp)
+openmp.configure(sys.argv)  # before a command module loads OpenFHE (see ciphernav.openmp)
 
 import importlib  # noqa: E402
 

@@ -51,7 +51,7 @@ def serve_cmd(
     tls_key: Path = typer.Option(None, help="TLS private key (PEM): serve HTTPS"),
     tls_cert: Path = typer.Option(None, help="TLS certificate (PEM)"),
     threads: int = typer.Option(None, help="OpenMP threads for OpenFHE (default: all cores; "
-                                "set as OMP_NUM_THREADS before OpenFHE loads, cli.openmp)"),
+                                "set as OMP_NUM_THREADS before OpenFHE loads, ciphernav.openmp)"),
     allow_insecure_params: bool = typer.Option(False, help="serve Programs compiled below "
                                                "128-bit security (tests only)"),
     replicas: int = typer.Option(None, "--replicas", help="serve as a fleet of N Ray Serve "
