@@ -101,6 +101,11 @@ class PPOConfig:
     # With `init`: start the policy's exploration log std here (None: the teacher's). Under
     # latency the noise of a plan's steps cannot be corrected before the next plan arrives.
     init_log_std: float | None = None
+    # Keep BatchNorm's running statistics fixed, and normalise PPO's updates with them, instead
+    # of re-estimating them from this run's minibatches (`rl.policy.TeacherPolicy`). For
+    # fine-tuning in another world: in PyFlyt, re-estimation alone (learning rate 1e-12,
+    # 5,120 steps) took the shipped teacher from 0.89 to 0.82 of 100 worlds.
+    freeze_norm: bool = False
 
     def __post_init__(self) -> None:
         if self.learning_rate <= 0:

@@ -90,6 +90,23 @@ def test_fine_tuning_starts_from_the_given_teacher_with_this_runs_hyperparameter
     assert any(not torch.equal(a, p) for a, p in zip(before, model.policy.parameters()))
 
 
+def _norm_stats(model) -> list[torch.Tensor]:
+    return [b.detach().clone() for n, b in model.policy.named_buffers() if "running" in n]
+
+
+@pytest.mark.parametrize("frozen", [True, False])
+def test_frozen_norm_keeps_the_running_statistics_while_ppo_updates(smoke_run, frozen):
+    out, _ = smoke_run
+    cfg = PPOConfig(n_envs=1, n_steps=64, batch_size=32, timesteps=64, seed=5,
+                    init=str(out / "teacher.zip"), freeze_norm=frozen)
+    model = make_model(cfg)
+    stats, weights = _norm_stats(model), [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(64)
+    kept = all(torch.equal(a, b) for a, b in zip(stats, _norm_stats(model)))
+    assert kept == frozen
+    assert any(not torch.equal(a, p) for a, p in zip(weights, model.policy.parameters()))
+
+
 def test_plan_teacher_grown_from_a_one_command_teacher_starts_as_its_action(smoke_run):
     out, _ = smoke_run
     base = load_teacher(out / "teacher.zip")

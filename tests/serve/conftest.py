@@ -4,10 +4,13 @@
 (1, 8, 24) stacked frames of an 8-pixel camera, so whole flights stay fast. Both are a dense
 layer and a low-degree polynomial; `flight8` steers hard left so episodes end quickly.
 `enrolled` enrols drones D1 to D4 (one allow-list, one server identity) for every server.
+`check_actions` asks a session for actions on random frames and compares each with the
+plaintext run of the session's own Program.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,14 +20,29 @@ from fastapi.testclient import TestClient
 
 from ciphernav.config import ServerConfig, SimConfig
 from ciphernav.fhe import compile as fcompile
+from ciphernav.fhe import plain
 from ciphernav.fhe import program as P
-from ciphernav.serve.drone.client import NavClient
+from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation
 from ciphernav.serve.server.app import create_app
 from ciphernav.serve.wire.identity import DroneCredentials, enrol
 
 DRONES = ("D1", "D2", "D3", "D4")
 #: test servers let a drone send this many requests per second (flights take milliseconds)
 FAST = 10_000
+
+
+def _check_actions(session: DroneSession, steps: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
+        want = plain.run(session.program, encode_observation(obs, obs.shape)).output
+        np.testing.assert_allclose(session.act(obs).action, want, atol=1e-4)
+
+
+@pytest.fixture
+def check_actions() -> Callable[[DroneSession, int, int], None]:
+    """`check_actions(session, steps, seed)`: encrypted actions equal the plaintext Program's."""
+    return _check_actions
 
 
 @dataclass(frozen=True)

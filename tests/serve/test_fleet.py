@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 
 from ciphernav.config import FleetConfig, ServerConfig
-from ciphernav.fhe import plain
 from ciphernav.serve import fleet
 from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation
 from ciphernav.serve.server.process import free_port
@@ -58,14 +57,6 @@ def client(running, enrolled, drone: str = "D1") -> tuple[NavClient, Seen]:
     return NavClient(http=seen.http, credentials=enrolled.creds[drone]), seen
 
 
-def check_actions(session: DroneSession, steps: int, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    for _ in range(steps):
-        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
-        want = plain.run(session.program, encode_observation(obs, obs.shape)).output
-        np.testing.assert_allclose(session.act(obs).action, want, atol=1e-4)
-
-
 def test_two_replicas_answer_behind_one_address(running, enrolled):
     nav, seen = client(running, enrolled)
     for _ in range(30):
@@ -74,7 +65,7 @@ def test_two_replicas_answer_behind_one_address(running, enrolled):
     assert len(set(seen.replicas)) == 2
 
 
-def test_concurrent_drones_all_get_correct_actions(running, enrolled):
+def test_concurrent_drones_all_get_correct_actions(running, enrolled, check_actions):
     errors: list[BaseException] = []
 
     def drone(name: str, seed: int) -> None:
@@ -94,7 +85,7 @@ def test_concurrent_drones_all_get_correct_actions(running, enrolled):
     assert not errors, errors
 
 
-def test_a_session_stays_on_the_replica_holding_it(running, enrolled):
+def test_a_session_stays_on_the_replica_holding_it(running, enrolled, check_actions):
     nav, seen = client(running, enrolled)
     session = DroneSession.open(nav, "tiny")
     time.sleep(1.0)  # the replica reports the session as loaded (every 0.1 s)
@@ -127,7 +118,7 @@ def test_a_replayed_observation_is_refused_by_any_replica(running, enrolled):
     session.close()
 
 
-def test_unknown_session_is_404_and_the_fleet_keeps_serving(running, enrolled):
+def test_unknown_session_is_404_and_the_fleet_keeps_serving(running, enrolled, check_actions):
     nav, _ = client(running, enrolled)
     session = DroneSession.open(nav, "tiny")
     ghost = "0" * 32
@@ -139,7 +130,7 @@ def test_unknown_session_is_404_and_the_fleet_keeps_serving(running, enrolled):
     session.close()
 
 
-def test_a_killed_replica_hands_its_session_to_another(running, enrolled):
+def test_a_killed_replica_hands_its_session_to_another(running, enrolled, check_actions):
     nav, seen = client(running, enrolled)
     session = DroneSession.open(nav, "tiny")
     check_actions(session, 3, seed=7)

@@ -3,22 +3,11 @@ instance (`serve.fleet`; the fleet's behaviour is tests/serve/test_fleet.py's)."
 
 from __future__ import annotations
 
-import numpy as np
-
-from ciphernav.fhe import plain
-from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation
+from ciphernav.serve.drone.client import DroneSession, NavClient
 from ciphernav.serve.server.process import ServerProcess
 
 
-def check_actions(session: DroneSession, steps: int, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    for _ in range(steps):
-        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
-        want = plain.run(session.program, encode_observation(obs, obs.shape)).output
-        np.testing.assert_allclose(session.act(obs).action, want, atol=1e-4)
-
-
-def test_serve_replicas_runs_a_fleet_until_stopped(enrolled, models_dir, tmp_path):
+def test_serve_replicas_runs_a_fleet_until_stopped(enrolled, models_dir, tmp_path, check_actions):
     """A fleet of one replica: a drone's decisions, its session in the store, and a clean
     stop (Ray with it) on SIGTERM."""
     store = tmp_path / "store"

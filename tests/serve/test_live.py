@@ -16,7 +16,6 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from ciphernav.cli.main import app
-from ciphernav.fhe import plain
 from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation
 from ciphernav.serve.drone.demo import DemoError, best_model, run_demo
 from ciphernav.serve.drone.flight import fly
@@ -42,14 +41,6 @@ def live(models_dir, enrolled, tmp_path_factory):
 def nav(live, enrolled):
     """A client of the live server for drone D1."""
     return lambda **kw: NavClient(live.url, credentials=enrolled.creds["D1"], **kw)
-
-
-def check_actions(session: DroneSession, steps: int, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    for _ in range(steps):
-        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
-        want = plain.run(session.program, encode_observation(obs, obs.shape)).output
-        np.testing.assert_allclose(session.act(obs).action, want, atol=1e-4)
 
 
 def _malformed(rng: np.random.Generator, i: int, good: DroneSession, upload: bytes,
@@ -84,7 +75,7 @@ def _malformed(rng: np.random.Generator, i: int, good: DroneSession, upload: byt
     return "DELETE", f"/v1/sessions/{good.session_id}", b"", "x", True
 
 
-def test_fuzz_then_sessions_still_get_correct_actions(live, nav, enrolled):
+def test_fuzz_then_sessions_still_get_correct_actions(live, nav, enrolled, check_actions):
     client = nav()
     bystander = DroneSession.open(client, "tiny")
     check_actions(bystander, 1, 0)
@@ -112,7 +103,7 @@ def test_fuzz_then_sessions_still_get_correct_actions(live, nav, enrolled):
         s.close()
 
 
-def test_four_drones_fly_at_once(live, nav, enrolled):
+def test_four_drones_fly_at_once(live, nav, enrolled, check_actions):
     errors: list[BaseException] = []
     before = nav().health()["sessions"]
 

@@ -20,8 +20,8 @@ import httpx
 import numpy as np
 import pytest
 
-from ciphernav.fhe import backend, plain
-from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient, encode_observation
+from ciphernav.fhe import backend
+from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient
 from ciphernav.serve.server.process import ServerProcess
 from ciphernav.serve.wire import auth
 from ciphernav.serve.wire.envelope import Kind, seal
@@ -31,14 +31,6 @@ from ciphernav.serve.wire.identity import DroneCredentials, sign_request
 GIB = 2**30
 #: resident memory a refused hostile request may leave behind in the server
 RSS_SLACK = 64 * 2**20
-
-
-def check_actions(session: DroneSession, steps: int, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    for _ in range(steps):
-        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
-        want = plain.run(session.program, encode_observation(obs, obs.shape)).output
-        np.testing.assert_allclose(session.act(obs).action, want, atol=1e-4)
 
 
 def fresh_parts(session: DroneSession, depth_shift: int = 0) -> dict[str, bytes]:
@@ -123,7 +115,8 @@ def head_for(creds: DroneCredentials, path: str, declared: int) -> dict[str, str
     return sign_request(creds, "POST", path, "0" * 64, declared, time.time())
 
 
-def test_foreign_context_rotation_keys_are_refused_and_the_server_survives(hostile, enrolled):
+def test_foreign_context_rotation_keys_are_refused_and_the_server_survives(
+        hostile, enrolled, check_actions):
     client = NavClient(hostile.url, credentials=enrolled.creds["D1"])
     bystander = DroneSession.open(client, "tiny")
     before = rss(hostile)
@@ -272,7 +265,8 @@ class Attacker:
         pass
 
 
-def test_an_active_attacker_at_session_creation_is_detected_by_both_sides(server, enrolled):
+def test_an_active_attacker_at_session_creation_is_detected_by_both_sides(
+        server, enrolled, check_actions):
     tc, client = server
     victim = DroneSession.open(client, "tiny")
     own_keys = keys_body(victim, fresh_parts(victim))
@@ -314,7 +308,7 @@ def test_a_server_with_another_identity_is_refused_by_the_drone(make_server, enr
         DroneSession.open(client, "tiny")
 
 
-def test_per_drone_caps_on_sessions_key_bytes_and_rate(make_server, enrolled):
+def test_per_drone_caps_on_sessions_key_bytes_and_rate(make_server, enrolled, check_actions):
     tc, client = make_server(max_sessions_per_drone=1)
     d2 = NavClient(http=tc, credentials=enrolled.creds["D2"])
     a = DroneSession.open(client, "tiny")

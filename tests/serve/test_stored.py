@@ -14,7 +14,6 @@ import pytest
 from fastapi.testclient import TestClient
 
 from ciphernav.config import ServerConfig
-from ciphernav.fhe import plain
 from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation
 from ciphernav.serve.server import keystore
 from ciphernav.serve.server.app import create_app
@@ -79,14 +78,6 @@ def rebind(session: DroneSession, nav: NavClient) -> DroneSession:
     return session
 
 
-def check_actions(session: DroneSession, steps: int, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    for _ in range(steps):
-        obs = rng.integers(0, 256, session.program.input_shape).astype(np.uint8)
-        want = plain.run(session.program, encode_observation(obs, obs.shape)).output
-        np.testing.assert_allclose(session.act(obs).action, want, atol=1e-4)
-
-
 def files_under(root: Path) -> list[Path]:
     return [p for p in root.rglob("*") if p.is_file()]
 
@@ -108,7 +99,7 @@ def test_store_secrets_are_unreadable_without_the_server_key(replicas):
     assert record.mac_key == session.mac_key and record.token_digest == digest
 
 
-def test_a_session_outlives_its_replica_and_its_numbers_stay_spent(replicas):
+def test_a_session_outlives_its_replica_and_its_numbers_stay_spent(replicas, check_actions):
     r = replicas()
     r.start()
     session = DroneSession.open(r.nav(), "tiny")
@@ -127,7 +118,7 @@ def test_a_session_outlives_its_replica_and_its_numbers_stay_spent(replicas):
     assert health["loads_per_session"][session.session_id] == 2 and health["double_loads"] == 1
 
 
-def test_keys_missing_from_the_store_are_404_and_the_replica_keeps_serving(replicas):
+def test_keys_missing_from_the_store_are_404_and_the_replica_keeps_serving(replicas, check_actions):
     r = replicas()
     r.start()
     session = DroneSession.open(r.nav(), "tiny")
@@ -142,7 +133,7 @@ def test_keys_missing_from_the_store_are_404_and_the_replica_keeps_serving(repli
     check_actions(fresh, 2, seed=4)
 
 
-def test_a_deleted_session_is_gone_for_the_next_replica(replicas):
+def test_a_deleted_session_is_gone_for_the_next_replica(replicas, check_actions):
     r = replicas()
     r.start()
     session = DroneSession.open(r.nav(), "tiny")
@@ -167,7 +158,7 @@ def test_an_unwritable_store_is_503_and_keeps_nothing(replicas):
     assert r.nav().health()["sessions"] == 0
 
 
-def test_a_full_store_is_507_and_keeps_nothing(replicas, monkeypatch):
+def test_a_full_store_is_507_and_keeps_nothing(replicas, monkeypatch, check_actions):
     r = replicas()
     r.start()
     real = keystore._write
@@ -199,7 +190,7 @@ def test_the_session_cap_holds_across_replicas(replicas):
     assert r.nav().health()["sessions"] == 2
 
 
-def test_an_idle_session_expires_fleet_wide(replicas):
+def test_an_idle_session_expires_fleet_wide(replicas, check_actions):
     r = replicas(session_idle_seconds=0.5)
     r.start()
     session = DroneSession.open(r.nav(), "tiny")

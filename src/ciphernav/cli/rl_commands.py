@@ -53,6 +53,9 @@ def train_cmd(
     validation_episodes: int = typer.Option(
         PPOConfig.validation_episodes, min=1, help="worlds each checkpoint flies to pick the "
         "teacher"),
+    freeze_norm: bool = typer.Option(False, "--freeze-norm", help="keep BatchNorm's running "
+                                     "statistics (e.g. --init's, from another world) while "
+                                     "PPO updates"),
     env: str = ENV,
     airsim_host: str = AIRSIM_HOST,
     airsim_port: int = AIRSIM_PORT,
@@ -78,7 +81,7 @@ def train_cmd(
                         validation_episodes=validation_episodes, learning_rate=learning_rate,
                         learning_rate_final=lr_final, init=str(init or ""),
                         plan=plan, latency=latency, checkpoint_every=checkpoint_every,
-                        init_log_std=init_log_std)
+                        init_log_std=init_log_std, freeze_norm=freeze_norm)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     try:

@@ -2,7 +2,9 @@
 
 SB3 >= 1.8 builds no shared layers from `net_arch`, so the trunk comes in through
 `_build_mlp_extractor`. BatchNorm follows SB3's `set_training_mode`: batch statistics while PPO
-updates, running statistics while collecting rollouts, evaluating and exporting.
+updates, running statistics while collecting rollouts, evaluating and exporting; unless
+`norm_frozen` (`PPOConfig.freeze_norm`), when it keeps its running statistics in the updates too,
+so that fine-tuning in another world changes the policy through its weights only.
 """
 
 from __future__ import annotations
@@ -66,6 +68,9 @@ class SharedTrunkExtractor(nn.Module):
 class TeacherPolicy(ActorCriticPolicy):
     """Actor-critic with the paper's extractor, shared trunk, action and value heads."""
 
+    #: BatchNorm stays in eval mode while PPO updates (running statistics fixed and used)
+    norm_frozen: bool = False
+
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("features_extractor_class", PaperExtractor)
         kwargs.setdefault("share_features_extractor", True)
@@ -75,6 +80,13 @@ class TeacherPolicy(ActorCriticPolicy):
         # SB3 annotates mlp_extractor as its MlpExtractor but only calls forward_actor,
         # forward_critic and reads latent_dim_pi/vf, which SharedTrunkExtractor provides
         self.mlp_extractor = SharedTrunkExtractor(self.features_dim)  # type: ignore[assignment]
+
+    def set_training_mode(self, mode: bool) -> None:
+        super().set_training_mode(mode)
+        if self.norm_frozen:
+            for module in self.modules():
+                if isinstance(module, (nn.BatchNorm1d, nn.BatchNorm2d)):
+                    module.eval()
 
 
 class NotATeacherError(ValueError):

@@ -116,6 +116,8 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
     if cfg.init_log_std is not None:
         with torch.no_grad():
             model.policy.log_std.fill_(cfg.init_log_std)
+    if isinstance(model.policy, TeacherPolicy):
+        model.policy.norm_frozen = cfg.freeze_norm
     return model
 
 
