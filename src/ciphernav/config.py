@@ -106,6 +106,11 @@ class PPOConfig:
     # fine-tuning in another world: in PyFlyt, re-estimation alone (learning rate 1e-12,
     # 5,120 steps) took the shipped teacher from 0.89 to 0.82 of 100 worlds.
     freeze_norm: bool = False
+    # With `init`: first train the value head alone for this many steps (every other weight,
+    # the log std and BatchNorm fixed), so that the critic has learnt this world's returns
+    # before its errors reach the trunk it shares with the actor. Not among `timesteps`, and
+    # no checkpoint is taken during it.
+    critic_warmup: int = 0
 
     def __post_init__(self) -> None:
         if self.learning_rate <= 0:
@@ -118,6 +123,9 @@ class PPOConfig:
             raise ValueError("timesteps >= 1, n_envs >= 1 and plan >= 1 are required")
         if not self.latency >= 0:
             raise ValueError(f"latency must be >= 0 seconds, got {self.latency}")
+        if self.critic_warmup < 0 or (self.critic_warmup and not self.init):
+            raise ValueError(f"critic_warmup must be >= 0 and needs init (a teacher to keep "
+                             f"while its critic learns), got {self.critic_warmup}")
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

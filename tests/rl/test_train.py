@@ -6,7 +6,7 @@ import torch
 
 from ciphernav.config import PPOConfig
 from ciphernav.rl.policy import NotATeacherError, TeacherPolicy, load_teacher
-from ciphernav.rl.train import learning_rate, make_model, plan_size, train
+from ciphernav.rl.train import learning_rate, make_model, plan_size, train, warm_up_critic
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +105,27 @@ def test_frozen_norm_keeps_the_running_statistics_while_ppo_updates(smoke_run, f
     kept = all(torch.equal(a, b) for a, b in zip(stats, _norm_stats(model)))
     assert kept == frozen
     assert any(not torch.equal(a, p) for a, p in zip(weights, model.policy.parameters()))
+
+
+def test_critic_warmup_trains_the_value_head_alone_then_everything(smoke_run):
+    out, _ = smoke_run
+    cfg = PPOConfig(n_envs=1, n_steps=64, batch_size=32, timesteps=64, seed=6,
+                    init=str(out / "teacher.zip"), critic_warmup=64)
+    model = make_model(cfg)
+    names = [n for n, _ in model.policy.named_parameters()]
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    stats = _norm_stats(model)
+    warm_up_critic(model, cfg.critic_warmup, progress=False)
+    changed = {n for n, a, p in zip(names, before, model.policy.parameters())
+               if not torch.equal(a, p)}
+    assert changed and all(n.startswith("value_net.") for n in changed)
+    assert all(torch.equal(a, b) for a, b in zip(stats, _norm_stats(model)))
+    assert all(p.requires_grad for p in model.policy.parameters())
+
+
+def test_critic_warmup_without_a_teacher_to_keep_is_refused():
+    with pytest.raises(ValueError, match="critic_warmup"):
+        PPOConfig(critic_warmup=100)
 
 
 def test_plan_teacher_grown_from_a_one_command_teacher_starts_as_its_action(smoke_run):

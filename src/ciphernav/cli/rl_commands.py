@@ -56,6 +56,8 @@ def train_cmd(
     freeze_norm: bool = typer.Option(False, "--freeze-norm", help="keep BatchNorm's running "
                                      "statistics (e.g. --init's, from another world) while "
                                      "PPO updates"),
+    critic_warmup: int = typer.Option(0, "--critic-warmup", min=0, help="with --init: first "
+                                      "train only the value head for this many steps"),
     env: str = ENV,
     airsim_host: str = AIRSIM_HOST,
     airsim_port: int = AIRSIM_PORT,
@@ -81,7 +83,8 @@ def train_cmd(
                         validation_episodes=validation_episodes, learning_rate=learning_rate,
                         learning_rate_final=lr_final, init=str(init or ""),
                         plan=plan, latency=latency, checkpoint_every=checkpoint_every,
-                        init_log_std=init_log_std, freeze_norm=freeze_norm)
+                        init_log_std=init_log_std, freeze_norm=freeze_norm,
+                        critic_warmup=critic_warmup)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     try:

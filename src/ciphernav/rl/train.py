@@ -175,6 +175,22 @@ def select_checkpoint(out: Path, cfg: PPOConfig, sim: SimConfig,
             "candidates": rows, "chosen": rows[best]["file"]}
 
 
+def warm_up_critic(model: PPO, steps: int, progress: bool = True) -> None:
+    """PPO for `steps` steps with every weight fixed but the value head's (BatchNorm's running
+    statistics too); then everything trains again and the step count starts from 0."""
+    policy = model.policy
+    assert isinstance(policy, TeacherPolicy)
+    frozen, policy.norm_frozen = policy.norm_frozen, True
+    trainable = [p for p in policy.parameters() if p.requires_grad]
+    value = {id(p) for p in policy.value_net.parameters()}
+    for p in trainable:
+        p.requires_grad_(id(p) in value)
+    model.learn(total_timesteps=steps, callback=RichProgress(steps, progress))
+    for p in trainable:
+        p.requires_grad_(True)
+    policy.norm_frozen = frozen
+
+
 def train(
     cfg: PPOConfig, out: str | Path, progress: bool = True, world: EnvFactory = BUILTIN
 ) -> dict[str, Any]:
@@ -185,6 +201,8 @@ def train(
     sim = SimConfig(difficulty=cfg.difficulty)
     model = make_model(cfg, sim, world)
     start = time.perf_counter()
+    if cfg.critic_warmup:
+        warm_up_critic(model, cfg.critic_warmup, progress)
     checkpoints = CheckpointCallback(max(cfg.checkpoint_every // cfg.n_envs, 1),
                                      str(out / "checkpoints"), name_prefix="teacher")
     model.learn(total_timesteps=cfg.timesteps,
