@@ -2,6 +2,7 @@
 run outside the server, interleaved in one run.
 
     .venv/bin/python bench/serve_gap.py --json bench/results/serve_gap.json --rounds 10
+        [--models DIR --model NAME]   (default: the shipped Programs, student_fhe)
 
 One `ciphernav serve` process (the shipped Programs, `--threads T`) and one enrolled drone
 (this process, one 128-bit session). Each round, in turn:
@@ -44,8 +45,6 @@ from ciphernav.serve.server.process import ServerProcess
 from ciphernav.serve.wire.identity import DroneCredentials, enrol
 from ciphernav.sim.evaluation import evaluation_seed
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
-
-MODEL = "student_fhe"
 
 
 def frames(n: int) -> list[np.ndarray]:
@@ -102,6 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, required=True)
     parser.add_argument("--rounds", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--models", type=Path, default=shipped_models_dir(),
+                        help="the folder `ciphernav serve --models` would serve")
+    parser.add_argument("--model", default="student_fhe", help="the Program to measure")
     args = parser.parse_args(argv)
     here = int(os.environ.get("OMP_NUM_THREADS", os.cpu_count() or 1))
     if here != args.threads or os.environ.get("OMP_WAIT_POLICY") != "PASSIVE":
@@ -111,15 +113,16 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="ciphernav-gap-") as tmp:
         drones = Path(tmp) / "drones.json"
         creds = DroneCredentials.load(enrol("gap", drones, Path(tmp)).credentials_path)
-        with ServerProcess(shipped_models_dir(), drones=drones, threads=args.threads,
+        with ServerProcess(args.models, drones=drones, threads=args.threads,
                            log_path=Path(tmp) / "server.log") as srv:
-            session = DroneSession.open(NavClient(srv.url, credentials=creds), MODEL)
+            session = DroneSession.open(NavClient(srv.url, credentials=creds), args.model)
             execute.prepare(session.ctx, session.plan)  # as the server's models are
             samples = measure(session, args.rounds)
             session.close()
     med = {k: statistics.median(v) for k, v in samples.items()}
     result: dict[str, Any] = {
-        "model": MODEL, "rounds": args.rounds, "threads": args.threads,
+        "model": args.model, "models": str(args.models), "rounds": args.rounds,
+        "threads": args.threads,
         "median_seconds": med,
         "server_minus_local_main": med["served_server"] - med["local_main"],
         "server_minus_local_worker": med["served_server"] - med["local_worker"],
