@@ -10,6 +10,7 @@ passes its fields. `ring_label(cfg)` names the ring in a benchmark's JSON.
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 
@@ -42,5 +43,8 @@ def tiny_ckks(text: str) -> CKKSConfig:
 
 
 def ring_label(cfg: CKKSConfig) -> str:
-    """'ring 2^k, LEVEL' for a benchmark's JSON."""
-    return f"ring 2^{cfg.ring_dim.bit_length() - 1}, {cfg.security_level}"
+    """'ring 2^k, 128-bit' (the standard's bits) for a benchmark's JSON, or 'ring 2^k, no
+    security level (test ring)' for a ring below the standard."""
+    bits = re.fullmatch(r"HEStd_(\d+)_classic", cfg.security_level)
+    level = f"{bits.group(1)}-bit" if bits else "no security level (test ring)"
+    return f"ring 2^{cfg.ring_dim.bit_length() - 1}, {level}"
