@@ -111,6 +111,11 @@ class PPOConfig:
     # before its errors reach the trunk it shares with the actor. Not among `timesteps`, and
     # no checkpoint is taken during it.
     critic_warmup: int = 0
+    # The value loss trains the value head alone: the extractor and trunk it shares with the
+    # actor learn from the actor's loss only (`rl.policy.SharedTrunkExtractor.critic_detached`),
+    # so that a critic still wrong about a new world cannot rewrite the features the policy
+    # flies by.
+    detach_critic: bool = False
 
     def __post_init__(self) -> None:
         if self.learning_rate <= 0:

@@ -123,6 +123,22 @@ def test_critic_warmup_trains_the_value_head_alone_then_everything(smoke_run):
     assert all(p.requires_grad for p in model.policy.parameters())
 
 
+@pytest.mark.parametrize("detached", [True, False])
+def test_detached_critic_value_loss_reaches_the_value_head_only(smoke_run, detached):
+    out, _ = smoke_run
+    cfg = PPOConfig(n_envs=1, n_steps=64, batch_size=32, timesteps=64, seed=7,
+                    init=str(out / "teacher.zip"), detach_critic=detached)
+    policy = make_model(cfg).policy
+    obs = torch.as_tensor(np.random.default_rng(7).integers(0, 256, (4, 1, 50, 150)),
+                          dtype=torch.float32)
+    values, _, _ = policy.evaluate_actions(obs, torch.zeros(4, 2))
+    values.sum().backward()
+    reached = {n for n, p in policy.named_parameters()
+               if p.grad is not None and p.grad.abs().sum() > 0}
+    assert {n for n in reached if n.startswith("value_net.")}
+    assert any(n.startswith("features_extractor.") for n in reached) != detached
+
+
 def test_critic_warmup_without_a_teacher_to_keep_is_refused():
     with pytest.raises(ValueError, match="critic_warmup"):
         PPOConfig(critic_warmup=100)

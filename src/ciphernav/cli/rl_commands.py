@@ -58,6 +58,9 @@ def train_cmd(
                                      "PPO updates"),
     critic_warmup: int = typer.Option(0, "--critic-warmup", min=0, help="with --init: first "
                                       "train only the value head for this many steps"),
+    detach_critic: bool = typer.Option(False, "--detach-critic", help="the value loss trains "
+                                       "the value head only, not the extractor and trunk the "
+                                       "actor shares"),
     env: str = ENV,
     airsim_host: str = AIRSIM_HOST,
     airsim_port: int = AIRSIM_PORT,
@@ -84,7 +87,7 @@ def train_cmd(
                         learning_rate_final=lr_final, init=str(init or ""),
                         plan=plan, latency=latency, checkpoint_every=checkpoint_every,
                         init_log_std=init_log_std, freeze_norm=freeze_norm,
-                        critic_warmup=critic_warmup)
+                        critic_warmup=critic_warmup, detach_critic=detach_critic)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     try:

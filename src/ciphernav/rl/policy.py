@@ -4,7 +4,9 @@ SB3 >= 1.8 builds no shared layers from `net_arch`, so the trunk comes in throug
 `_build_mlp_extractor`. BatchNorm follows SB3's `set_training_mode`: batch statistics while PPO
 updates, running statistics while collecting rollouts, evaluating and exporting; unless
 `norm_frozen` (`PPOConfig.freeze_norm`), when it keeps its running statistics in the updates too,
-so that fine-tuning in another world changes the policy through its weights only.
+so that fine-tuning in another world changes the policy through its weights only; and unless
+`critic_detached` (`PPOConfig.detach_critic`), when the value loss trains the value head alone and
+the extractor and trunk learn from the actor's loss only.
 """
 
 from __future__ import annotations
@@ -48,21 +50,27 @@ class PaperExtractor(BaseFeaturesExtractor):
 class SharedTrunkExtractor(nn.Module):
     """The `mlp_extractor` SB3 expects, with one trunk feeding both actor and critic."""
 
+    #: the critic sees the trunk's output without its gradient (the value loss stops at it)
+    critic_detached: bool = False
+
     def __init__(self, features_dim: int, hidden: int = LATENT_DIM) -> None:
         super().__init__()
         self.trunk = SharedTrunk(features_dim, hidden)
         self.latent_dim_pi = hidden
         self.latent_dim_vf = hidden
 
+    def _for_critic(self, z: torch.Tensor) -> torch.Tensor:
+        return z.detach() if self.critic_detached else z
+
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         z = self.trunk(features)
-        return z, z
+        return z, self._for_critic(z)
 
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
         return self.trunk(features)
 
     def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
-        return self.trunk(features)
+        return self._for_critic(self.trunk(features))
 
 
 class TeacherPolicy(ActorCriticPolicy):

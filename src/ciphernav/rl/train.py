@@ -25,7 +25,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ciphernav.config import PPOConfig, SimConfig, save, to_dict
 from ciphernav.provenance import write_json
-from ciphernav.rl.policy import TeacherPolicy, load_teacher
+from ciphernav.rl.policy import SharedTrunkExtractor, TeacherPolicy, load_teacher
 from ciphernav.sim.delayed import DelayedPlanEnv
 from ciphernav.sim.evaluation import (
     BUILTIN,
@@ -118,6 +118,8 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
             model.policy.log_std.fill_(cfg.init_log_std)
     if isinstance(model.policy, TeacherPolicy):
         model.policy.norm_frozen = cfg.freeze_norm
+    if isinstance(model.policy.mlp_extractor, SharedTrunkExtractor):
+        model.policy.mlp_extractor.critic_detached = cfg.detach_critic
     return model
 
 
