@@ -18,6 +18,7 @@ from rich.console import Console
 
 from ciphernav.config import DistillConfig, SimConfig, save, to_dict
 from ciphernav.distill.data import Dataset, collect, load_split, save_dataset
+from ciphernav.distill.fhe import train_and_save_fhe_student
 from ciphernav.distill.plans import collect_plans
 from ciphernav.distill.teacher import load_teacher_net
 from ciphernav.distill.train import (
@@ -29,6 +30,7 @@ from ciphernav.distill.train import (
     train_student1,
     train_student2,
 )
+from ciphernav.models.fhe_student import FHEStudent
 from ciphernav.models.files import load_model, save_model
 from ciphernav.models.size import count_macs, count_params
 from ciphernav.models.student import ConvPolicyNet
@@ -218,9 +220,6 @@ def run_distill_fhe(
     """Only the FHE-aware student (`distill.fhe`) from the teacher: student_fhe.pt and a
     distill.json with the teacher's and its figures, as `run_distill --fhe-aware` writes them;
     the closed-loop figures (and data collected here) are of `world`."""
-    from ciphernav.distill.fhe import train_and_save_fhe_student
-    from ciphernav.models.fhe_student import FHEStudent
-
     cfg = cfg or DistillConfig()
     FHEStudent(cfg.fhe_filters, cfg.fhe_kernel, cfg.fhe_stride, cfg.fhe_hidden,
                action_dim=2 * cfg.fhe_plan, fc2=cfg.fhe_fc2)  # a bad shape: no files
@@ -328,8 +327,6 @@ def run_distill(
         },
     }
     if fhe_aware:
-        from ciphernav.distill.fhe import train_and_save_fhe_student
-
         t = time.perf_counter()
         result["fhe_student_training"] = train_and_save_fhe_student(
             teacher, train, hold, out / "student_fhe.pt", cfg, progress)

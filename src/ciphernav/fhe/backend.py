@@ -10,10 +10,13 @@ for the client.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import hashlib
 import os
 import struct
 import sys
+import tempfile
 import time
 from collections import Counter
 from collections.abc import Hashable, Iterable, Sequence
@@ -490,9 +493,6 @@ def set_threads(n: int) -> int:
 
 
 def _gomp() -> Any:
-    import ctypes
-    import ctypes.util
-
     for name in ("libgomp.so.1", ctypes.util.find_library("gomp")):
         if name:
             try:
@@ -598,8 +598,6 @@ def rotation_keys_nbytes(keys: Keys) -> int:
     OpenFHE streams the keys into a temporary file (the string form of all rotation keys is
     gigabytes at ring 2^16); the envelope adds a fixed header.
     """
-    import tempfile
-
     tag = str(keys.public.GetKeyTag())
     with tempfile.TemporaryDirectory(prefix="ciphernav-keys-") as tmp:
         path = os.path.join(tmp, "rotation_keys.bin")

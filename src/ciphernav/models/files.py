@@ -27,6 +27,10 @@ from typing import Any
 import torch
 from torch import nn
 
+from ciphernav.models.action_head import ActionHead
+from ciphernav.models.fhe_student import FHEStudent
+from ciphernav.models.student import ConvPolicyNet
+
 FORMAT = "ciphernav-model"
 FORMAT_VERSION = 1
 KINDS = ("teacher-export", "student1", "student2", "fhe_student", "action_head")
@@ -39,16 +43,10 @@ class ModelFileError(ValueError):
 def build(kind: str, arch: dict[str, Any]) -> nn.Module:
     """A fresh network of `kind` from its constructor arguments."""
     if kind in ("teacher-export", "student1", "student2"):
-        from ciphernav.models.student import ConvPolicyNet
-
         return ConvPolicyNet(**arch)
     if kind == "action_head":
-        from ciphernav.models.action_head import ActionHead
-
         return ActionHead(**arch)
     if kind == "fhe_student":
-        from ciphernav.models.fhe_student import FHEStudent
-
         return FHEStudent(**arch)
     raise ModelFileError(f"unknown model kind {kind!r}: this ciphernav knows {', '.join(KINDS)}")
 

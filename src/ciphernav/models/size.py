@@ -7,6 +7,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from ciphernav.models.poly import PolyActivation
+
 
 def count_params(module: nn.Module) -> int:
     return int(sum(p.numel() for p in module.parameters()))
@@ -31,8 +33,6 @@ def count_macs(module: nn.Module, input_shape: Sequence[int], call=None) -> dict
 
     def act_hook(m: nn.Module, inp, out) -> None:
         counts["activations"] += int(out[0].numel())
-
-    from ciphernav.models.poly import PolyActivation
 
     for m in module.modules():
         if isinstance(m, nn.Conv2d):

@@ -12,6 +12,8 @@ from typing import Any
 
 from torch import nn
 
+from ciphernav.models.files import ModelFileError, fingerprint, load_model
+from ciphernav.models.student import teacher_export
 from ciphernav.rl.policies import head_path_for
 from ciphernav.rl.policy import load_teacher, teacher_parts
 
@@ -20,9 +22,6 @@ def load_network(
     path: str | Path, head: str | Path | None | bool = True
 ) -> tuple[nn.Module, nn.Module | None, dict[str, Any]]:
     """(network, action head or None, info with at least `kind` and `fingerprint`)."""
-    from ciphernav.models.files import ModelFileError, fingerprint, load_model
-    from ciphernav.models.student import teacher_export
-
     path = Path(path)
     if path.suffix == ".zip":
         net: nn.Module = teacher_export(*teacher_parts(load_teacher(path)))

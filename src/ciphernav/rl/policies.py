@@ -19,8 +19,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from ciphernav.models.files import ModelFileError, load_model
 from ciphernav.models.student import ConvPolicyNet
 from ciphernav.rl.policy import load_teacher
+from ciphernav.rl.train import teacher_batch_policy
 from ciphernav.sim.evaluation import BatchPolicy
 
 
@@ -59,8 +61,6 @@ def load_model_policy(path: str | Path, head: str | Path | None | bool = True
     `head=True` looks for `<stem>_head.pt` beside the file, `False`/`None` uses none, a path
     uses that head file (refused if it was trained for another model).
     """
-    from ciphernav.models.files import ModelFileError, load_model
-
     net, info = load_model(path)
     if info["kind"] == "action_head":
         raise ModelFileError(f"{path} is an action head: evaluate the model it belongs to, "
@@ -85,7 +85,5 @@ def load_batch_policy(path: str | Path) -> BatchPolicy:
     """The deterministic policy stored at `path`: a teacher zip or any ciphernav model file."""
     path = Path(path)
     if path.suffix == ".zip":
-        from ciphernav.rl.train import teacher_batch_policy
-
         return teacher_batch_policy(load_teacher(path))
     return load_model_policy(path)[0]

@@ -99,7 +99,7 @@ class AirSimConnectionError(AirSimError, ConnectionError):
 def _client_module() -> Any:
     """The `cosysairsim` package, imported only when a simulator is to be flown."""
     try:
-        import cosysairsim
+        import cosysairsim  # noqa: PLC0415 - optional extra
     except ImportError as exc:
         raise AirSimError("the AirSim world needs the Cosys-AirSim client: "
                           "pip install 'ciphernav[airsim]'") from exc
@@ -114,7 +114,7 @@ def probe(host: str, port: int, timeout: float) -> None:
     for an answer, so a missing or wrong server would look like a hang; this probe fails fast
     and names the address.
     """
-    import msgpack  # installed with the client (rpc-msgpack)
+    import msgpack  # noqa: PLC0415 - installed with the client (airsim extra)
 
     address = f"{host}:{port}"
     deadline = time.monotonic() + timeout
@@ -288,7 +288,7 @@ class AirSimNavEnv(gym.Env):
         """Let the simulation run again and hand the vehicle back, then drop the connection."""
         if self.client is None:
             return
-        from msgpackrpc.error import RPCError
+        from msgpackrpc.error import RPCError  # noqa: PLC0415 - optional extra
 
         try:
             if self.airsim.pause_stepping:

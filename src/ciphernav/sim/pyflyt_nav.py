@@ -125,8 +125,8 @@ class PyFlytError(RuntimeError):
 def _simulator() -> tuple[Any, Any]:
     """PyBullet and PyFlyt's `Aviary`, imported only when the PyFlyt world is flown."""
     try:
-        import pybullet
-        from PyFlyt.core import Aviary
+        import pybullet  # noqa: PLC0415 - optional extra
+        from PyFlyt.core import Aviary  # noqa: PLC0415 - optional extra
     except ImportError as exc:
         raise PyFlytError(f"the PyFlyt world needs PyFlyt and PyBullet: {INSTALL_HINT} "
                           f"({exc})") from exc
