@@ -8,10 +8,15 @@ import pytest
 import torch
 
 from ciphernav.config import DistillConfig
-from ciphernav.distill.data import teacher_labels
+from ciphernav.distill.data import teacher_labels, training_world
 from ciphernav.distill.fhe import initial_student, train_fhe_student
 from ciphernav.distill.losses import normalized_mse
-from ciphernav.distill.plans import collect_plans, queued_commands, teacher_plans
+from ciphernav.distill.plans import (
+    collect_flight_plans,
+    collect_plans,
+    queued_commands,
+    teacher_plans,
+)
 from ciphernav.models.files import save_model
 from ciphernav.models.student import ConvPolicyNet
 from ciphernav.rl.policies import model_batch_policy
@@ -120,3 +125,20 @@ def test_arrival_labels_start_with_what_the_drone_flies_until_the_answer_lands(t
     np.testing.assert_allclose(plans[:, 2], plans[:, 0])
     assert ds.meta["labels_from"] == "arrival"
     assert np.abs(plans[:, 3:] - plans[:, :1]).max() > 0
+
+
+def test_flight_plans_equal_the_plans_flown_on_a_copy_of_the_world(teacher):
+    ds = collect_flight_plans(teacher, 60, 6, CFG, every=2, progress=False)
+    assert ds.action.shape == (60, 12) and ds.meta["labels_from"] == "flight"
+    assert not ds.perturbed.any() and ds.meta["world"] == "builtin"
+    plans = ds.action.reshape(60, 6, 2)
+    env = ObstacleNavEnv()
+    obs, _ = env.reset(seed=training_world(CFG, 0))
+    first = np.flatnonzero(ds.episode == 0)
+    for row in first:  # episode 0 stores its steps 0, 2, 4, ...
+        np.testing.assert_array_equal(ds.obs[row], obs)
+        np.testing.assert_allclose(plans[row], teacher_plans(
+            teacher, [copy.deepcopy(env)], obs[None], 6)[0], atol=1e-6)
+        for a in teacher_plans(teacher, [copy.deepcopy(env)], obs[None], 2)[0]:
+            obs, *_ = env.step(a)
+    assert len(first) >= 2

@@ -18,6 +18,7 @@ from ciphernav.cli.main import app  # noqa: E402
 from ciphernav.config import DistillConfig, SimConfig  # noqa: E402
 from ciphernav.distill.data import collect, save_dataset, teacher_labels  # noqa: E402
 from ciphernav.distill.pipeline import run_distill_fhe  # noqa: E402
+from ciphernav.distill.plans import collect_flight_plans  # noqa: E402
 from ciphernav.models.student import ConvPolicyNet  # noqa: E402
 from ciphernav.sim.evaluation import BUILTIN  # noqa: E402
 from ciphernav.sim.pyflyt_nav import pyflyt_factory  # noqa: E402
@@ -54,13 +55,23 @@ def test_the_fhe_student_is_not_checked_in_a_world_its_data_did_not_come_from(te
                         world=pyflyt_factory())
 
 
-def test_plans_are_not_collected_in_pyflyt():
-    result = CliRunner().invoke(app, ["collect", "--policy", "x.zip", "--out", "d.npz",
-                                      "--env", "pyflyt", "--plan", "2"])
-    assert result.exit_code == 2 and "--env builtin" in result.output
+def test_plans_in_pyflyt_are_the_teachers_own_flight(teacher):
+    ds = collect_flight_plans(teacher, 10, 3, CFG, SHORT, world=pyflyt_factory(), every=2,
+                              progress=False)
+    assert ds.meta["world"] == "pyflyt" and ds.meta["labels_from"] == "flight"
+    plans = ds.action.reshape(10, 3, 2)
+    _, _, act = teacher_labels(teacher, ds.obs)
+    np.testing.assert_allclose(plans[:, 0], act, atol=1e-5)
+    for ep in np.unique(ds.episode):  # stored steps 0 and 2 of a 4-step flight
+        rows = np.flatnonzero(ds.episode == ep)
+        np.testing.assert_allclose(plans[rows[0], 2], plans[rows[1], 0], atol=1e-6)
+        np.testing.assert_allclose(plans[rows[1], 2], plans[rows[1], 1])  # held at the end
 
 
-def test_an_unknown_world_is_a_usage_error():
-    result = CliRunner().invoke(app, ["collect", "--policy", "x.zip", "--out", "d.npz",
-                                      "--env", "nowhere"])
-    assert result.exit_code == 2 and "pyflyt" in result.output
+@pytest.mark.parametrize("extra", [["--latency", "0.5"], ["--from-arrival"],
+                                   ["--policy", "student.pt"]])
+def test_plans_in_pyflyt_are_refused_for_anything_but_the_teacher_flying_in_lockstep(extra):
+    result = CliRunner().invoke(app, ["collect", "--teacher", str(TEACHER_ZIP), "--policy",
+                                      str(TEACHER_ZIP), "--out", "d.npz", "--env", "pyflyt",
+                                      "--plan", "2", *extra])
+    assert result.exit_code == 2 and "cannot be copied" in result.output

@@ -36,8 +36,8 @@ def collect_cmd(
     teacher: Path = typer.Option(None, "--teacher", help="the teacher that labels (default: "
                                  "--policy, when it is the teacher)"),
     plan: int = typer.Option(0, "--plan", min=0, help="label each observation with the "
-                             "teacher's next K commands, flown on a copy of the world (0: its "
-                             "action only)"),
+                             "teacher's next K commands, flown on a copy of the world (in "
+                             "PyFlyt: along the teacher's own flight) (0: its action only)"),
     latency: str = typer.Option("0", "--latency", help="seconds each decision of the flying "
                                 "policy takes, e.g. '2' or '0,1,2' (one drawn per episode)"),
     every: int = typer.Option(1, min=1, help="store every N-th step of each flight (--plan)"),
@@ -60,9 +60,6 @@ def collect_cmd(
     if plan == 0 and (teacher is not None or latencies != [0.0] or every != 1 or from_arrival):
         raise typer.BadParameter("--teacher, --latency and --every label plans: give --plan K")
     world = world_named(env)
-    if plan > 0 and world.name != "builtin":
-        raise typer.BadParameter("plans are labelled on copies of the built-in world only: "
-                                 "collect plans with --env builtin", param_hint="--plan")
     if plan == 0:
         try:
             ds = run_collect(policy, steps, out, cfg, progress=sys.stderr.isatty(), world=world)
@@ -72,9 +69,11 @@ def collect_cmd(
         try:
             ds = run_collect_plans(teacher or policy, policy, plan, latencies, every, steps,
                                    out, cfg, progress=sys.stderr.isatty(),
-                                   from_arrival=from_arrival)
+                                   from_arrival=from_arrival, world=world)
         except ValueError as e:
             raise typer.BadParameter(str(e)) from None
+        except world_errors() as exc:
+            raise unavailable(env, exc) from exc
     m = ds.meta
     console.print(f"{m['steps']} steps in {m['episodes']} episodes ({m['perturbed_share']:.0%} "
                   f"perturbed), {m['holdout_steps']} held out by episode -> {out}")

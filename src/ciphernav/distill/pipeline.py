@@ -19,7 +19,7 @@ from rich.console import Console
 from ciphernav.config import DistillConfig, SimConfig, save, to_dict
 from ciphernav.distill.data import Dataset, collect, load_split, save_dataset
 from ciphernav.distill.fhe import train_and_save_fhe_student
-from ciphernav.distill.plans import collect_plans
+from ciphernav.distill.plans import collect_flight_plans, collect_plans
 from ciphernav.distill.teacher import load_teacher_net
 from ciphernav.distill.train import (
     action_figures,
@@ -63,15 +63,27 @@ def run_collect(policy: str | Path, steps: int, out: str | Path,
 def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int,
                       latencies: Sequence[float], every: int, steps: int, out: str | Path,
                       cfg: DistillConfig | None = None, progress: bool = True,
-                      from_arrival: bool = False) -> Dataset:
+                      from_arrival: bool = False, world: EnvFactory = BUILTIN) -> Dataset:
     """`collect_plans`: `policy` flies (the teacher itself, or a student: DAgger) under the
-    latencies, the teacher at `teacher_path` labels plans of `horizon` commands."""
+    latencies, the teacher at `teacher_path` labels plans of `horizon` commands. In a world
+    other than the built-in one (which cannot be copied), `collect_flight_plans`: only the
+    teacher flies, in lockstep, and labels its plans with its own flight."""
+    copied = world.name == BUILTIN.name
+    if not copied and (Path(policy) != Path(teacher_path) or list(latencies) != [0.0]
+                       or from_arrival):
+        raise ValueError(f"the {world.name} world cannot be copied, so its plans are the "
+                         f"teacher's own flight: let the teacher fly (no other --policy), at "
+                         f"--latency 0, without --from-arrival")
     cfg = cfg or DistillConfig()
     torch.set_num_threads(cfg.torch_threads)
     teacher = load_teacher_net(teacher_path)
-    flyer = None if Path(policy) == Path(teacher_path) else load_batch_policy(policy)
-    ds = collect_plans(teacher, steps, horizon, cfg, SimConfig(difficulty=cfg.difficulty),
-                       flyer, latencies, every, progress, from_arrival)
+    sim = SimConfig(difficulty=cfg.difficulty)
+    if not copied:
+        ds = collect_flight_plans(teacher, steps, horizon, cfg, sim, world, every, progress)
+    else:
+        flyer = None if Path(policy) == Path(teacher_path) else load_batch_policy(policy)
+        ds = collect_plans(teacher, steps, horizon, cfg, sim, flyer, latencies, every, progress,
+                           from_arrival)
     ds.meta.update({"policy": str(policy), "teacher": str(teacher_path)})
     save_dataset(ds, out)
     write_json(Path(out).with_suffix(".json"), {"data": str(out), **ds.meta})

@@ -19,11 +19,19 @@ flown after the answer lands, and they start from where the drone will be, not f
 teacher would have flown it. The
 plan lands in `Dataset.action` as (N, 2 horizon) values, command after command (its first two
 are the teacher's action at the observation), with `meta["plan_steps"] = horizon`.
+
+A world that cannot be copied (PyFlyt: PyBullet's state lives in the simulator) gets its plan
+labels from the teacher's own flight instead (`collect_flight_plans`): the teacher flies in
+lockstep and unperturbed, and each stored state is labelled with the commands the teacher then
+flew over the next `horizon` steps. For a deterministic teacher that is what `teacher_plans`
+computes on a copy, since the copy's flight would be the flight itself; so only the teacher
+flies there (no DAgger, no latency, no perturbations).
 """
 
 from __future__ import annotations
 
 import copy
+import itertools
 from collections.abc import Sequence
 from typing import Any
 
@@ -41,7 +49,7 @@ from ciphernav.distill.data import (
     training_world,
 )
 from ciphernav.models.student import ConvPolicyNet
-from ciphernav.sim.evaluation import BatchPolicy
+from ciphernav.sim.evaluation import BUILTIN, BatchPolicy, EnvFactory
 from ciphernav.sim.latency import Drone, Latency, arrival_step
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
 
@@ -200,6 +208,64 @@ def collect_plans(
                     {"plan_steps": int(horizon), "latencies": [float(s) for s in latencies],
                      "every": int(every), "labels_from": "arrival" if from_arrival
                      else "frame"})
+
+
+def _flight_labels(actions: list[np.ndarray], stored: list[int], horizon: int) -> np.ndarray:
+    """(len(stored), horizon, 2): the commands flown from each stored step of one finished
+    episode on, its last command held past the episode's end."""
+    flown = np.stack(actions)
+    pad = np.repeat(flown[-1:], horizon, axis=0)
+    return np.stack([np.concatenate([flown[t:t + horizon], pad])[:horizon] for t in stored])
+
+
+def collect_flight_plans(
+    teacher: ConvPolicyNet, steps: int, horizon: int, cfg: DistillConfig | None = None,
+    sim: SimConfig | None = None, world: EnvFactory = BUILTIN, every: int = 1,
+    progress: bool = True,
+) -> Dataset:
+    """The teacher flies `world` until `steps` observations (every `every`-th step of each
+    episode) are stored, each labelled with the teacher's next `horizon` commands along its
+    own flight; see the module docstring. Episodes are finished before they are stored, so
+    every label is whole."""
+    cfg = cfg or DistillConfig()
+    sim = sim or SimConfig(difficulty=cfg.difficulty)
+    if steps < 1 or every < 1 or horizon < 1:
+        raise ValueError(f"steps, every and horizon must be >= 1, got {steps}, {every}, "
+                         f"{horizon}")
+    rng = np.random.default_rng(cfg.collect_seed)
+    n_envs = max(1, min(cfg.collect_envs, steps, world.max_envs or steps))
+    envs = [world.make(sim) for _ in range(n_envs)]
+    episodes = itertools.count()
+    ep_id = [next(episodes) for _ in range(n_envs)]
+    obs = np.stack([env.reset(seed=training_world(cfg, e))[0] for env, e in zip(envs, ep_id)])
+    frames: list[list[np.ndarray]] = [[] for _ in range(n_envs)]
+    flown: list[list[np.ndarray]] = [[] for _ in range(n_envs)]
+    keep_obs: list[np.ndarray] = []
+    keep_plan: list[np.ndarray] = []
+    keep_ep: list[int] = []
+    with Progress(disable=not progress) as bar:
+        task = bar.add_task("collect flight plans", total=steps)
+        while len(keep_obs) < steps:
+            acts = _teacher_actions(teacher, obs)
+            for e, env in enumerate(envs):
+                frames[e].append(obs[e].copy())
+                flown[e].append(acts[e])
+                obs[e], _, term, trunc, _ = env.step(acts[e])
+                if not (term or trunc):
+                    continue
+                stored = list(range(0, len(flown[e]), every))
+                keep_obs += [frames[e][t] for t in stored]
+                keep_plan.append(_flight_labels(flown[e], stored, horizon))
+                keep_ep += [ep_id[e]] * len(stored)
+                frames[e], flown[e], ep_id[e] = [], [], next(episodes)
+                obs[e] = env.reset(seed=training_world(cfg, ep_id[e]))[0]
+            bar.update(task, completed=min(len(keep_obs), steps))
+    for env in envs:
+        env.close()
+    return _dataset(teacher, np.stack(keep_obs[:steps]), np.concatenate(keep_plan)[:steps],
+                    np.array(keep_ep[:steps]), np.zeros(steps, bool), rng, cfg, sim,
+                    {"plan_steps": int(horizon), "latencies": [0.0], "every": int(every),
+                     "labels_from": "flight", "world": world.name})
 
 
 def _dataset(teacher: ConvPolicyNet, obs: np.ndarray, plans: np.ndarray, episode: np.ndarray,
