@@ -76,6 +76,17 @@ def test_joined_data_files_keep_episodes_distinct_and_their_held_out_split(tiny,
         load_datasets([a, other])
 
 
+def test_joined_data_files_keep_their_world_and_refuse_two_worlds(tiny, tmp_path):
+    meta = {"data_version": 1, "episodes": 8, "holdout_episodes": 2, "sim": {"a": 1}}
+    files = [save_dataset(Dataset(**{**tiny.__dict__, "meta": {**meta, "world": w}}),
+                          tmp_path / f"{w}{i}.npz")
+             for i, w in enumerate(["pyflyt", "pyflyt", "builtin"])]
+    assert load_datasets(files[:2]).meta["world"] == "pyflyt"
+    assert load_datasets(files[2:]).meta["world"] == "builtin"
+    with pytest.raises(ValueError, match="in the builtin world, .* in the pyflyt world"):
+        load_datasets(files)
+
+
 def test_split_on_load_gives_the_parts_of_the_joined_files(tiny, tmp_path):
     meta = {"data_version": 1, "episodes": 8, "holdout_episodes": 2, "sim": {"a": 1}}
     a = save_dataset(Dataset(**{**tiny.__dict__, "meta": meta}), tmp_path / "a.npz")

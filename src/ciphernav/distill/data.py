@@ -278,16 +278,19 @@ def _join(paths: Sequence[str | Path], parts: Sequence[bool | None]) -> list[Dat
     outs: list[dict[str, np.ndarray]] = [{} for _ in parts]
     at = [0] * len(parts)
     metas: list[dict[str, Any]] = []
-    sim, offset, steps, holdout_steps, perturbed = None, 0, 0, 0, 0
+    sim, world, offset, steps, holdout_steps, perturbed = None, "builtin", 0, 0, 0, 0
     for p in paths:
         ds = load_dataset(p)
         if not outs[0]:
             for out, n in zip(outs, sizes):
                 out.update({k: np.zeros((n, *getattr(ds, k).shape[1:]), getattr(ds, k).dtype)
                             for k in names})
-            sim = ds.meta.get("sim")
+            sim, world = ds.meta.get("sim"), ds.meta.get("world", "builtin")
         if ds.meta.get("sim") != sim:
             raise ValueError(f"{p} was collected with other simulator settings than {paths[0]}")
+        if ds.meta.get("world", "builtin") != world:
+            raise ValueError(f"{p} was collected in the {ds.meta.get('world', 'builtin')} "
+                             f"world, {paths[0]} in the {world} world: join data of one world")
         for k in names:
             if getattr(ds, k).shape[1:] != outs[0][k].shape[1:]:
                 raise ValueError(f"{p}: {k} has shape {getattr(ds, k).shape[1:]} per step, "
@@ -310,6 +313,6 @@ def _join(paths: Sequence[str | Path], parts: Sequence[bool | None]) -> list[Dat
         "episodes": sum(m["episodes"] for m in metas),
         "holdout_episodes": sum(m["holdout_episodes"] for m in metas),
         "holdout_steps": holdout_steps,
-        "perturbed_share": perturbed / steps, "sim": sim, "parts": metas,
+        "perturbed_share": perturbed / steps, "sim": sim, "world": world, "parts": metas,
     }
     return [Dataset(**out, meta=meta) for out in outs]
