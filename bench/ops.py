@@ -4,7 +4,7 @@
         [--program DIR ...]
     python bench/ops.py --smoke CKKS_JSON --json OUT     (tests: 2 repeats, 1 pass)
 
-The Programs: every shipped one (src/ciphernav/assets/programs) and any `--program` folder
+The Programs: every shipped one (src/ciphernav/assets/**/programs) and any `--program` folder
 (`ciphernav compile --out DIR` writes one, with the export settings it was asked for), each
 compiled at its own parameters (128-bit, HEStd_128_classic). For each parameter set, every
 (operation, level) of their cost model (`ciphernav.fhe.costs`) is timed by
@@ -39,9 +39,10 @@ from ciphernav.provenance import write_json  # noqa: E402
 
 
 def shipped() -> list[Path]:
-    """Every shipped Program folder."""
-    root = Path(str(resources.files("ciphernav") / "assets" / "programs"))
-    return sorted(p for p in root.iterdir() if (p / "program.json").exists())
+    """Every shipped Program folder (assets/programs, and those of assets/realtime and
+    assets/pyflyt)."""
+    root = Path(str(resources.files("ciphernav") / "assets"))
+    return sorted(p.parent for p in root.glob("**/programs/*/program.json"))
 
 
 def plans(folders: list[Path], smoke: CKKSConfig | None) -> dict[str, Plan]:

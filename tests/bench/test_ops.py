@@ -13,10 +13,20 @@ from ciphernav.fhe.costs import plan_costs
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "bench" / "ops.py"
-SHIPPED = ROOT / "src/ciphernav/assets/programs/student_fhe"
+ASSETS = ROOT / "src/ciphernav/assets"
 
 
-def test_the_smoke_run_times_every_unit_the_shipped_program_needs(tmp_path, insecure_ckks):
+def _shipped_plans(ckks) -> dict[str, object]:
+    """Every shipped Program, recompiled on the insecure ring as --smoke does."""
+    plans = {}
+    for folder in sorted(p.parent for p in ASSETS.glob("**/programs/*/program.json")):
+        program = prog.load(folder)
+        program.ckks = None
+        plans[str(folder)] = compile(program, ckks)
+    return plans
+
+
+def test_the_smoke_run_times_every_unit_the_shipped_programs_need(tmp_path, insecure_ckks):
     out = tmp_path / "ops.json"
     ring = json.dumps(dataclasses.asdict(insecure_ckks))
     done = subprocess.run([sys.executable, str(SCRIPT), "--smoke", ring, "--json", str(out)],
@@ -24,18 +34,21 @@ def test_the_smoke_run_times_every_unit_the_shipped_program_needs(tmp_path, inse
     assert done.returncode == 0, done.stderr
     got = json.loads(out.read_text())
     assert got["smoke"] and "provenance" in got
-    program = prog.load(SHIPPED)
-    program.ckks = None  # as --smoke does: recompiled on the insecure ring
-    plan = compile(program, insecure_ckks)
-    (params, needed), = needed_units([plan]).items()
-    (entry,) = got["units"]
-    assert entry["params"]["ring_dim"] == params.ring_dim
-    assert entry["params"]["depth"] == params.depth
-    have = {(e["operation"], e["level"]): e["seconds"] for e in entry["seconds"]}
-    assert set(have) == needed and all(s >= 0 for s in have.values())
-    level = min(lv for op, lv in have if op == "rotate")
-    assert have[("rotate", level)] > have[("add", level)]  # a key switch outweighs a sum
-    (situ,) = got["in_situ"]
-    assert situ["frames"] == 1
-    run = {(e["operation"], e["level"]): e["count"] for e in situ["operations"]}
-    assert run == dict(plan_costs(plan).total())  # one frame's calls, as the model counts them
+    plans = _shipped_plans(insecure_ckks)
+    assert len(plans) >= 4  # the built-in, real-time and PyFlyt students
+    needed = needed_units(list(plans.values()))
+    assert len(got["units"]) == len(needed)
+    for entry in got["units"]:
+        (params,) = [p for p in needed if p.ring_dim == entry["params"]["ring_dim"]
+                     and p.depth == entry["params"]["depth"]
+                     and p.scaling_bits == entry["params"]["scaling_bits"]]
+        have = {(e["operation"], e["level"]): e["seconds"] for e in entry["seconds"]}
+        assert set(have) == needed[params] and all(s >= 0 for s in have.values())
+        level = min(lv for op, lv in have if op == "rotate")
+        assert have[("rotate", level)] > have[("add", level)]  # a key switch outweighs a sum
+    assert sorted(s["program"] for s in got["in_situ"]) == sorted(plans)
+    for situ in got["in_situ"]:
+        assert situ["frames"] == 1
+        run = {(e["operation"], e["level"]): e["count"] for e in situ["operations"]}
+        # one frame's calls, as the model counts them
+        assert run == dict(plan_costs(plans[situ["program"]]).total())

@@ -36,6 +36,7 @@ import subprocess
 import sys
 import threading
 import time
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
@@ -303,8 +304,6 @@ def main() -> None:
     ap.add_argument("--tanh-degree", type=int, default=15)
     ap.add_argument("--max-rss-gb", type=float, default=8.0)
     args = ap.parse_args()
-    from importlib.metadata import version
-
     result = {"peer": "orion", "orion_version": version("orion-fhe"),
               "torch_threads": torch.get_num_threads(), "models": {}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
