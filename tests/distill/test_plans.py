@@ -131,6 +131,7 @@ def test_flight_plans_equal_the_plans_flown_on_a_copy_of_the_world(teacher):
     ds = collect_flight_plans(teacher, 60, 6, CFG, every=2, progress=False)
     assert ds.action.shape == (60, 12) and ds.meta["labels_from"] == "flight"
     assert not ds.perturbed.any() and ds.meta["world"] == "builtin"
+    assert ds.meta["noise_levels"] == [0.0] and ds.meta["burst_prob"] == 0.0  # as flown
     plans = ds.action.reshape(60, 6, 2)
     env = ObstacleNavEnv()
     obs, _ = env.reset(seed=training_world(CFG, 0))

@@ -265,7 +265,8 @@ def collect_flight_plans(
     return _dataset(teacher, np.stack(keep_obs[:steps]), np.concatenate(keep_plan)[:steps],
                     np.array(keep_ep[:steps]), np.zeros(steps, bool), rng, cfg, sim,
                     {"plan_steps": int(horizon), "latencies": [0.0], "every": int(every),
-                     "labels_from": "flight", "world": world.name})
+                     "labels_from": "flight", "world": world.name, "noise_levels": [0.0],
+                     "burst_prob": 0.0})
 
 
 def _dataset(teacher: ConvPolicyNet, obs: np.ndarray, plans: np.ndarray, episode: np.ndarray,
