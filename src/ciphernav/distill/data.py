@@ -132,6 +132,14 @@ def training_world(cfg: DistillConfig, episode: int) -> int:
     return seed
 
 
+def collection_worlds(cfg: DistillConfig, sim: SimConfig, world: EnvFactory,
+                      steps: int) -> list[Any]:
+    """The environments a collection of `steps` observations flies at once: `cfg.collect_envs`,
+    no more than `steps` or than `world` allows."""
+    n_envs = max(1, min(cfg.collect_envs, steps, world.max_envs or steps))
+    return [world.make(sim) for _ in range(n_envs)]
+
+
 def collect(
     teacher: ConvPolicyNet, steps: int, cfg: DistillConfig | None = None,
     sim: SimConfig | None = None, progress: bool = True, world: EnvFactory = BUILTIN,
@@ -143,8 +151,8 @@ def collect(
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     rng = np.random.default_rng(cfg.collect_seed)
-    n_envs = max(1, min(cfg.collect_envs, steps, world.max_envs or steps))
-    envs = [world.make(sim) for _ in range(n_envs)]
+    envs = collection_worlds(cfg, sim, world, steps)
+    n_envs = len(envs)
     next_episode = 0
     ep_id = np.zeros(n_envs, np.int64)
     shake = Perturbation(cfg, rng, n_envs)
@@ -288,9 +296,10 @@ def _join(paths: Sequence[str | Path], parts: Sequence[bool | None]) -> list[Dat
             sim, world = ds.meta.get("sim"), ds.meta.get("world", "builtin")
         if ds.meta.get("sim") != sim:
             raise ValueError(f"{p} was collected with other simulator settings than {paths[0]}")
-        if ds.meta.get("world", "builtin") != world:
-            raise ValueError(f"{p} was collected in the {ds.meta.get('world', 'builtin')} "
-                             f"world, {paths[0]} in the {world} world: join data of one world")
+        here = ds.meta.get("world", "builtin")
+        if here != world:
+            raise ValueError(f"{p} was collected in the {here} world, {paths[0]} in the "
+                             f"{world} world: join data of one world")
         for k in names:
             if getattr(ds, k).shape[1:] != outs[0][k].shape[1:]:
                 raise ValueError(f"{p}: {k} has shape {getattr(ds, k).shape[1:]} per step, "

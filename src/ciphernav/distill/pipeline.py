@@ -66,10 +66,9 @@ def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int
                       from_arrival: bool = False, world: EnvFactory = BUILTIN) -> Dataset:
     """`collect_plans`: `policy` flies (the teacher itself, or a student: DAgger) under the
     latencies, the teacher at `teacher_path` labels plans of `horizon` commands. In a world
-    other than the built-in one (which cannot be copied), `collect_flight_plans`: only the
-    teacher flies, in lockstep, and labels its plans with its own flight."""
-    copied = world.name == BUILTIN.name
-    if not copied and (Path(policy) != Path(teacher_path) or list(latencies) != [0.0]
+    that cannot be copied (`EnvFactory.copyable`), `collect_flight_plans`: only the teacher
+    flies, in lockstep, and labels its plans with its own flight."""
+    if not world.copyable and (Path(policy) != Path(teacher_path) or list(latencies) != [0.0]
                        or from_arrival):
         raise ValueError(f"the {world.name} world cannot be copied, so its plans are the "
                          f"teacher's own flight: let the teacher fly (no other --policy), at "
@@ -78,7 +77,7 @@ def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int
     torch.set_num_threads(cfg.torch_threads)
     teacher = load_teacher_net(teacher_path)
     sim = SimConfig(difficulty=cfg.difficulty)
-    if not copied:
+    if not world.copyable:
         ds = collect_flight_plans(teacher, steps, horizon, cfg, sim, world, every, progress)
     else:
         flyer = None if Path(policy) == Path(teacher_path) else load_batch_policy(policy)

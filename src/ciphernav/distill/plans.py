@@ -44,6 +44,7 @@ from ciphernav.distill.data import (
     DATA_VERSION,
     Dataset,
     Perturbation,
+    collection_worlds,
     holdout_episodes,
     teacher_labels,
     training_world,
@@ -233,8 +234,8 @@ def collect_flight_plans(
         raise ValueError(f"steps, every and horizon must be >= 1, got {steps}, {every}, "
                          f"{horizon}")
     rng = np.random.default_rng(cfg.collect_seed)
-    n_envs = max(1, min(cfg.collect_envs, steps, world.max_envs or steps))
-    envs = [world.make(sim) for _ in range(n_envs)]
+    envs = collection_worlds(cfg, sim, world, steps)
+    n_envs = len(envs)
     episodes = itertools.count()
     ep_id = [next(episodes) for _ in range(n_envs)]
     obs = np.stack([env.reset(seed=training_world(cfg, e))[0] for env, e in zip(envs, ep_id)])

@@ -28,14 +28,16 @@ class EnvFactory:
     """How a command makes the world it flies: `make(config)` -> an environment with the built-in
     world's spaces and info keys. `max_envs` is how many may be alive at once (None: any number;
     1 for a simulator that flies one vehicle, where a second environment would steer the same
-    drone)."""
+    drone). `copyable`: `copy.deepcopy` of one of its environments is an independent world in
+    the same state (a pure-Python world; not one whose state lives in a simulator)."""
 
     name: str
     make: Callable[..., gym.Env]
     max_envs: int | None = None
+    copyable: bool = False
 
 
-BUILTIN = EnvFactory("builtin", ObstacleNavEnv)
+BUILTIN = EnvFactory("builtin", ObstacleNavEnv, copyable=True)
 
 # Training seeds stay below this; evaluation seed S, episode e flies EVAL_SEED_BASE + 1000 S + e.
 EVAL_SEED_BASE = 1_000_000_000
