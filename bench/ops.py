@@ -31,7 +31,13 @@ from ciphernav import openmp
 # OpenMP reads these once, when openfhe loads it: set them before any ciphernav.fhe import
 openmp.configure(sys.argv, default_threads="2")
 
-from ciphernav.bench.units import in_situ, measure_units, needed_units  # noqa: E402
+from ciphernav.bench.units import (  # noqa: E402
+    REPEATS,
+    ROUNDS,
+    in_situ,
+    measure_units,
+    needed_units,
+)
 from ciphernav.config import CKKSConfig  # noqa: E402
 from ciphernav.fhe import program as prog  # noqa: E402
 from ciphernav.fhe.compile import Plan, compile  # noqa: E402
@@ -60,8 +66,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="OpenMP threads (set before load)")
     ap.add_argument("--program", type=Path, action="append", default=[],
                     help="a Program folder (besides the shipped ones)")
-    ap.add_argument("--repeats", type=int, default=7, help="timed calls per unit and pass")
-    ap.add_argument("--rounds", type=int, default=5, help="passes through all units (median)")
+    ap.add_argument("--repeats", type=int, default=REPEATS, help="timed calls per unit and pass")
+    ap.add_argument("--rounds", type=int, default=ROUNDS, help="passes through all units (median)")
     ap.add_argument("--in-situ", type=int, default=3, metavar="FRAMES",
                     help="also time each operation inside FRAMES random frames of each "
                          "Program (0: skip)")

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -7,6 +8,7 @@ from typer.testing import CliRunner
 from ciphernav.cli import fhe_commands as fc
 from ciphernav.cli.main import app
 from ciphernav.fhe import program as P
+from ciphernav.pipeline.costs import MEASURED_HERE
 from ciphernav.pipeline.export import ExportedModel
 from ciphernav.pipeline.intervals import INTERVAL_FRAMES
 
@@ -69,3 +71,18 @@ def test_costs_lists_every_steps_operations_and_says_how_to_get_seconds(tmp_path
     assert {o["operation"] for o in linear} >= {"mult_plain"}
     assert got["predicted_seconds"] is None and "bench/ops.py" in got["note"]
     assert "mult_plain" in res.output
+
+
+def test_fhe_eval_can_time_its_unit_costs_in_the_same_run(insecure_ckks):
+    rng = np.random.default_rng(0)
+    program = P.Program((1, 2, 3), [P.flatten("f"),
+                                    P.dense("d", rng.normal(0, 0.3, (2, 6)), np.zeros(2)),
+                                    P.output()])
+    steps = len(fc.compile_program(program, insecure_ckks).steps)
+    figures = {"omp_threads": 1, "steps": [{"seconds": 0.01}] * steps}
+    table = fc._measured_costs(program, insecure_ckks, figures, Path("/nonexistent.json"), True)
+    assert table.note == "" and table.units == MEASURED_HERE
+    assert table.total("predicted") > 0 and table.total("measured") == pytest.approx(0.01 * steps)
+    timed = {(e["operation"], e["level"]) for e in figures["units"]["seconds"]}
+    assert {(op, lv) for r in table.rows for (op, lv) in r.operations} <= timed
+    assert len(figures["units"]["load_before"]) == 3

@@ -8,7 +8,7 @@ import pytest
 from ciphernav.fhe import program as prog
 from ciphernav.fhe.compile import compile
 from ciphernav.fhe.costs import UnitCosts, params_key, plan_costs
-from ciphernav.pipeline.costs import cost_table, table_lines
+from ciphernav.pipeline.costs import MEASURED_HERE, cost_table, table_lines
 
 
 def _plan(config):
@@ -49,3 +49,14 @@ def test_without_unit_costs_the_table_lists_operations_and_says_how_to_measure(t
 def test_a_measured_list_of_another_length_is_refused(tmp_path, insecure_ckks):
     with pytest.raises(ValueError, match="measured steps"):
         cost_table(_plan(insecure_ckks), tmp_path / "none.json", 2, [1.0])
+
+
+def test_unit_costs_timed_in_the_run_predict_and_other_parameters_are_named(insecure_ckks):
+    plan = _plan(insecure_ckks)
+    units = UnitCosts(params_key(plan.params), 2, {k: 0.01 for k in plan_costs(plan).total()})
+    table = cost_table(plan, units, 2)
+    assert table.units == MEASURED_HERE and table.note == ""
+    assert table.total("predicted") == pytest.approx(
+        0.01 * sum(sum(s.counts.values()) for s in plan_costs(plan).steps))
+    other = cost_table(plan, units, 1)
+    assert other.total("predicted") is None and "at 2 threads" in other.note

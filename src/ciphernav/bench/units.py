@@ -44,6 +44,8 @@ from ciphernav.fhe.tally import OPERATIONS
 SPANS = (1, 2, 4, 8)
 #: distinct cached plaintexts the plaintext products cycle through (a layer's diagonals: 1-512)
 PLAINTEXTS = 256
+#: timed calls per unit and pass, and passes through all units (the median of each is taken)
+REPEATS, ROUNDS = 7, 5
 
 
 def needed_units(plans: Iterable[Plan]) -> dict[backend.CKKSParams, set[tuple[str, int]]]:

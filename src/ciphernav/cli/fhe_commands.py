@@ -1,6 +1,7 @@
 """`ciphernav compile`, `costs`, `fhe-eval` and `check-intervals`: a model file -> Program ->
 its cost model (each step's OpenFHE operations and predicted seconds) and encrypted figures
-(measured beside predicted per step), and how often held-out inputs leave the Program's
+(measured beside predicted per step, from unit costs of a file or timed in the same run), and
+how often held-out inputs leave the Program's
 calibrated intervals.
 
 The work is `ciphernav.pipeline`'s; these commands turn options into its settings, print its
@@ -9,11 +10,13 @@ progress and write its results.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import typer
 
 from ciphernav.bench.hft_conv import hft_first_conv
+from ciphernav.bench.units import REPEATS, ROUNDS, measure_units, needed_units
 from ciphernav.cli.options import (
     MAX_LAYER_KEYS,
     MAX_RING,
@@ -26,7 +29,9 @@ from ciphernav.cli.output import LOG, console, evaluate_with_bar
 from ciphernav.cli.worlds import ENV, unavailable, world_errors, world_named
 from ciphernav.config import CKKSConfig, to_dict
 from ciphernav.fhe import backend
+from ciphernav.fhe.compile import Plan
 from ciphernav.fhe.compile import compile as compile_program
+from ciphernav.fhe.costs import UnitCosts
 from ciphernav.fhe.program import Program
 from ciphernav.pipeline.costs import DEFAULT_UNITS, CostTable, cost_table, table_lines
 from ciphernav.pipeline.errors import PipelineError
@@ -99,11 +104,26 @@ def costs_cmd(
         console.print(f"-> {json_out}")
 
 
-def _measured_costs(program: Program, ckks: CKKSConfig, figures: dict, units: Path
-                    ) -> CostTable:
-    """The cost model of the Program fhe-eval ran, beside its measured step seconds."""
-    return cost_table(compile_program(program, ckks), units, int(figures["omp_threads"]),
-                      [s["seconds"] for s in figures["steps"]])
+def _units_now(plan: Plan, threads: int) -> tuple[UnitCosts, dict]:
+    """The plan's unit costs timed now (bench/ops.py's method and passes), and the load
+    average before and after (the machine is shared)."""
+    needed = needed_units([plan])[plan.params]
+    LOG.info(f"timing {len(needed)} unit costs in this run ({ROUNDS} passes, {threads} threads)")
+    before = os.getloadavg()
+    units = measure_units(plan.params, needed, threads, REPEATS, ROUNDS)
+    return units, {**units.to_dict(), "load_before": list(before),
+                   "load_after": list(os.getloadavg())}
+
+
+def _measured_costs(program: Program, ckks: CKKSConfig, figures: dict, units: Path,
+                    measure: bool) -> CostTable:
+    """The cost model of the Program fhe-eval ran, beside its measured step seconds; with
+    `measure`, from unit costs timed right after its frames (written to figures["units"])."""
+    plan, threads = compile_program(program, ckks), int(figures["omp_threads"])
+    source: Path | UnitCosts = units
+    if measure:
+        source, figures["units"] = _units_now(plan, threads)
+    return cost_table(plan, source, threads, [s["seconds"] for s in figures["steps"]])
 
 
 def fhe_eval_cmd(
@@ -127,6 +147,10 @@ def fhe_eval_cmd(
     max_layer_keys: int = MAX_LAYER_KEYS,
     tanh_margin: float = TANH_MARGIN,
     units: Path = UNITS,
+    time_units: bool = typer.Option(False, "--measure-units", help="time the Program's "
+                                       "unit costs in this run, right after its frames, and "
+                                       "predict from them instead of --units' file (a shared "
+                                       "machine's speed drifts within minutes)"),
 ) -> None:
     """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes;
     measured and predicted seconds per step."""
@@ -137,7 +161,7 @@ def fhe_eval_cmd(
     try:
         run = evaluate_with_bar(model, samples, HeldOut(seed, data), export, ckks, memory, head)
         figures = {**run.figures, "conv": conv}
-        costs = _measured_costs(run.program, ckks, figures, units)
+        costs = _measured_costs(run.program, ckks, figures, units, time_units)
         figures["cost_model"] = costs.to_dict()
         if conv == "hft":
             figures["conv_hft"] = hft_first_conv(run.program, run.frames, figures, log=LOG)

@@ -2,10 +2,11 @@
 
 Per step: its OpenFHE operations at their levels (`fhe.costs.plan_costs`) and its lower
 bound's (`fhe.costs.lower_bound`, with or without unit costs), its predicted seconds and its
-lower bound's (`fhe.costs.predict`) from the unit costs `bench/ops.py` measured
-(bench/results/ops_costs.json unless told otherwise) for the plan's parameters at the thread
-count of the run; beside them, where the plan was run, its measured seconds. Without unit costs
-for those parameters the seconds are None and `note` says how to measure them.
+lower bound's (`fhe.costs.predict`) from unit costs for the plan's parameters at the thread
+count of the run: those `bench/ops.py` measured (bench/results/ops_costs.json unless told
+otherwise), or a `UnitCosts` timed in the same run (`fhe-eval --measure-units`); beside them,
+where the plan was run, its measured seconds. Without unit costs for those parameters the
+seconds are None and `note` says how to measure them.
 """
 
 from __future__ import annotations
@@ -19,9 +20,11 @@ from typing import Any
 from ciphernav.fhe.compile import Plan
 from ciphernav.fhe.costs import (
     CostError,
+    UnitCosts,
     counts_to_json,
     load_unit_costs,
     lower_bound,
+    params_key,
     plan_costs,
     predict,
     totals_by_operation,
@@ -29,6 +32,8 @@ from ciphernav.fhe.costs import (
 from ciphernav.fhe.tally import Counts
 
 DEFAULT_UNITS = Path("bench/results/ops_costs.json")
+#: the table's `units` when they were timed in the same run as the plan
+MEASURED_HERE = "measured in this run"
 
 
 @dataclass(frozen=True)
@@ -72,10 +77,11 @@ class CostTable:
                            "measured_seconds": r.measured} for r in self.rows]}
 
 
-def cost_table(plan: Plan, units: Path, threads: int,
+def cost_table(plan: Plan, units: Path | UnitCosts, threads: int,
                measured: Sequence[float] | None = None) -> CostTable:
-    """The cost model of `plan` at `threads` threads, unit costs from `units`, beside the
-    measured seconds per step where given (one per plan step)."""
+    """The cost model of `plan` at `threads` threads, unit costs from `units` (a file of
+    bench/ops.py's, or units timed in this run), beside the measured seconds per step where
+    given (one per plan step)."""
     costs = plan_costs(plan)
     if measured is not None and len(measured) != len(costs.steps):
         raise ValueError(f"{len(measured)} measured steps for a plan of {len(costs.steps)}")
@@ -83,14 +89,28 @@ def cost_table(plan: Plan, units: Path, threads: int,
                                 else [None] * len(costs.steps))
     floors = [b.counts for b in lower_bound(plan, costs).steps]
     try:
-        got = predict(plan, load_unit_costs(units, plan.params, threads))
+        got = predict(plan, _units_for(plan, units, threads))
     except CostError as exc:
         rows = tuple(CostRow(c.name, c.kind, c.counts, f, None, None, m)
                      for c, f, m in zip(costs.steps, floors, seen))
-        return CostTable(rows, str(units), threads, str(exc))
+        return CostTable(rows, _source(units), threads, str(exc))
     rows = tuple(CostRow(c.name, c.kind, c.counts, f, s, b, m)
                  for (c, s, b), f, m in zip(got.steps, floors, seen))
-    return CostTable(rows, str(units), threads, "")
+    return CostTable(rows, _source(units), threads, "")
+
+
+def _units_for(plan: Plan, units: Path | UnitCosts, threads: int) -> UnitCosts:
+    if isinstance(units, UnitCosts):
+        if units.threads != threads or dict(units.params) != params_key(plan.params):
+            raise CostError(f"the unit costs given are for {dict(units.params)} at "
+                            f"{units.threads} threads, not this plan's "
+                            f"{params_key(plan.params)} at {threads}")
+        return units
+    return load_unit_costs(units, plan.params, threads)
+
+
+def _source(units: Path | UnitCosts) -> str:
+    return MEASURED_HERE if isinstance(units, UnitCosts) else str(units)
 
 
 def _seconds(v: float | None) -> str:
