@@ -1,0 +1,59 @@
+"""bench/feasible_worlds.py: the privileged search that bounds any policy's success."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ciphernav.config import SimConfig
+from ciphernav.sim import obstacle_nav
+from ciphernav.sim.world import COLUMN, Obstacles, clearance
+
+SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "feasible_worlds.py"
+
+
+def _load_script():
+    spec = importlib.util.spec_from_file_location("feasible_worlds", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["feasible_worlds"] = mod  # its dataclass looks its module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _wall(cfg: SimConfig, rng) -> Obstacles:
+    """Columns across the whole corridor at x = 15, touching each other."""
+    cy = np.arange(-cfg.corridor_half_width, cfg.corridor_half_width + 1e-9, 1.0)
+    n = cy.size
+    return Obstacles(np.full(n, COLUMN), np.full(n, 15.0), cy, np.full(n, 0.6),
+                     np.full(n, 0.6), np.zeros(n), np.full(n, cfg.ceiling))
+
+
+def test_the_vectorised_clearance_equals_the_worlds():
+    fw = _load_script()
+    env = obstacle_nav.ObstacleNavEnv()
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for x in (9.0, 20.0, 35.0, 50.0):
+        y, z = rng.uniform(-6, 6, 50), rng.uniform(0, 5, 50)
+        got = fw.clearances(env.obstacles, x, y, z, 1.0)
+        want = [clearance(env.obstacles, np.array([x, a, b]), 1.0) for a, b in zip(y, z)]
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_a_found_path_flies_to_the_goal_in_the_real_world():
+    fw = _load_script()
+    cfg = SimConfig(goal_distance=30.0, difficulty="hard")
+    found = fw.search(7, cfg, 0.1, 0.5, 500)
+    assert found.feasible and len(found.commands) in (75, 76)  # 30 m at 0.4 m a step
+    assert fw.replayed(7, cfg, found.commands)
+    assert not fw.replayed(7, cfg, np.zeros((3, 2)))
+
+
+def test_a_corridor_closed_by_a_wall_is_not_feasible(monkeypatch):
+    fw = _load_script()
+    monkeypatch.setattr(obstacle_nav, "generate", _wall)
+    found = fw.search(0, SimConfig(goal_distance=30.0), 0.1, 0.5, 500)
+    assert not found.feasible and found.commands.shape == (0, 2)
