@@ -84,7 +84,8 @@ def main() -> None:
     for params, needed in needed_units(compiled.values()).items():
         print(f"ring 2^{params.ring_dim.bit_length() - 1}, depth {params.depth}: "
               f"{len(needed)} units", file=sys.stderr, flush=True)
-        measured = measure_units(params, needed, args.threads, repeats, rounds)
+        measured = measure_units(params, needed, args.threads, repeats, rounds,
+                                 lambda m: print(m, file=sys.stderr, flush=True))
         names = [n for n, p in compiled.items() if p.params == params]
         units.append({**measured.to_dict(), "programs": names})
         situ += [{"program": n, "frames": frames,

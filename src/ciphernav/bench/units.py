@@ -153,16 +153,22 @@ class _Bench:
 
 
 def measure_units(params: backend.CKKSParams, units: Iterable[tuple[str, int]], threads: int,
-                  repeats: int, rounds: int = 1) -> UnitCosts:
-    """Time every (operation, level) of `units` at `params` with `threads` OpenMP threads."""
+                  repeats: int, rounds: int = 1,
+                  progress: Callable[[str], None] | None = None) -> UnitCosts:
+    """Time every (operation, level) of `units` at `params` with `threads` OpenMP threads;
+    `progress` hears of each pass as it ends."""
     backend.set_threads(threads)
     bench = _Bench(params, repeats)
     timed = sorted(u for u in units if u[0] != "bootstrap")
     passes: list[dict[tuple[str, int], float]] = []
     try:
-        for _ in range(rounds):
+        for k in range(rounds):
             bench.new_round()
+            t0 = time.perf_counter()
             passes.append({(op, lv): bench.unit(op, lv) for op, lv in timed})
+            if progress is not None:
+                progress(f"unit pass {k + 1}/{rounds}: {len(timed)} units in "
+                         f"{time.perf_counter() - t0:.0f} s")
         seconds = {u: float(np.median([p[u] for p in passes])) for u in timed}
     finally:
         bench.ctx.clear_plaintexts()

@@ -110,7 +110,7 @@ def _units_now(plan: Plan, threads: int) -> tuple[UnitCosts, dict]:
     needed = needed_units([plan])[plan.params]
     LOG.info(f"timing {len(needed)} unit costs in this run ({ROUNDS} passes, {threads} threads)")
     before = os.getloadavg()
-    units = measure_units(plan.params, needed, threads, REPEATS, ROUNDS)
+    units = measure_units(plan.params, needed, threads, REPEATS, ROUNDS, LOG.info)
     return units, {**units.to_dict(), "load_before": list(before),
                    "load_after": list(os.getloadavg())}
 
