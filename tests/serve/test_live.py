@@ -16,9 +16,11 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from ciphernav.cli.main import app
+from ciphernav.fhe.program import load as load_program
 from ciphernav.serve.drone.client import DroneSession, NavClient, encode_observation
 from ciphernav.serve.drone.demo import DemoError, best_model, run_demo
 from ciphernav.serve.drone.flight import fly
+from ciphernav.serve.server.models import default_models_dir
 from ciphernav.serve.server.process import ServerProcess
 from ciphernav.serve.wire.envelope import Kind, seal
 from ciphernav.serve.wire.identity import sign_request
@@ -240,3 +242,10 @@ def test_demo_without_a_shipped_program_says_so_and_flies_the_teacher_in_plainte
     assert result.exit_code == 0, result.output
     assert "no shipped Program" in result.output and "plaintext" in result.output
     assert (tmp_path / "demo" / "demo.gif").stat().st_size > 0
+
+
+def test_the_default_programs_are_the_fast_plan_student():
+    folder = default_models_dir()
+    assert best_model(folder) == "student_fhe_plan20"
+    program = load_program(folder / "student_fhe_plan20")
+    assert program.shapes()[-1] == (40,)  # a plan of 20 commands of 2

@@ -36,7 +36,9 @@ def serve_cmd(
     host: str = typer.Option(ServerConfig.host, help="address to listen on"),
     port: int = typer.Option(ServerConfig.port),
     models: Path = typer.Option(None, "--models", help="folder of Program folders "
-                                "(default: the Programs shipped in the package)"),
+                                "(default: the fast plan student shipped in "
+                                "assets/realtime/programs; the paper-shaped student is in "
+                                "assets/programs)"),
     max_sessions: int = typer.Option(ServerConfig.max_sessions),
     max_sessions_per_drone: int = typer.Option(ServerConfig.max_sessions_per_drone),
     drone_rate: float = typer.Option(ServerConfig.drone_requests_per_second,
@@ -243,7 +245,8 @@ def fly_cmd(
 def demo_cmd(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="where the GIF and JSON go"),
     seed: int = typer.Option(0, help="evaluation world to fly"),
-    models: Path = typer.Option(None, "--models", help="Program folders (default: shipped)"),
+    models: Path = typer.Option(None, "--models", help="Program folders (default: the "
+                                "fast plan student, assets/realtime/programs)"),
     threads: int = typer.Option(None, help="OpenMP threads for OpenFHE (server and drone)"),
     budget_seconds: float = typer.Option(540.0, help="stop the flight when the demo has run "
                                          "this long (0: fly the whole episode)"),

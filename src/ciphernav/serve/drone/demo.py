@@ -24,7 +24,7 @@ from ciphernav.config import SimConfig
 from ciphernav.provenance import write_json
 from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient, ServerUnavailable
 from ciphernav.serve.drone.flight import StepRecord, fly
-from ciphernav.serve.server.models import shipped_models_dir
+from ciphernav.serve.server.models import default_models_dir
 from ciphernav.serve.server.process import ServerProcess
 from ciphernav.serve.wire.errors import ServeError
 from ciphernav.serve.wire.identity import DroneCredentials, enrol
@@ -127,11 +127,11 @@ def run_demo(out: Path, seed: int, console: Console, models_dir: Path | None = N
     (default measured) is how the world moves while a decision is computed (`serve.flight`).
     """
     start = time.monotonic()
-    folder = models_dir or shipped_models_dir()
+    folder = models_dir or default_models_dir()
     name = best_model(folder)
     out.mkdir(parents=True, exist_ok=True)
     console.print(f"[bold]ciphernav demo[/]: starting a navigation server on 127.0.0.1 "
-                  f"(it compiles the shipped Programs; model to fly: {name})")
+                  f"(it compiles the Programs of {folder}; model to fly: {name})")
     with tempfile.TemporaryDirectory(prefix="ciphernav-demo-") as tmp:
         drones = Path(tmp) / "drones.json"
         creds = DroneCredentials.load(enrol("demo-drone", drones, Path(tmp)).credentials_path)

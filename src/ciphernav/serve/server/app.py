@@ -37,7 +37,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from ciphernav.config import CKKSConfig, ServerConfig
 from ciphernav.serve.server import memory
 from ciphernav.serve.server.gate import ClientGone, Gate, check_length, read_body
-from ciphernav.serve.server.models import Model, load_models, shipped_models_dir
+from ciphernav.serve.server.models import Model, default_models_dir, load_models
 from ciphernav.serve.server.sessions import SessionStore
 from ciphernav.serve.wire import identity
 from ciphernav.serve.wire.envelope import VERSION
@@ -93,7 +93,7 @@ def create_app(config: ServerConfig, models: dict[str, Model] | None = None,
     cfg = config
     allow, server = load_identities(cfg)
     if models is None:
-        folder = Path(cfg.models_dir) if cfg.models_dir else shipped_models_dir()
+        folder = Path(cfg.models_dir) if cfg.models_dir else default_models_dir()
         models = load_models(folder, ckks, cfg.allow_insecure_params,
                              cfg.plaintext_cache_bytes)
     store = sessions(models, cfg, server)

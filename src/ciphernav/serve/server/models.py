@@ -75,9 +75,11 @@ class Model:
         }
 
 
-def shipped_models_dir() -> Path:
-    """The Programs shipped inside the package."""
-    return Path(str(resources.files("ciphernav") / "assets" / "programs"))
+def default_models_dir() -> Path:
+    """The Programs a server serves when given none: the fast FHE-aware plan student shipped
+    in assets/realtime/programs (0.5-0.6 s a decision here, 20-command plans), the better
+    flyer wherever the world does not wait. The paper-shaped student is in assets/programs."""
+    return Path(str(resources.files("ciphernav") / "assets" / "realtime" / "programs"))
 
 
 def load_model(folder: Path, ckks: CKKSConfig, allow_insecure: bool,
