@@ -35,7 +35,25 @@ def test_latency_sweep_writes_each_policy_at_each_latency_and_a_figure(policy, t
     assert slow["decisions"] <= 3 * (slow["mean_steps"] / 20 + 1)
     assert lockstep["decisions"] == 3 * lockstep["mean_steps"]
     assert out.with_suffix(".png").stat().st_size > 0
-    assert sweep["provenance"]["command"]
+    assert sweep["provenance"]["command"] and sweep["world"] == "builtin"
+
+
+def test_latency_sweep_flies_the_world_env_names(policy, tmp_path):
+    pytest.importorskip("PyFlyt")
+    out = tmp_path / "sweep.json"
+    res = runner.invoke(app, ["latency-sweep", "--env", "pyflyt", "--policy", str(policy),
+                              "--latencies", "0.5", "--episodes", "1", "--json", str(out)])
+    assert res.exit_code == 0, res.output
+    sweep = json.loads(out.read_text())
+    assert sweep["world"] == "pyflyt"
+    assert {p["policy"] for p in sweep["points"]} == {"straight flight", "s.pt"}
+
+
+def test_latency_sweep_refuses_an_unknown_world(policy, tmp_path):
+    res = runner.invoke(app, ["latency-sweep", "--env", "mars", "--policy", str(policy),
+                              "--json", str(tmp_path / "s.json")])
+    assert res.exit_code != 0 and "mars" in res.output
+    assert not (tmp_path / "s.json").exists()
 
 
 @pytest.mark.parametrize("value", ["-1", "soon"])

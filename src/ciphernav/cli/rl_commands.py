@@ -152,7 +152,9 @@ def _seconds(text: str) -> Latency:
 
 def latency_sweep_cmd(
     policy: list[Path] = typer.Option(None, "--policy", help="model files to sweep (repeat); "
-                                      "default: the shipped teacher and FHE-aware student"),
+                                      "default: the shipped teacher, FHE-aware student and "
+                                      "fast plan student (those of assets/pyflyt with --env "
+                                      "pyflyt)"),
     latencies: str = typer.Option(",".join(map(str, DEFAULT_LATENCIES)),
                                   help="seconds per decision, comma-separated"),
     episodes: int = typer.Option(100, min=1),
@@ -160,6 +162,7 @@ def latency_sweep_cmd(
     in_flight: int = typer.Option(1, "--in-flight", min=1, help="decisions in flight at once"),
     json_out: Path = typer.Option(..., "--json", help="write the sweep here"),
     png: Path = typer.Option(None, "--png", help="the figure (default: beside the JSON)"),
+    env: str = ENV,
 ) -> None:
     """Success against latency: each policy on the same worlds at each latency (the world
     keeps moving while a decision is computed); JSON and a PNG figure."""
@@ -168,19 +171,34 @@ def latency_sweep_cmd(
     from ciphernav.rl.latency_sweep import STRAIGHT, curves, latency_sweep
 
     values = [_seconds(v).of(None) for v in latencies.split(",")]
-    paths = policy or [ASSETS / "teacher.zip", ASSETS / "student_fhe.pt"]
+    world = world_named(env)
+    paths = policy or _shipped_policies(env)
     names = {_policy_name(p, paths): p for p in paths}
-    result = latency_sweep(names, values, episodes, seed, in_flight=in_flight,
-                           on_point=lambda p: console.print(
-                               f"{p.policy} at {p.latency_seconds:g} s: success "
-                               f"{p.success_rate:.2f} ({p.decisions} decisions)"))
+    try:
+        result = latency_sweep(names, values, episodes, seed, in_flight=in_flight,
+                               on_point=lambda p: console.print(
+                                   f"{p.policy} at {p.latency_seconds:g} s: success "
+                                   f"{p.success_rate:.2f} ({p.decisions} decisions)"),
+                               world=world)
+    except world_errors() as exc:
+        raise unavailable(env, exc) from exc
     lines = curves(result)
     floor = lines.pop(STRAIGHT)[1][0]
     fig, (ax,) = new_axes()
-    plot_latency_curves(ax, lines, floor, f"{episodes} evaluation worlds (seed {seed})")
+    plot_latency_curves(ax, lines, floor, f"{episodes} evaluation worlds (seed {seed}, {env})")
     figure = save(fig, png or json_out.with_suffix(".png"))
     write_json(json_out, {**result, "figure": str(figure)})
     console.print(f"-> {json_out}, {figure}")
+
+
+def _shipped_policies(env: str) -> list[Path]:
+    """The teacher holding its last command, the FHE-aware student holding its last command
+    and the fast plan student, as shipped for `env` (PyFlyt's own, else the built-in world's)."""
+    if env == "pyflyt":
+        return [ASSETS / "pyflyt" / n for n in ("teacher.zip", "student_fhe.pt",
+                                                 "student_fhe_plan20.pt")]
+    return [ASSETS / "teacher.zip", ASSETS / "student_fhe.pt",
+            ASSETS / "realtime" / "student_fhe_plan20.pt"]
 
 
 def _policy_name(path: Path, paths: list[Path]) -> str:

@@ -4,7 +4,8 @@ Each policy (a model file: the teacher zip, a student, an FHE-aware student, a p
 flies the same `episodes` evaluation worlds (evaluation seed `seed`) at each latency L, as
 `sim.latency` states: the world moves on while a decision is computed; a one-action policy
 holds its last command, a plan policy flies its plan from the time of its frame. Straight
-flight (never steering) is the floor every curve is read against.
+flight (never steering) is the floor every curve is read against. The worlds are the
+built-in obstacle world's unless `world` names another (PyFlyt, AirSim).
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ from typing import Any
 
 from ciphernav.config import SimConfig
 from ciphernav.rl.policies import load_batch_policy
-from ciphernav.sim.evaluation import BatchPolicy, evaluate_policy, straight_policy
+from ciphernav.sim.evaluation import (
+    BUILTIN,
+    BatchPolicy,
+    EnvFactory,
+    evaluate_policy,
+    straight_policy,
+)
 from ciphernav.sim.latency import DEFAULT_LATENCIES, Latency
 
 STRAIGHT = "straight flight"
@@ -38,12 +45,13 @@ class SweepPoint:
 
 def sweep_policy(name: str, policy: BatchPolicy, latencies: Sequence[float], episodes: int,
                  seed: int, sim: SimConfig | None = None, in_flight: int = 1,
-                 on_point: Callable[[SweepPoint], None] | None = None) -> list[SweepPoint]:
+                 on_point: Callable[[SweepPoint], None] | None = None,
+                 world: EnvFactory = BUILTIN) -> list[SweepPoint]:
     """`policy` at each latency, on the same worlds."""
     points = []
     for seconds in latencies:
-        r = evaluate_policy(policy, episodes, seed, sim, latency=Latency(float(seconds)),
-                            in_flight=in_flight)
+        r = evaluate_policy(policy, episodes, seed, sim, world=world,
+                            latency=Latency(float(seconds)), in_flight=in_flight)
         point = SweepPoint(name, float(seconds), float(r["success_rate"]),
                            float(r["collision_rate"]), float(r["mean_steps"]),
                            int(r["decisions"]), int(r["late_plans"]), int(r["held_steps"]))
@@ -55,18 +63,19 @@ def sweep_policy(name: str, policy: BatchPolicy, latencies: Sequence[float], epi
 
 def latency_sweep(policies: dict[str, Path], latencies: Sequence[float] = DEFAULT_LATENCIES,
                   episodes: int = 100, seed: int = 0, sim: SimConfig | None = None,
-                  in_flight: int = 1, on_point: Callable[[SweepPoint], None] | None = None
-                  ) -> dict[str, Any]:
+                  in_flight: int = 1, on_point: Callable[[SweepPoint], None] | None = None,
+                  world: EnvFactory = BUILTIN) -> dict[str, Any]:
     """Every policy (name -> model file) and straight flight at every latency (JSON-ready)."""
     if not policies:
         raise ValueError("give at least one policy")
     for seconds in latencies:
         Latency(float(seconds))
-    points = sweep_policy(STRAIGHT, straight_policy, [0.0], episodes, seed, sim, 1, on_point)
+    points = sweep_policy(STRAIGHT, straight_policy, [0.0], episodes, seed, sim, 1, on_point,
+                          world)
     for name, path in policies.items():
         points += sweep_policy(name, load_batch_policy(path), latencies, episodes, seed, sim,
-                               in_flight, on_point)
-    return {"episodes": episodes, "seed": seed, "in_flight": in_flight,
+                               in_flight, on_point, world)
+    return {"world": world.name, "episodes": episodes, "seed": seed, "in_flight": in_flight,
             "latencies": [float(s) for s in latencies],
             "policies": {name: str(path) for name, path in policies.items()},
             "points": [asdict(p) for p in points]}
