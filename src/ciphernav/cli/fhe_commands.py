@@ -1,8 +1,7 @@
 """`ciphernav compile`, `costs`, `fhe-eval` and `check-intervals`: a model file -> Program ->
 its cost model (each step's OpenFHE operations and predicted seconds) and encrypted figures
 (measured beside predicted per step, from unit costs of a file or timed in the same run), and
-how often held-out inputs leave the Program's
-calibrated intervals.
+how often held-out inputs leave the Program's calibrated intervals.
 
 The work is `ciphernav.pipeline`'s; these commands turn options into its settings, print its
 progress and write its results.
@@ -148,9 +147,9 @@ def fhe_eval_cmd(
     tanh_margin: float = TANH_MARGIN,
     units: Path = UNITS,
     time_units: bool = typer.Option(False, "--measure-units", help="time the Program's "
-                                       "unit costs in this run, right after its frames, and "
-                                       "predict from them instead of --units' file (a shared "
-                                       "machine's speed drifts within minutes)"),
+                                    "unit costs in this run, right after its frames, and "
+                                    "predict from them instead of --units' file (a shared "
+                                    "machine's speed drifts within minutes)"),
 ) -> None:
     """Run a model encrypted on held-out frames: per-layer error, latency, memory, bytes;
     measured and predicted seconds per step."""
