@@ -7,9 +7,9 @@
 The worlds are those `ciphernav evaluate --seed S --episodes N` flies (`sim.evaluation.
 evaluation_seed`), at the default `SimConfig`. For each, a breadth-first search over control
 steps from the start state: every state (position, lateral and vertical velocity) is stepped
-under each of the 9 commands in {-1, 0, 1}^2 with the world's first-order velocity response
-(as `ObstacleNavEnv._move`, vectorised). States that break the world's collision rule
-(clearance to an obstacle below the drone's radius, floor, ceiling, corridor walls) are
+under each of the 9 commands in {-1, 0, 1}^2 with the world's own velocity response
+(`sim.obstacle_nav.velocity_response`). States that break the world's collision rule
+(`sim.world.clearances` below the drone's radius, floor, ceiling, corridor walls) are
 dropped; the rest are merged to one per cell of (y, z, vy, vz) (`--cell` metres, `--vcell`
 m/s), and of more than `--beam` merged states a seeded random `--beam` go on. The forward
 speed is constant, so every state of a step shares its x. A world is feasible when some state
@@ -35,8 +35,8 @@ from ciphernav.config import SimConfig
 from ciphernav.provenance import write_json
 from ciphernav.rl.policies import load_batch_policy
 from ciphernav.sim.evaluation import evaluate_policy, evaluation_seed
-from ciphernav.sim.obstacle_nav import ObstacleNavEnv
-from ciphernav.sim.world import COLUMN, Obstacles
+from ciphernav.sim.obstacle_nav import ObstacleNavEnv, velocity_response
+from ciphernav.sim.world import clearances
 
 COMMANDS = np.array([(a, b) for a in (-1.0, 0.0, 1.0) for b in (-1.0, 0.0, 1.0)])
 
@@ -52,23 +52,6 @@ class Search:
     seconds: float
 
 
-def clearances(obs: Obstacles, x: float, y: np.ndarray, z: np.ndarray, reach: float
-               ) -> np.ndarray:
-    """`sim.world.clearance` for many (x, y, z) sharing one x."""
-    near = (obs.x_min - reach <= x) & (x <= obs.x_max + reach)
-    out = np.full(y.shape, reach)
-    if not near.any():
-        return out
-    o = obs.subset(near)
-    yy, zz = y[:, None], z[:, None]
-    dz = np.maximum(np.maximum(o.z0 - zz, zz - o.z1), 0.0)
-    col = np.maximum(np.hypot(x - o.cx, yy - o.cy) - o.rx, 0.0)
-    box = np.hypot(np.maximum(np.abs(x - o.cx) - o.rx, 0.0),
-                   np.maximum(np.abs(yy - o.cy) - o.ry, 0.0))
-    d = np.hypot(np.where(o.kind == COLUMN, col, box), dz)
-    return np.minimum(d.min(axis=1), reach)
-
-
 def search(seed: int, cfg: SimConfig, cell: float, vcell: float, beam: int) -> Search:
     """Breadth-first search of one world (module doc)."""
     t0 = time.perf_counter()
@@ -77,17 +60,14 @@ def search(seed: int, cfg: SimConfig, cell: float, vcell: float, beam: int) -> S
     env.reset(seed=seed)
     obs = env.obstacles
     assert obs is not None
-    gain = min(1.0, cfg.dt / cfg.velocity_time_constant)
-    scale = np.array([cfg.max_lateral_speed, cfg.max_vertical_speed])
     # frontier: y, z, vy, vz, and the index of the (parent, command) that made it
     state = np.array([[0.0, cfg.start_height, 0.0, 0.0]])
     history: list[tuple[np.ndarray, np.ndarray]] = []
     x, expanded, r = 0.0, 0, cfg.drone_radius
     while state.size:
         n = len(state)
-        cmd = np.tile(COMMANDS, (n, 1)) * scale
         parent = np.repeat(np.arange(n), len(COMMANDS))
-        vel = state[parent, 2:] + (cmd - state[parent, 2:]) * gain
+        vel = velocity_response(cfg, state[parent, 2:], np.tile(COMMANDS, (n, 1)))
         pos = state[parent, :2] + cfg.dt * vel
         x += cfg.dt * cfg.forward_speed
         expanded += len(pos)

@@ -23,7 +23,6 @@ import argparse
 import json
 import os
 import sys
-from importlib import resources
 from pathlib import Path
 
 from ciphernav import openmp
@@ -42,13 +41,6 @@ from ciphernav.config import CKKSConfig  # noqa: E402
 from ciphernav.fhe import program as prog  # noqa: E402
 from ciphernav.fhe.compile import Plan, compile  # noqa: E402
 from ciphernav.provenance import write_json  # noqa: E402
-
-
-def shipped() -> list[Path]:
-    """Every shipped Program folder (assets/programs, and those of assets/realtime and
-    assets/pyflyt)."""
-    root = Path(str(resources.files("ciphernav") / "assets"))
-    return sorted(p.parent for p in root.glob("**/programs/*/program.json"))
 
 
 def plans(folders: list[Path], smoke: CKKSConfig | None) -> dict[str, Plan]:
@@ -76,7 +68,7 @@ def main() -> None:
                     "only)")
     args = ap.parse_args()
     smoke = None if args.smoke is None else CKKSConfig(**args.smoke)
-    compiled = plans(shipped() + args.program, smoke)
+    compiled = plans(prog.shipped() + args.program, smoke)
     repeats, rounds = (2, 1) if smoke else (args.repeats, args.rounds)
     frames = min(1, args.in_situ) if smoke else args.in_situ
     load_before = os.getloadavg()

@@ -10,7 +10,7 @@ import numpy as np
 
 from ciphernav.config import SimConfig
 from ciphernav.sim import obstacle_nav
-from ciphernav.sim.world import COLUMN, Obstacles, clearance
+from ciphernav.sim.world import COLUMN, Obstacles
 
 SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "feasible_worlds.py"
 
@@ -29,18 +29,6 @@ def _wall(cfg: SimConfig, rng) -> Obstacles:
     n = cy.size
     return Obstacles(np.full(n, COLUMN), np.full(n, 15.0), cy, np.full(n, 0.6),
                      np.full(n, 0.6), np.zeros(n), np.full(n, cfg.ceiling))
-
-
-def test_the_vectorised_clearance_equals_the_worlds():
-    fw = _load_script()
-    env = obstacle_nav.ObstacleNavEnv()
-    env.reset(seed=3)
-    rng = np.random.default_rng(0)
-    for x in (9.0, 20.0, 35.0, 50.0):
-        y, z = rng.uniform(-6, 6, 50), rng.uniform(0, 5, 50)
-        got = fw.clearances(env.obstacles, x, y, z, 1.0)
-        want = [clearance(env.obstacles, np.array([x, a, b]), 1.0) for a, b in zip(y, z)]
-        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
 def test_a_found_path_flies_to_the_goal_in_the_real_world():

@@ -13,13 +13,12 @@ from ciphernav.fhe.costs import plan_costs
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "bench" / "ops.py"
-ASSETS = ROOT / "src/ciphernav/assets"
 
 
 def _shipped_plans(ckks) -> dict[str, object]:
     """Every shipped Program, recompiled on the insecure ring as --smoke does."""
     plans = {}
-    for folder in sorted(p.parent for p in ASSETS.glob("**/programs/*/program.json")):
+    for folder in prog.shipped():
         program = prog.load(folder)
         program.ckks = None
         plans[str(folder)] = compile(program, ckks)

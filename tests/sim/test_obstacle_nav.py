@@ -7,7 +7,7 @@ import ciphernav.sim  # noqa: F401  (registers the environment)
 from ciphernav.config import SimConfig
 from ciphernav.sim import ENV_ID
 from ciphernav.sim.obstacle_nav import ObstacleNavEnv
-from ciphernav.sim.world import BOX, COLUMN, Obstacles
+from ciphernav.sim.world import BOX, COLUMN, Obstacles, clearance, clearances
 
 
 def _field(*rows: tuple) -> Obstacles:
@@ -144,3 +144,27 @@ def test_straight_flight_mostly_fails_at_default_difficulty():
 
     result = evaluate_policy(straight_policy, episodes=40, seed=0)
     assert result["success_rate"] < 0.3
+
+
+def _distance(o: Obstacles, i: int, p: np.ndarray) -> float:
+    """Distance from p to obstacle i, one obstacle at a time (the reference)."""
+    dx, dy = p[0] - o.cx[i], p[1] - o.cy[i]
+    if o.kind[i] == COLUMN:
+        flat = max(np.hypot(dx, dy) - o.rx[i], 0.0)
+    else:
+        flat = np.hypot(max(abs(dx) - o.rx[i], 0.0), max(abs(dy) - o.ry[i], 0.0))
+    return float(np.hypot(flat, max(o.z0[i] - p[2], p[2] - o.z1[i], 0.0)))
+
+
+def test_the_clearance_of_many_points_equals_each_points_nearest_obstacle():
+    env = ObstacleNavEnv()
+    env.reset(seed=3)
+    obs = env.obstacles
+    rng = np.random.default_rng(0)
+    for x in (9.0, 20.0, 35.0, 50.0):
+        y, z = rng.uniform(-6, 6, 50), rng.uniform(0, 5, 50)
+        got = clearances(obs, x, y, z, 1.0)
+        points = [np.array([x, a, b]) for a, b in zip(y, z)]
+        want = [min([1.0] + [_distance(obs, i, p) for i in range(len(obs))]) for p in points]
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+        assert [clearance(obs, p, 1.0) for p in points] == list(got)

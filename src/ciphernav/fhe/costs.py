@@ -109,6 +109,10 @@ class UnitCosts:
     threads: int
     seconds_of: Mapping[tuple[str, int], float]
 
+    def fits(self, params: backend.CKKSParams, threads: int) -> bool:
+        """Whether these are the unit costs of `params` at `threads` threads."""
+        return dict(self.params) == params_key(params) and self.threads == threads
+
     def missing(self, counts: Counts) -> list[tuple[str, int]]:
         """The (operation, level) pairs of `counts` without a unit cost."""
         return sorted(k for k, n in counts.items() if n and k not in self.seconds_of)
@@ -141,13 +145,13 @@ def load_unit_costs(path: str | Path, params: backend.CKKSParams, threads: int) 
     path = Path(path)
     if not path.exists():
         raise CostError(f"{path} does not exist: run `python bench/ops.py --json {path}`")
-    want = params_key(params)
     entries = [UnitCosts.from_dict(e) for e in json.loads(path.read_text())["units"]]
     for e in entries:
-        if dict(e.params) == want and e.threads == threads:
+        if e.fits(params, threads):
             return e
     have = [(dict(e.params), e.threads) for e in entries]
-    raise CostError(f"{path} has no unit costs for {want} at {threads} threads (it has "
+    raise CostError(f"{path} has no unit costs for {params_key(params)} at {threads} threads "
+                    f"(it has "
                     f"{have}): run bench/ops.py with --program for this Program")
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -110,6 +111,13 @@ def save(program: Program, folder: str | Path) -> Path:
     (folder / "program.json").write_text(json.dumps(doc, indent=1) + "\n")
     np.savez(folder / "weights.npz", **arrays)
     return folder
+
+
+def shipped() -> list[Path]:
+    """Every Program folder shipped inside the package (assets/programs, and those of
+    assets/realtime and assets/pyflyt)."""
+    root = Path(str(resources.files("ciphernav") / "assets"))
+    return sorted(p.parent for p in root.glob("**/programs/*/program.json"))
 
 
 def load(folder: str | Path) -> Program:

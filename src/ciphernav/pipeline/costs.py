@@ -101,7 +101,7 @@ def cost_table(plan: Plan, units: Path | UnitCosts, threads: int,
 
 def _units_for(plan: Plan, units: Path | UnitCosts, threads: int) -> UnitCosts:
     if isinstance(units, UnitCosts):
-        if units.threads != threads or dict(units.params) != params_key(plan.params):
+        if not units.fits(plan.params, threads):
             raise CostError(f"the unit costs given are for {dict(units.params)} at "
                             f"{units.threads} threads, not this plan's "
                             f"{params_key(plan.params)} at {threads}")

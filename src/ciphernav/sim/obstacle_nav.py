@@ -133,8 +133,7 @@ class ObstacleNavEnv(gym.Env):
               ) -> tuple[np.ndarray, np.ndarray]:
         """One control period: velocities follow the command (first order), then integrate."""
         cfg = self.cfg
-        cmd = a * np.array([cfg.max_lateral_speed, cfg.max_vertical_speed])
-        vel = vel + (cmd - vel) * min(1.0, cfg.dt / cfg.velocity_time_constant)
+        vel = velocity_response(cfg, vel, a)
         return pos + cfg.dt * np.array([cfg.forward_speed, vel[0], vel[1]]), vel
 
     def render(self, plan_path: np.ndarray | None = None) -> np.ndarray | None:
@@ -156,3 +155,10 @@ class ObstacleNavEnv(gym.Env):
             "distance": float(self.pos[0]),
             "clearance": float(clear),
         }
+
+
+def velocity_response(cfg: SimConfig, vel: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Lateral and vertical velocity (..., 2) one control period after commands `a` (..., 2):
+    first order towards the commanded speeds (time constant `velocity_time_constant`)."""
+    cmd = a * np.array([cfg.max_lateral_speed, cfg.max_vertical_speed])
+    return vel + (cmd - vel) * min(1.0, cfg.dt / cfg.velocity_time_constant)

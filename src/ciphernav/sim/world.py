@@ -77,16 +77,23 @@ def generate(cfg: SimConfig, rng: np.random.Generator) -> Obstacles:
 def clearance(obs: Obstacles, pos: np.ndarray, reach: float) -> float:
     """Distance from `pos` to the nearest obstacle surface, capped at `reach`."""
     x, y, z = (float(v) for v in pos)
+    return float(clearances(obs, x, np.array([y]), np.array([z]), reach)[0])
+
+
+def clearances(obs: Obstacles, x: float, y: np.ndarray, z: np.ndarray, reach: float
+               ) -> np.ndarray:
+    """`clearance` of many points (x, y[i], z[i]) that share one x."""
     near = (obs.x_min - reach <= x) & (x <= obs.x_max + reach)
     if not near.any():
-        return reach
+        return np.full(np.shape(y), reach)
     o = obs.subset(near)
-    dz = np.maximum(np.maximum(o.z0 - z, z - o.z1), 0.0)
-    col_d = np.maximum(np.hypot(x - o.cx, y - o.cy) - o.rx, 0.0)
+    yy, zz = np.asarray(y)[:, None], np.asarray(z)[:, None]
+    dz = np.maximum(np.maximum(o.z0 - zz, zz - o.z1), 0.0)
+    col_d = np.maximum(np.hypot(x - o.cx, yy - o.cy) - o.rx, 0.0)
     box_d = np.hypot(np.maximum(np.abs(x - o.cx) - o.rx, 0.0),
-                     np.maximum(np.abs(y - o.cy) - o.ry, 0.0))
+                     np.maximum(np.abs(yy - o.cy) - o.ry, 0.0))
     d = np.hypot(np.where(o.kind == COLUMN, col_d, box_d), dz)
-    return float(min(d.min(), reach))
+    return np.minimum(d.min(axis=1), reach)
 
 
 class DepthCamera:
