@@ -43,6 +43,8 @@ PEER_NETWORKS ?= fhe_student
 BENCH_OUT ?= runs/bench
 ORION_ARGS ?=
 BENCH_ARGS ?=
+# held-out frames each network is exported with (Orion runs them all, its first --warmup not counted)
+PEER_FRAMES ?= 4
 BENCH_ROUNDS ?= 2
 ROUNDS = $(shell seq 1 $(BENCH_ROUNDS))
 comma := ,
@@ -55,7 +57,7 @@ bench-peers: $(STAMP)
 	test -x $(ORION)/.venv/bin/python || $(PY311) -m venv $(ORION)/.venv
 	$(ORION)/.venv/bin/pip install --quiet -r $(ORION)/requirements.txt
 	mkdir -p $(BENCH_OUT)/peers
-	for n in $(PEER_NETWORKS); do $(PY) bench/peers/export_weights.py --models-dir $(BENCH_MODELS) --name $$n --out $(BENCH_OUT)/peers/$$n.npz || exit 1; done
+	for n in $(PEER_NETWORKS); do $(PY) bench/peers/export_weights.py --models-dir $(BENCH_MODELS) --name $$n --frames $(PEER_FRAMES) --out $(BENCH_OUT)/peers/$$n.npz || exit 1; done
 	for r in $(ROUNDS); do \
 	  $(ORION)/.venv/bin/python $(ORION)/run_orion.py --npz $(foreach n,$(PEER_NETWORKS),$(BENCH_OUT)/peers/$(n).npz) --out $(BENCH_OUT)/peers/orion_$$r.json $(ORION_ARGS) && \
 	  $(PY) bench/bench.py --models-dir $(BENCH_MODELS) --encrypted $(subst $(space),$(comma),$(PEER_NETWORKS)) --peer $(BENCH_OUT)/peers/orion_$$r.json $(BENCH_ARGS) --out $(BENCH_OUT)/peers/bench_$$r.json || exit 1; \

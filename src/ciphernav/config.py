@@ -244,6 +244,9 @@ class CKKSConfig:
     `max_layer_keys` > 0: each linear layer's BSGS split uses at most that many baby and giant
     rotation keys where one exists (more key switches, fewer keys), for evaluations that hold
     one layer's keys at a time (`fhe.keystore`); client and server must compile alike.
+    `lazy_key_bytes`: the largest evaluation key set for which linear layers sum their giant
+    steps lazily (`fhe.kernels.linear`: fewer key switches, one key per giant, which a server
+    holds per drone); larger key sets keep Horner's giant chain.
     """
 
     security_level: str = "HEStd_128_classic"
@@ -257,6 +260,7 @@ class CKKSConfig:
     max_key_bytes: int = 12 * 2**30
     key_budget_scaling_bits: int = 29
     max_layer_keys: int = 0
+    lazy_key_bytes: int = 2**30
 
 
 @dataclasses.dataclass(frozen=True)

@@ -51,6 +51,15 @@ def test_scaling_is_the_largest_that_keeps_the_ring():
     assert backend.smallest_ring(bigger) > p.ring_dim
 
 
+def test_lazy_giant_sums_are_chosen_only_while_the_key_set_fits_lazy_key_bytes(insecure_ckks):
+    lazy = C.compile(fhe_aware(), insecure_ckks)
+    horner = C.compile(fhe_aware(), replace(insecure_ckks, lazy_key_bytes=0))
+    forms = [s.linear.lazy for s in lazy.steps if isinstance(s, LinearStep)]
+    assert any(forms)
+    assert not any(s.linear.lazy for s in horner.steps if isinstance(s, LinearStep))
+    assert len(horner.rotations) < len(lazy.rotations)
+
+
 def test_a_chain_too_long_at_33_bits_fits_the_largest_ring_at_the_floor_without_bootstrap():
     cfg = CKKSConfig()
     at_min = backend.CKKSParams(0, 48, cfg.min_scaling_bits, cfg.min_scaling_bits + 12,

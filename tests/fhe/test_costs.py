@@ -80,6 +80,7 @@ def test_the_models_counts_equal_the_openfhe_calls_of_the_shipped_student(insecu
     model = _check(compile(program, insecure_ckks))
     ops = {op for c in model.steps for op, _ in c.counts}
     assert {"hoisted_rotate", "rotate", "mult_plain", "rescale"} <= ops
+    assert {"extended_rotate", "extend", "mod_down"} & ops  # its lazy giant sums
 
 
 def _units(plan, seconds=1e-3):
@@ -107,7 +108,8 @@ def test_the_lower_bound_keeps_every_diagonal_product_and_needs_fewer_rotations(
     for step, c, b in zip(plan.steps, costs.steps, bound.steps):
         if isinstance(step, LinearStep):
             assert b.total("mult_plain") == c.total("mult_plain") == step.linear.map.num_diagonals
-            assert b.total("hoisted_rotate") <= c.total("hoisted_rotate") + c.total("rotate")
+            switches = sum(c.total(op) for op in ("rotate", "hoisted_rotate", "extended_rotate"))
+            assert b.total("hoisted_rotate") <= switches
         else:
             assert b.counts == c.counts
 

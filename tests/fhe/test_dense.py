@@ -1,6 +1,9 @@
+from collections import Counter
+from dataclasses import replace
+
 import numpy as np
 
-from ciphernav.fhe import packing
+from ciphernav.fhe import backend, packing
 from ciphernav.fhe.kernels import linear
 from ciphernav.fhe.kernels.dense import plan_dense
 
@@ -67,10 +70,10 @@ def test_plan_dense_takes_the_block_form_for_a_square_layer_on_a_replicated_inpu
                                    np.zeros(2)) is None  # period == slots: no room for blocks
 
 
-def test_a_wide_dense_layer_needs_keys_for_its_baby_steps_and_giant_gaps_not_every_giant():
+def test_a_wide_dense_layer_in_horner_form_needs_keys_for_its_baby_steps_and_giant_gaps_only():
     rng = np.random.default_rng(4)
     lay = packing.input_layout((1000,), 4096)
-    plan = plan_dense(lay, rng.normal(size=(64, 1000)), np.zeros(64))
+    plan = replace(plan_dense(lay, rng.normal(size=(64, 1000)), np.zeros(64)), lazy=False)
     giants = [g for g in plan.split.giant if g]
     assert len(giants) > 4
     expected = ({b for b in plan.split.baby if b} | packing.chain_rotations(plan.split.giant, 4096)
@@ -89,3 +92,33 @@ def test_a_dense_layer_under_a_key_limit_matches_numpy_with_fewer_keys(tiny_cont
     assert len(capped.rotations()) < len(free.rotations())
     got = _encrypted(ctx, keys, capped, lay, x)
     assert np.abs(got - (w @ x + b)).max() < 1e-5
+
+
+def test_lazy_giant_sums_match_numpy_and_horner_with_one_mod_down_and_a_key_per_giant(
+        tiny_context):
+    ctx, keys = tiny_context
+    rng = np.random.default_rng(6)
+    w, b, x = rng.normal(size=(64, 900)) / 30, rng.normal(size=64), rng.random(900)
+    lay = packing.input_layout((900,), ctx.slots)
+    lazy = linear.prepare(packing.dense_map(lay, w, b))
+    horner = replace(lazy, lazy=False)
+    giants = {int(packing.signed(g, ctx.slots)) for t in lazy.terms for g in t if g}
+    assert lazy.lazy and len(giants) >= linear.LAZY_GIANTS
+    assert giants <= lazy.rotations() and not giants <= horner.rotations()
+    view, counter = backend.counting_context(ctx)
+    got = _encrypted(view, keys, lazy, lay, x)
+    calls = Counter()
+    for (op, _), n in counter.counts.items():
+        calls[op] += n
+    assert calls["mod_down"] == len(lazy.terms) and calls["extended_rotate"] == len(giants)
+    np.testing.assert_allclose(got, w @ x + b, atol=1e-5)
+    np.testing.assert_allclose(got, _encrypted(ctx, keys, horner, lay, x), atol=1e-6)
+
+
+def test_few_giants_or_a_key_limit_keep_the_horner_chain():
+    rng = np.random.default_rng(7)
+    lay = packing.input_layout((60,), 4096)
+    w, b = rng.normal(size=(16, 60)), np.zeros(16)
+    assert not linear.prepare(packing.dense_map(lay, w, b), max_keys=3).lazy
+    narrow = linear.prepare(packing.dense_map(lay, w[:2], b[:2]))
+    assert sum(1 for g in narrow.terms[0] if g) < linear.LAZY_GIANTS and not narrow.lazy

@@ -8,7 +8,8 @@ flatten, dense, power and Chebyshev polys, a quadratic, reshapes) and a chain de
 be bootstrapped (conftest's `deep_chain`), both compiled on the insecure test ring. Floats
 are compared as their exact hex form, arrays as SHA-256 of their bytes: bit-identical
 outputs, weights, diagonals, layouts, levels and rotation keys. The on-disk format is
-unchanged: the shipped program.json saves back to the same text.
+unchanged: the shipped program.json saves back to the same text. The plans are compiled with
+Horner's giant chain (`lazy_key_bytes=0`), the only form of a linear layer there was then.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ciphernav.config import CKKSConfig
 from ciphernav.fhe import compile as C
 from ciphernav.fhe import plain, polys
 from ciphernav.fhe import program as P
@@ -33,6 +35,7 @@ from ciphernav.fhe.ops.relu_compare import ReluStep
 
 BASELINE = json.loads((Path(__file__).parent / "data" / "ops_baseline.json").read_text())
 SHIPPED = resources.files("ciphernav") / "assets" / "programs" / "student_fhe"
+HORNER = CKKSConfig(lazy_key_bytes=0)
 
 
 def _sha(a: np.ndarray) -> str:
@@ -125,14 +128,16 @@ def recorded(insecure_ckks, deep_chain) -> dict:
     return {
         "student_fhe": {"plain": _plain(_shipped(),
                                         np.random.default_rng(0).random((3, 1, 50, 150))),
-                        "plan": _plan(C.compile(_shipped()))},
+                        "plan": _plan(C.compile(_shipped(), HORNER))},
         "small": {"plain": _plain(_every_kind(),
                                   np.random.default_rng(1).normal(size=(2, 1, 6, 6))),
-                  "plan": _plan(C.compile(_every_kind(), insecure_ckks))},
+                  "plan": _plan(C.compile(_every_kind(), replace(insecure_ckks,
+                                                                  lazy_key_bytes=0)))},
         "boot": {"plain": _plain(deep_chain(np.random.default_rng(9)),
                                  np.random.default_rng(2).random((2, 8))),
                  "plan": _plan(C.compile(deep_chain(np.random.default_rng(9)),
-                                         replace(insecure_ckks, max_depth=20)))},
+                                         replace(insecure_ckks, max_depth=20,
+                                                 lazy_key_bytes=0)))},
     }
 
 

@@ -16,9 +16,10 @@ plaintext once per frame, hundreds of megabytes at ring 2^14: one hot plaintext 
 the CPU's cache and time twice too fast, measured in situ); the product's unit is that pair
 less one addition.
 
-Three units come from combinations, since the backend offers them only together: hoisting and
+Four units come from combinations, since the backend offers them only together: hoisting and
 hoisted rotations are the intercept and slope of a least-squares line through the medians of
-`hoisted_rotations` of 1, 2, 4 and 8 rotations of one ciphertext (`SPANS`); a rescale is
+`hoisted_rotations` of 1, 2, 4 and 8 rotations of one ciphertext (`SPANS`); an extended
+rotation is `Context.extended_rotation` less that hoist; a rescale is
 `Context.rescale` (an addition of a zero plaintext one level down) less that addition. A
 bootstrap is not measured (no shipped Program bootstraps; a plan with one gets
 `costs.CostError` from the model).
@@ -144,6 +145,14 @@ class _Bench:
         if operation in ("hoist", "hoisted_rotate"):
             slope, intercept = self.hoisting(level)
             return max(0.0, slope if operation == "hoisted_rotate" else intercept)
+        if operation == "extended_rotate":
+            both = self.time(lambda: ctx.extended_rotation(p, 1 + rot()))
+            return max(0.0, both - self.hoisting(level)[1])
+        if operation == "extend":
+            return self.time(lambda: ctx.extended_rotation(p, 0))
+        if operation == "mod_down":
+            lifted = ctx.extended_rotation(p, 1)
+            return self.time(lambda: ctx.mod_down(lifted))
         if operation == "rescale":
             down = self.fresh(level + 1)
             both = self.time(lambda: ctx.rescale(p))

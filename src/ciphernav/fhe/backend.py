@@ -141,6 +141,13 @@ def smallest_ring(p: CKKSParams) -> int | None:
 AUX_MOD_BITS = 60
 
 
+def key_switching_digits(depth: int, num_large_digits: int = 0) -> int:
+    """The digit count HYBRID key switching uses: `num_large_digits`, or where it is 0 OpenFHE's
+    default (3 above depth 3, 2 above depth 0, else 1). Each digit is a whole copy of every key,
+    and one more pass of every key switch over it."""
+    return num_large_digits or (3 if depth > 3 else 2 if depth > 0 else 1)
+
+
 def key_switching_key_bytes(p: CKKSParams) -> int:
     """Bytes of one key-switching key (relinearisation, or one rotation) at `p`, as OpenFHE
     serialises its payload: digits x 2 polynomials x (towers of Q + towers of P) x N x 8.
@@ -153,7 +160,7 @@ def key_switching_key_bytes(p: CKKSParams) -> int:
     if p.ring_dim <= 0:
         raise ValueError("key size needs a ring dimension")
     towers = p.depth + 1
-    dnum = p.num_large_digits or (3 if p.depth > 3 else 2 if p.depth > 0 else 1)
+    dnum = key_switching_digits(p.depth, p.num_large_digits)
     per = ceil(towers / dnum)
     digits = ceil(towers / per)
     bits = [p.first_mod_bits] + [p.scaling_bits] * (towers - 1)
@@ -393,6 +400,22 @@ class Context:
             r = int(k) % self.slots
             out[k] = a if r == 0 else self.cc.EvalFastRotation(a, _signed(r, self.slots), m, pre)
         return out
+
+    def extended_rotation(self, a: Any, k: int) -> Any:
+        """Left rotation by k slots left in the extended basis P*Q, its ModDown not done
+        (HYBRID key switching): one digit decomposition and one key switch. Sums of such
+        rotations take one `mod_down` together (Bossuat et al. 2021, lazy ModDown); k = 0
+        lifts `a` to the basis (`KeySwitchExt`)."""
+        k = int(k) % self.slots
+        if k == 0:
+            return self.cc.KeySwitchExt(a, True)
+        digits = self.cc.EvalFastRotationPrecompute(a)
+        return self.cc.EvalFastRotationExt(a, _signed(k, self.slots), digits, True)
+
+    def mod_down(self, a: Any) -> Any:
+        """A ciphertext in the extended basis P*Q (`extended_rotation`, and sums of those)
+        brought back to Q: same values, level and scale degree."""
+        return self.cc.KeySwitchDown(a)
 
     def bootstrap(self, a: Any, slots: int) -> Any:
         """Refresh a ciphertext whose values repeat with period `slots`."""
@@ -665,7 +688,8 @@ def load_secret_key(path: str | Path) -> Any:
 # -- counted OpenFHE calls: what the cost model (`fhe.costs`) is checked against -------------
 #: OpenFHE method -> the operation it counts as ("by operand": the second argument decides)
 _COUNTED = {"EvalRotate": "rotate", "EvalFastRotationPrecompute": "hoist",
-            "EvalFastRotation": "hoisted_rotate", "EvalSquare": "square",
+            "EvalFastRotation": "hoisted_rotate", "EvalFastRotationExt": "extended_rotate",
+            "KeySwitchExt": "extend", "KeySwitchDown": "mod_down", "EvalSquare": "square",
             "EvalNegate": "negate", "EvalBootstrap": "bootstrap", "EvalAddInPlace": "add",
             "EvalSub": "add", "EvalMult": "by operand", "EvalAdd": "by operand"}
 _BY_OPERAND = {"EvalMult": ("mult_scalar", "mult_plain", "mult"),

@@ -22,13 +22,14 @@
    at the period of the live values (sparse-slot: small keys after a dense layer); dense layers
    then take their generic form (periodic outputs). Not yet measured at 128-bit (see the
    report: the teacher's keys alone exceed this machine's memory).
-4. Layouts, sparse diagonals, BSGS splits (giant steps in Horner order, so their keys are the
-   gaps between them) and the exact rotation-key set.
+4. Layouts, sparse diagonals, BSGS splits and the exact rotation-key set. Giant steps are
+   summed lazily (`kernels.linear`: one ModDown per output, a key per giant) where the whole
+   key set stays within `lazy_key_bytes`, else in Horner order (keys for the gaps between them).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Any
 
@@ -265,11 +266,24 @@ def compile(program: Program, config: CKKSConfig | None = None) -> Plan:  # noqa
     slots = params.slots
     first = input_layout(tuple(program.input_shape), slots)
     plans = _choose_linear_forms(steps, first, max_keys=cfg.max_layer_keys)
-    steps, rotations, decode = _lay_out(program, steps, plans, first, folds)
+    steps, rotations, decode = _lay_out_in_budget(program, steps, plans, first, folds, params,
+                                                  cfg)
     if not program.ckks:
         params = fit_key_budget(params, len(rotations) + 1, cfg)
     program.ckks = params.to_dict()
     return Plan(program, params, first, params.depth - depth, steps, sorted(rotations), decode)
+
+
+def _lay_out_in_budget(program: Program, steps: list[Step], plans: list[LinearPlan],
+                       first: Layout, folds: dict[int, Fold], params: backend.CKKSParams,
+                       cfg: CKKSConfig
+                       ) -> tuple[list[Step], set[int], dict[int, tuple[float, float, Layout]]]:
+    """`_lay_out`, with Horner's giant chain in place of the lazy giant sums where the lazy
+    form's keys (one per giant) would pass `cfg.lazy_key_bytes` at `params`."""
+    laid = _lay_out(program, steps, plans, first, folds)
+    if (len(laid[1]) + 1) * backend.key_switching_key_bytes(params) <= cfg.lazy_key_bytes:
+        return laid
+    return _lay_out(program, steps, [replace(p, lazy=False) for p in plans], first, folds)
 
 
 def _lay_out(program: Program, steps: list[Step], plans: list[LinearPlan], first: Layout,
@@ -347,7 +361,8 @@ def _compile_bootstrapped(program: Program, cfg: CKKSConfig, steps: list[Step],
     first = input_layout(tuple(program.input_shape), slots)
     # generic dense forms only: they leave periodic layouts, which sparse bootstrapping needs
     plans = _choose_linear_forms(placed, first, generic_only=True)
-    placed, rotations, decode = _lay_out(program, placed, plans, first, folds)
+    placed, rotations, decode = _lay_out_in_budget(program, placed, plans, first, folds, chain,
+                                                   cfg)
     counts = tuple(sorted({s.boot_slots for s in placed if isinstance(s, BootstrapStep)}))
     params = backend.CKKSParams(chain.ring_dim, chain.depth, chain.scaling_bits,
                                 chain.first_mod_bits, chain.security_level,

@@ -13,15 +13,17 @@ tests/fhe/test_costs.py):
 - every ciphertext operand below the level an operation computes at is rescaled first (one
   "rescale" at its level; OpenFHE's level alignment is a rescale too);
 - rotations keep level and degree; hoisting ("hoist") is one digit decomposition, each hoisted
-  rotation ("hoisted_rotate") one key switch on it;
+  rotation ("hoisted_rotate") one key switch on it; an extended rotation is a hoist and one
+  key switch left in the basis P*Q ("extended_rotate", no ModDown), "extend" lifts a
+  ciphertext to that basis and "mod_down" brings a sum of such back (`backend.Context.mod_down`);
 - `rescale` is `backend.Context.rescale`: an addition of a zero plaintext one level down, so a
   rescale and an "add_plain";
 - a bootstrap counts once at its input level and returns a refreshed ciphertext at level
   `bootstrap_depth - 1` (compile's assumption; not checked on the insecure ring).
 
-The operations: rotate, hoist, hoisted_rotate (key switches), mult and square (ciphertext
-products with relinearisation), mult_plain, mult_scalar, add, add_plain, add_scalar, negate,
-rescale, bootstrap (`OPERATIONS`).
+The operations: rotate, hoist, hoisted_rotate, extended_rotate (key switches), extend,
+mod_down, mult and square (ciphertext products with relinearisation), mult_plain, mult_scalar,
+add, add_plain, add_scalar, negate, rescale, bootstrap (`OPERATIONS`).
 """
 
 from __future__ import annotations
@@ -35,8 +37,9 @@ import numpy as np
 
 from ciphernav.fhe import backend
 
-OPERATIONS = ("rotate", "hoist", "hoisted_rotate", "mult", "square", "mult_plain",
-              "mult_scalar", "add", "add_plain", "add_scalar", "negate", "rescale", "bootstrap")
+OPERATIONS = ("rotate", "hoist", "hoisted_rotate", "extended_rotate", "extend", "mod_down",
+              "mult", "square", "mult_plain", "mult_scalar", "add", "add_plain", "add_scalar",
+              "negate", "rescale", "bootstrap")
 
 #: (operation, level) -> how many
 Counts = Counter[tuple[str, int]]
@@ -126,6 +129,18 @@ class Tally(backend.Context):
             self.record("hoist", a.level)
         self.record("hoisted_rotate", a.level, len(nonzero))
         return {k: Sym(a.level, a.deg) if int(k) % self.slots else a for k in ks}
+
+    def extended_rotation(self, a: Any, k: int) -> Any:
+        if int(k) % self.slots == 0:
+            self.record("extend", a.level)
+        else:
+            self.record("hoist", a.level)
+            self.record("extended_rotate", a.level)
+        return Sym(a.level, a.deg)
+
+    def mod_down(self, a: Any) -> Any:
+        self.record("mod_down", a.level)
+        return Sym(a.level, a.deg)
 
     def bootstrap(self, a: Any, slots: int) -> Any:
         self.record("bootstrap", a.level)
