@@ -69,10 +69,10 @@ class LinearPlan:
                 "giant_rotations": giants, "fold_rotations": len(self.map.fold) * len(self.terms)}
 
 
-def prepare(lmap: LinearMap, max_keys: int = 0, lazy: bool = True) -> LinearPlan:
+def prepare(lmap: LinearMap, max_keys: int = 0) -> LinearPlan:
     """Choose the BSGS split (at most `max_keys` baby and giant keys when > 0) and pre-rotate
-    every diagonal by its giant step; the lazy giant form where `lazy`, `max_keys` is 0 and
-    every output has `LAZY_GIANTS` nonzero giants."""
+    every diagonal by its giant step; the lazy giant form where `max_keys` is 0 and every
+    output has `LAZY_GIANTS` nonzero giants (`fhe.compile` may still turn it off)."""
     slots = lmap.slots
     out_cts = lmap.out.num_cts
     offsets = np.concatenate([d for d, _ in lmap.diags.values()]) if lmap.diags else np.zeros(1)
@@ -84,8 +84,7 @@ def prepare(lmap: LinearMap, max_keys: int = 0, lazy: bool = True) -> LinearPlan
             b = int(np.mod(d, split.n1))
             g = int(d) - b
             terms[o][g].append((i, b, np.roll(v, g)))
-    lazy = lazy and max_keys == 0 and all(
-        sum(1 for g in t if g % slots) >= LAZY_GIANTS for t in terms)
+    lazy = max_keys == 0 and all(sum(1 for g in t if g % slots) >= LAZY_GIANTS for t in terms)
     return LinearPlan(lmap, split, [dict(t) for t in terms], lazy)
 
 
