@@ -87,9 +87,11 @@ class Variant:
 
 def fewer_digits(p: backend.CKKSParams, digits: int = 2) -> backend.CKKSParams:
     """`p`'s ring and depth with `digits` key-switching digits at the largest scaling (first
-    modulus 12 bits above it, as `compile` chooses) that keeps the ring."""
+    modulus `CKKSConfig.headroom_bits` above it, as `compile` chooses) that keeps the ring."""
+    headroom = CKKSConfig().headroom_bits
     for s in range(p.scaling_bits, 19, -1):
-        q = backend.CKKSParams(p.ring_dim, p.depth, s, min(60, s + 12), p.security_level, digits)
+        q = backend.CKKSParams(p.ring_dim, p.depth, s, min(60, s + headroom), p.security_level,
+                               digits)
         if backend.smallest_ring(replace(q, ring_dim=0)) == p.ring_dim:
             return q
     raise SystemExit(f"no scaling keeps ring {p.ring_dim} with {digits} digits")
@@ -97,8 +99,8 @@ def fewer_digits(p: backend.CKKSParams, digits: int = 2) -> backend.CKKSParams:
 
 def build(folder: Path, name: str) -> Variant:
     program = P.load(folder)
-    if name == "digits2":
-        program.ckks = fewer_digits(compile(P.load(folder)).params).to_dict()
+    if name == "digits2":  # a shipped Program stores its parameters
+        program.ckks = fewer_digits(backend.CKKSParams.from_dict(program.ckks)).to_dict()
     plan = compile(program, CKKSConfig(lazy_key_bytes=0) if name == "horner" else None)
     ctx = execute.make_context(plan)
     keys = execute.make_keys(ctx, plan)

@@ -79,11 +79,10 @@ def parts(ctx: backend.Context, ct: Any, rounds: int) -> dict[str, list[float]]:
         for k in KEYS:
             out["rotate"].append(timed(ctx.rotate, ct, k))
             out["hoist"].append(timed(cc.EvalFastRotationPrecompute, ct))
-            out["hoisted_rotate"].append(timed(ctx.hoisted_rotations, ct, [k]))
-            ext = timed(ctx.extended_rotation, ct, k)
-            out["extended_rotate"].append(ext - out["hoist"][-1])
+            hoist = out["hoist"][-1]
+            out["hoisted_rotate"].append(timed(ctx.hoisted_rotations, ct, [k]) - hoist)
+            out["extended_rotate"].append(timed(ctx.extended_rotation, ct, k) - hoist)
             out["mod_down"].append(timed(ctx.mod_down, ctx.extended_rotation(ct, k)))
-    out["hoisted_rotate"] = [h - p for h, p in zip(out["hoisted_rotate"], out["hoist"])]
     return out
 
 
