@@ -17,6 +17,9 @@ if TYPE_CHECKING:
 T = TypeVar("T", bound="DataclassInstance")
 
 DIFFICULTIES = ("easy", "medium", "hard")
+# The SimConfig fields that shape the reward and nothing else (success does not depend on them).
+REWARD_TERMS = ("progress_reward", "collision_penalty", "goal_bonus", "jerk_penalty",
+                "clearance_penalty", "clearance_distance")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,8 +119,27 @@ class PPOConfig:
     # so that a critic still wrong about a new world cannot rewrite the features the policy
     # flies by.
     detach_critic: bool = False
+    # A curriculum over difficulty: the training worlds take these difficulties in turn (world
+    # i gets entry i mod their number), e.g. ("medium", "hard") for half the rollouts among
+    # denser obstacles; () trains at `difficulty`. Validation and evaluation fly `difficulty`.
+    train_difficulties: tuple[str, ...] = ()
+    # Reward terms of the training worlds that differ from SimConfig's (REWARD_TERMS only, e.g.
+    # {"clearance_penalty": 0.3}); validation and evaluation count successes, which no reward
+    # term changes.
+    train_rewards: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        unknown = [d for d in self.train_difficulties if d not in DIFFICULTIES]
+        if unknown:
+            raise ValueError(f"unknown training difficulty {unknown[0]!r}: choose among "
+                             f"{', '.join(DIFFICULTIES)}")
+        for name, value in self.train_rewards.items():
+            if name not in REWARD_TERMS:
+                raise ValueError(f"{name!r} is not a reward term: choose among "
+                                 f"{', '.join(REWARD_TERMS)}")
+            if not (value > 0 if name == "clearance_distance" else value >= 0):
+                raise ValueError(f"reward term {name} must be >= 0 (clearance_distance > 0), "
+                                 f"got {value}")
         if self.learning_rate <= 0:
             raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
         final = self.learning_rate_final

@@ -53,4 +53,12 @@ def test_fhe_student_without_fc2_is_depth_five_and_its_latent_is_act2():
 
 def test_fhe_student_without_fc2_needs_hidden_equal_to_latent():
     with pytest.raises(ValueError, match="hidden .32. must equal latent .64."):
-        FHEStudent(hidden=32, fc2=False)
+        FHEStudent(hidden=32, latent=64, fc2=False)
+
+
+def test_fhe_student_without_fc2_takes_its_latent_from_hidden():
+    torch.manual_seed(0)
+    net = FHEStudent(filters=8, kernel=6, stride=4, hidden=32, fc2=False).eval()
+    assert net.latent_dim == 32 and net.arch["latent"] == 32
+    assert net.latent(torch.rand(2, 1, 50, 150)).shape == (2, 32)
+    assert FHEStudent().latent_dim == 64

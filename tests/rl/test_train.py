@@ -6,7 +6,14 @@ import torch
 
 from ciphernav.config import PPOConfig
 from ciphernav.rl.policy import NotATeacherError, TeacherPolicy, load_teacher
-from ciphernav.rl.train import learning_rate, make_model, plan_size, train, warm_up_critic
+from ciphernav.rl.train import (
+    learning_rate,
+    make_model,
+    plan_size,
+    train,
+    training_options,
+    warm_up_critic,
+)
 
 
 @pytest.fixture(scope="module")
@@ -169,3 +176,39 @@ def test_delayed_world_training_evaluates_at_its_latency(tmp_path):
     assert result["evaluation"]["latency_seconds"] == 0.3
     assert result["config"]["plan"] == 3
     assert plan_size(load_teacher(tmp_path / "teacher.zip")) == 3
+
+
+def test_a_difficulty_curriculum_sets_each_training_world_and_keeps_it_after_resets():
+    cfg = PPOConfig(n_envs=2, n_steps=16, batch_size=16, timesteps=16, seed=7,
+                    train_difficulties=("easy", "hard"))
+    model = make_model(cfg)
+    assert model.env is not None
+    try:
+        model.env.reset()
+        model.env.reset()  # the options apply once; the worlds keep them
+        assert [c.difficulty for c in model.env.get_attr("cfg")] == ["easy", "hard"]
+    finally:
+        model.env.close()
+
+
+def test_an_unknown_training_difficulty_is_refused():
+    with pytest.raises(ValueError, match="unknown training difficulty 'brutal'"):
+        PPOConfig(train_difficulties=("medium", "brutal"))
+
+
+def test_training_options_give_each_world_its_rewards_and_its_difficulty_in_turn():
+    cfg = PPOConfig(n_envs=3, train_difficulties=("medium", "hard"),
+                    train_rewards={"clearance_penalty": 0.3})
+    assert training_options(cfg) == [
+        {"clearance_penalty": 0.3, "difficulty": "medium"},
+        {"clearance_penalty": 0.3, "difficulty": "hard"},
+        {"clearance_penalty": 0.3, "difficulty": "medium"}]
+    assert training_options(PPOConfig(n_envs=2)) == [{}, {}]
+
+
+@pytest.mark.parametrize("rewards, match", [({"forward_speed": 5.0}, "not a reward term"),
+                                            ({"collision_penalty": -1.0}, "must be >= 0"),
+                                            ({"clearance_distance": 0.0}, "must be >= 0")])
+def test_a_training_reward_that_is_no_reward_term_or_negative_is_refused(rewards, match):
+    with pytest.raises(ValueError, match=match):
+        PPOConfig(train_rewards=rewards)

@@ -27,6 +27,21 @@ console = Console()
 
 STRAIGHT_NAME = "straight"  # `evaluate --policy straight`: no model, never steer
 
+def reward_terms(pairs: list[str]) -> dict[str, float]:
+    """`--train-reward TERM=VALUE` options as a dict; PPOConfig checks the names."""
+    terms = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        try:
+            terms[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise typer.BadParameter(f"{pair!r} is not TERM=NUMBER (e.g. clearance_penalty=0.3)",
+                                     param_hint="--train-reward")
+    return terms
+
+
 def train_cmd(
     out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
     timesteps: int = typer.Option(PPOConfig.timesteps, help="PPO environment steps"),
@@ -61,6 +76,14 @@ def train_cmd(
     detach_critic: bool = typer.Option(False, "--detach-critic", help="the value loss trains "
                                        "the value head only, not the extractor and trunk the "
                                        "actor shares"),
+    train_difficulty: list[str] = typer.Option(
+        None, "--train-difficulty", help="a curriculum: the training worlds take these "
+        "difficulties in turn (repeat the option, e.g. medium and hard); validation and "
+        "evaluation fly --difficulty"),
+    train_reward: list[str] = typer.Option(
+        None, "--train-reward", help="TERM=VALUE: a reward term of the training worlds (e.g. "
+        "clearance_penalty=0.3; repeat the option); success, which validation counts, does "
+        "not depend on it"),
     env: str = ENV,
     airsim_host: str = AIRSIM_HOST,
     airsim_port: int = AIRSIM_PORT,
@@ -87,7 +110,9 @@ def train_cmd(
                         learning_rate_final=lr_final, init=str(init or ""),
                         plan=plan, latency=latency, checkpoint_every=checkpoint_every,
                         init_log_std=init_log_std, freeze_norm=freeze_norm,
-                        critic_warmup=critic_warmup, detach_critic=detach_critic)
+                        critic_warmup=critic_warmup, detach_critic=detach_critic,
+                        train_difficulties=tuple(train_difficulty or ()),
+                        train_rewards=reward_terms(train_reward or []))
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     try:

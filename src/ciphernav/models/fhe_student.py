@@ -20,12 +20,13 @@ coefficient and shift are folded into the neighbouring layers; the cubic 2), so 
 2^14 at 128-bit security with no bootstrapping. With F=20, kernel 8, stride 4 the flattened
 convolution output is 20 x 11 x 36 = 7920 values: one 8192-slot ciphertext.
 
-`fc2=False` drops fc2 and act3: the latent is act2's output (so `hidden` must equal `latent`)
-and the head reads it directly. Depth 5 instead of 8: the same ring 2^14 with a modulus chain
-of 6 primes instead of 9, so every operation before the last layers is about a third cheaper,
-and two linear steps fewer. The cost model chose this shape for the real-time student (F=16,
-kernel 6, stride 4, hidden 64: 16 x 12 x 37 = 7104 values, one ciphertext;
-bench/results/student_shapes.json).
+`fc2=False` drops fc2 and act3: the latent is act2's output (so `latent`, by default, is
+`hidden`; with fc2 it is 64, the teacher's) and the head reads it directly; distillation maps
+it to the teacher's 64-d latent with a trained probe (`distill.fhe`). Depth 5 instead of 8:
+the same ring 2^14 with a modulus chain of 6 primes instead of 9, so every operation before
+the last layers is about a third cheaper, and two linear steps fewer. The cost model chose
+this shape for the real-time student (F=16, kernel 6, stride 4, hidden 64: 16 x 12 x 37 =
+7104 values, one ciphertext; bench/results/student_shapes.json).
 
 The library's clip to [-1, 1] is left to the client after decryption (the environment clips too).
 
@@ -57,7 +58,7 @@ class FHEStudent(nn.Module):
         kernel: int = 8,
         stride: int = 4,
         hidden: int = 64,
-        latent: int = 64,
+        latent: int | None = None,
         action_dim: int = 2,
         conv_radius: float = 4.0,
         hidden_radius: float = 4.0,
@@ -68,6 +69,7 @@ class FHEStudent(nn.Module):
         fc2: bool = True,
     ) -> None:
         super().__init__()
+        latent = (64 if fc2 else hidden) if latent is None else latent
         if not fc2 and hidden != latent:
             raise ValueError(f"without fc2 the latent is act2's output: hidden ({hidden}) must "
                              f"equal latent ({latent})")

@@ -98,6 +98,9 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
         delayed = functools.partial(DelayedPlanEnv, plan=cfg.plan, latency=cfg.latency, dt=sim.dt)
     env = make_vec_env(world.make, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls,
                        env_kwargs={"config": sim}, wrapper_class=delayed)
+    options = training_options(cfg)
+    if any(options):
+        env.set_options(options)  # applied by the first reset (learn's); worlds keep options
     hyper: dict[str, Any] = {
         "n_steps": cfg.n_steps, "batch_size": cfg.batch_size, "n_epochs": cfg.n_epochs,
         "learning_rate": learning_rate(cfg), "gamma": cfg.gamma, "gae_lambda": cfg.gae_lambda,
@@ -121,6 +124,14 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
     if isinstance(model.policy.mlp_extractor, SharedTrunkExtractor):
         model.policy.mlp_extractor.critic_detached = cfg.detach_critic
     return model
+
+
+def training_options(cfg: PPOConfig) -> list[dict[str, Any]]:
+    """What each training world changes from the validation world: its reward terms
+    (`train_rewards`) and its difficulty (`train_difficulties` in turn)."""
+    levels = cfg.train_difficulties
+    return [{**cfg.train_rewards, **({"difficulty": levels[i % len(levels)]} if levels else {})}
+            for i in range(cfg.n_envs)]
 
 
 def plan_size(model: PPO) -> int:
