@@ -51,11 +51,11 @@ def test_distill_fhe_refuses_a_convolution_too_wide_for_one_ciphertext_and_write
     assert not (tmp_path / "run").exists()
 
 
-def test_distill_fhe_without_fc2_refuses_a_hidden_width_other_than_the_latent(tmp_path):
+def test_distill_fhe_refuses_a_shape_whose_convolution_does_not_fit_a_ciphertext(tmp_path):
     res = runner.invoke(app, ["distill-fhe", "--teacher", str(tmp_path / "t.pt"), "--out",
-                              str(tmp_path / "run"), "--no-fc2", "--hidden", "32"])
+                              str(tmp_path / "run"), "--no-fc2", "--filters", "40"])
     assert res.exit_code == 2
-    assert "must equal latent" in " ".join(res.output.replace("│", " ").split())
+    assert "does not fit 8192 slots" in " ".join(res.output.replace("│", " ").split())
     assert not (tmp_path / "run").exists()
 
 

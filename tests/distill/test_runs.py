@@ -7,10 +7,12 @@ import torch
 
 from ciphernav.config import DistillConfig
 from ciphernav.distill.data import Dataset, save_dataset, teacher_labels
-from ciphernav.distill.pipeline import run_distill, run_distill_fhe
+from ciphernav.distill.pipeline import run_distill, run_distill_fhe, run_plan_head
 from ciphernav.distill.sweep import PAPER_SWEEP, attach_encrypted, run_sweep
+from ciphernav.models.fhe_student import FHEStudent
 from ciphernav.models.files import load_model, save_model
-from ciphernav.models.student import ConvPolicyNet
+from ciphernav.models.student import ConvPolicyNet, student2
+from ciphernav.rl.policies import load_model_policy
 
 CFG = DistillConfig(batch_size=16, student1_epochs=1, student2_epochs=1, head_epochs=2,
                     head_hidden=8, fhe_epochs=1, student2_candidates=((16, 8), (8, 8)),
@@ -111,3 +113,54 @@ def test_the_encrypted_seconds_panel_plots_ours_beside_the_papers():
         [30.0, 50.0], PAPER_SWEEP["encrypted_seconds"]]
     assert ax.get_yscale() == "log"
     plt.close(fig)
+
+
+
+@pytest.fixture(scope="module")
+def plan_data(teacher_and_data):
+    """Frames of varied brightness b, labelled with plans of 3 commands (b, b), (2b-1, 2b-1),
+    (-b, -b)."""
+    d, _ = teacher_and_data
+    rng = np.random.default_rng(3)
+    b = rng.uniform(0.1, 1.0, 48).astype(np.float32)
+    obs = (rng.integers(0, 256, (48, 1, 50, 150)) * b[:, None, None, None]).astype(np.uint8)
+    f, z, _ = teacher_labels(ConvPolicyNet().eval(), obs)
+    plans = np.repeat(np.stack([b, 2 * b - 1, -b], axis=1), 2, axis=1)
+    ep = np.repeat(np.arange(6), 8).astype(np.int32)
+    ds = Dataset(obs, f.astype(np.float16), z, plans, ep, np.zeros(48, bool), ep >= 5,
+                 {"data_version": 1, "episodes": 6, "perturbed_share": 0.0})
+    return save_dataset(ds, d / "plans.npz")
+
+
+def test_a_plan_head_turns_a_student_into_a_plan_student_beside_its_unchanged_file(
+        teacher_and_data, plan_data, tmp_path):
+    d, _ = teacher_and_data
+    torch.manual_seed(2)
+    save_model(d / "s2.pt", student2(filters=4, features_dim=8, trunk_hidden=8), "student2")
+    cfg = dataclasses.replace(CFG, head_epochs=3)
+    res = run_plan_head(d / "teacher_in.pt", d / "s2.pt", tmp_path, 3, plan_data, cfg,
+                        progress=False)
+    model = tmp_path / "s2_plan3.pt"
+    assert model.read_bytes() == (d / "s2.pt").read_bytes()
+    head, info = load_model(tmp_path / "s2_plan3_head.pt", kind="action_head")
+    assert head.arch["action_dim"] == 6 and info["meta"]["plan"] == 3
+    act, flies = load_model_policy(model)
+    obs = np.random.default_rng(1).integers(0, 256, (5, 1, 50, 150), dtype=np.uint8)
+    assert act(obs).shape == (5, 6) and flies["action_from"] == "action head s2_plan3_head.pt"
+    assert set(res["head_training"]) >= {"vs_teacher_plan", "vs_teacher_plan_with_paper_tanh7"}
+    saved = json.loads((tmp_path / "distill.json").read_text())
+    assert saved["plan"] == 3 and saved["data"]["training_steps"] == 40
+    assert "holdout_vs_teacher_with_head" in saved["plan_student"]
+
+
+def test_a_plan_head_refuses_data_with_shorter_plans_and_a_model_without_a_latent(
+        teacher_and_data, plan_data, tmp_path):
+    d, _ = teacher_and_data
+    save_model(d / "s2b.pt", student2(filters=4, features_dim=8, trunk_hidden=8), "student2")
+    with pytest.raises(ValueError, match="the data labels 3-command plans"):
+        run_plan_head(d / "teacher_in.pt", d / "s2b.pt", tmp_path / "a", 5, plan_data, CFG,
+                      progress=False)
+    save_model(d / "fhe.pt", FHEStudent(filters=2, hidden=8, latent=8), "fhe_student")
+    with pytest.raises(ValueError, match="computes its action itself"):
+        run_plan_head(d / "teacher_in.pt", d / "fhe.pt", tmp_path / "b", 3, plan_data, CFG,
+                      progress=False)

@@ -1,4 +1,4 @@
-"""`ciphernav collect`, `ciphernav distill`, `ciphernav sweep`."""
+"""`ciphernav collect`, `distill`, `distill-fhe`, `plan-head`, `sweep`, `sweep-time`."""
 
 from __future__ import annotations
 
@@ -127,7 +127,7 @@ def distill_fhe_cmd(
     hidden: int = typer.Option(DistillConfig.fhe_hidden, min=1, help="width of its fc1 layer"),
     fc2: bool = typer.Option(DistillConfig.fhe_fc2, "--fc2/--no-fc2", help="a second hidden "
                              "layer fc2 with an odd cubic (depth 8); --no-fc2: the latent is "
-                             "act2's output (depth 5, --hidden equal to the teacher's latent)"),
+                             "act2's output (depth 5; a probe maps it to the teacher's latent)"),
     action_weight: float = typer.Option(DistillConfig.fhe_action_weight, min=0.0,
                                         help="weight of the action loss beside the cosine "
                                         "loss on the latent"),
@@ -164,6 +164,44 @@ def distill_fhe_cmd(
         raise unavailable(env, exc) from exc
     _print_summary(result, out)
     _compile_fhe_student(out, world)
+
+
+def plan_head_cmd(
+    teacher: Path = typer.Option(..., "--teacher", help="teacher.zip whose data labels plans"),
+    model: Path = typer.Option(..., "--model", help="a distilled student that reads the "
+                               "teacher's latent, e.g. src/ciphernav/assets/student2.pt"),
+    out: Path = typer.Option(..., "--out", help="run folder, e.g. runs/NAME"),
+    data: list[Path] = typer.Option(..., "--data", help="data from `collect --plan K` (DAgger "
+                                    "data too); repeat to join several files"),
+    plan: int = typer.Option(..., "--plan", min=1, help="commands per answer"),
+    epochs: int = typer.Option(DistillConfig.head_epochs, min=1, help="head training epochs"),
+    hidden: int = typer.Option(DistillConfig.head_hidden, min=1, help="the head's width"),
+    latency: str = typer.Option("0", "--latency", help="also fly the closed-loop check at "
+                                "this latency (seconds)"),
+    episodes: int = typer.Option(DistillConfig.eval_episodes, help="closed-loop episodes"),
+    threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
+    env: str = ENV,
+) -> None:
+    """A plan student from Student2 (or Student1): the model as it is, and an action head from
+    its latent to the teacher's next K commands. Writes OUT/<stem>_planK.pt, its
+    OUT/<stem>_planK_head.pt (compile and serve them like any student) and OUT/distill.json."""
+    from ciphernav.distill.pipeline import run_plan_head
+    from ciphernav.sim.latency import Latency, LatencyError
+
+    try:
+        eval_latency = Latency.parse(latency).of(None)
+    except LatencyError as e:
+        raise typer.BadParameter(str(e), param_hint="--latency") from None
+    cfg = _cfg(head_epochs=epochs, head_hidden=hidden, eval_episodes=episodes,
+               torch_threads=threads, eval_latency=eval_latency)
+    world = world_named(env)
+    try:
+        result = run_plan_head(teacher, model, out, plan, data, cfg, sys.stderr.isatty(), world)
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    except world_errors() as exc:
+        raise unavailable(env, exc) from exc
+    _print_summary(result, out)
 
 
 def _compile_fhe_student(out: Path, world: EnvFactory = BUILTIN) -> None:
@@ -266,5 +304,6 @@ def register(app: typer.Typer) -> None:
     app.command("collect")(collect_cmd)
     app.command("distill")(distill_cmd)
     app.command("distill-fhe")(distill_fhe_cmd)
+    app.command("plan-head")(plan_head_cmd)
     app.command("sweep")(sweep_cmd)
     app.command("sweep-time")(sweep_time_cmd)

@@ -21,7 +21,7 @@ import typer  # noqa: E402
 #: the commands each `ciphernav.cli.<group>_commands` module registers (`register(app)`)
 GROUPS: dict[str, tuple[str, ...]] = {
     "rl": ("train", "evaluate", "latency-sweep"),
-    "distill": ("collect", "distill", "distill-fhe", "sweep", "sweep-time"),
+    "distill": ("collect", "distill", "distill-fhe", "plan-head", "sweep", "sweep-time"),
     "fhe": ("compile", "costs", "fhe-eval", "check-intervals"),
     "serve": ("serve", "enroll", "fly", "demo"),
     "report": ("report", "bench"),

@@ -8,11 +8,13 @@ saved and loaded again (`load_model`), so what is reported is what ships.
 
 from __future__ import annotations
 
+import shutil
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, cast
 
+import numpy as np
 import torch
 from rich.console import Console
 
@@ -152,19 +154,22 @@ def figures_for(
 
 
 def save_head(net: ConvPolicyNet, net_info: dict[str, Any], train: Dataset, hold: Dataset,
-              path: Path, name: str, cfg: DistillConfig, progress: bool) -> dict[str, Any]:
-    """Train the action head of `net` on its own latents and library actions; save it."""
-    z_tr = latents(net, train.obs)
-    with torch.no_grad():
-        y_tr = torch.clamp(net.action_net(torch.as_tensor(z_tr)), -1, 1).numpy()
-    head, hist = train_action_head(z_tr, y_tr, cfg, progress, f"head {name}")
-    z_ho = latents(net, hold.obs)
-    with torch.no_grad():
-        y_ho = torch.clamp(net.action_net(torch.as_tensor(z_ho)), -1, 1).numpy()
-    figs = head_figures(head, z_ho, y_ho)
+              path: Path, name: str, cfg: DistillConfig, progress: bool, plan: int = 0
+              ) -> dict[str, Any]:
+    """Train the action head of `net` on its own latents and save it: to its library actions
+    (`plan` 0), or to the teacher's next `plan` commands that the data labels (a plan head)."""
+    def targets(ds: Dataset, z: np.ndarray) -> np.ndarray:
+        if plan:
+            return ds.first_commands(plan).action
+        with torch.no_grad():
+            return torch.clamp(net.action_net(torch.as_tensor(z)), -1, 1).numpy()
+
+    z_tr, z_ho = latents(net, train.obs), latents(net, hold.obs)
+    head, hist = train_action_head(z_tr, targets(train, z_tr), cfg, progress, f"head {name}")
+    figs = head_figures(head, z_ho, targets(hold, z_ho), "teacher_plan" if plan else "library")
     save_model(head_path_for(path), head, "action_head",
                {"for": name, "for_file": path.name, "for_fingerprint": net_info["fingerprint"],
-                "holdout": figs, "training": hist})
+                "plan": plan, "holdout": figs, "training": hist})
     return figs
 
 
@@ -223,6 +228,57 @@ def _model_figures(result: dict[str, Any], models: list[tuple[str, str]], out: P
             for n, _ in models if n != "teacher"}
 
 
+def plan_data(train: Dataset, hold: Dataset, plan: int, world: EnvFactory
+              ) -> tuple[Dataset, Dataset]:
+    """The data's labels cut to `plan` commands; refused where they are shorter or were
+    collected in another world than the one the student is checked in."""
+    labelled = train.action.shape[1] // 2
+    if labelled < plan:
+        raise ValueError(f"the data labels {labelled}-command plans, the student is to make "
+                         f"{plan}: collect with --plan {plan} or more (or train with --plan "
+                         f"{labelled} or less)")
+    flown = train.meta.get("world", BUILTIN.name)
+    if flown != world.name:
+        raise ValueError(f"the data was collected in the {flown} world and the student is to "
+                         f"be checked in {world.name}: collect with --env {world.name} (or "
+                         f"distil with --env {flown})")
+    return train.first_commands(plan), hold.first_commands(plan)
+
+
+def run_plan_head(
+    teacher_path: str | Path, model_path: str | Path, out: str | Path, plan: int,
+    data: str | Path | Sequence[str | Path], cfg: DistillConfig | None = None,
+    progress: bool = True, world: EnvFactory = BUILTIN,
+) -> dict[str, Any]:
+    """A plan student from a distilled student that reads the teacher's latent (Student2,
+    Student1): the model unchanged, and the paper's 3-layer action head trained from its
+    latent to the teacher's next `plan` commands on plan-labelled data (`collect --plan`,
+    DAgger data included). Writes OUT/<stem>_plan<K>.pt (the model file, byte for byte), its
+    head OUT/<stem>_plan<K>_head.pt and OUT/distill.json with the teacher's and its figures
+    (closed loop at `cfg.eval_latency`)."""
+    cfg = cfg or DistillConfig()
+    model_path, out = Path(model_path), Path(out)
+    net, info = load_model(model_path)
+    if not isinstance(net, ConvPolicyNet):
+        raise ValueError(f"{model_path} is a {info['kind']}, which computes its action itself: "
+                         f"grow an FHE-aware student's plan with distill-fhe --plan --init")
+    t0 = time.perf_counter()
+    _, _, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress, world)
+    train, hold = plan_data(train, hold, plan, world)
+    name = f"{model_path.stem}_plan{plan}"
+    shutil.copyfile(model_path, out / f"{name}.pt")
+    result: dict[str, Any] = {"teacher_source": str(teacher_path), "model": str(model_path),
+                              "plan": plan, "world": world.name,
+                              "data": _data_record(paths, train, hold), "config": to_dict(cfg)}
+    result["head_training"] = save_head(net, info, train, hold, out / f"{name}.pt", name, cfg,
+                                        progress, plan)
+    _model_figures(result, [("teacher", "teacher.pt"), ("plan_student", f"{name}.pt")], out,
+                   hold, cfg, True, world)
+    result["seconds"] = {"total": round(time.perf_counter() - t0, 1)}
+    write_json(out / "distill.json", result)
+    return result
+
+
 def run_distill_fhe(
     teacher_path: str | Path, out: str | Path, cfg: DistillConfig | None = None,
     data: str | Path | Sequence[str | Path] | None = None, progress: bool = True,
@@ -237,17 +293,7 @@ def run_distill_fhe(
     out = Path(out)
     t0 = time.perf_counter()
     teacher, _, paths, train, hold = _prepare(teacher_path, out, cfg, data, progress, world)
-    labelled = train.action.shape[1] // 2
-    if labelled < cfg.fhe_plan:
-        raise ValueError(f"the data labels {labelled}-command plans, the student is to make "
-                         f"{cfg.fhe_plan}: collect with --plan {cfg.fhe_plan} or more (or "
-                         f"train with --plan {labelled} or less)")
-    flown = train.meta.get("world", BUILTIN.name)
-    if flown != world.name:
-        raise ValueError(f"the data was collected in the {flown} world and the student is to "
-                         f"be checked in {world.name}: collect with --env {world.name} (or "
-                         f"distil with --env {flown})")
-    train, hold = (ds.first_commands(cfg.fhe_plan) for ds in (train, hold))
+    train, hold = plan_data(train, hold, cfg.fhe_plan, world)
     result: dict[str, Any] = {"teacher_source": str(teacher_path), "world": world.name,
                               "data": _data_record(paths, train, hold),
                               "config": to_dict(cfg)}
@@ -357,7 +403,7 @@ def run_distill(
 
 def summary_rows(result: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
     rows = []
-    for name in ("teacher", "student1", "student2", "fhe_student"):
+    for name in ("teacher", "student1", "student2", "fhe_student", "plan_student"):
         if name not in result:
             continue
         r = result[name]

@@ -211,15 +211,18 @@ def train_action_head(
 
 
 @torch.no_grad()
-def head_figures(head: ActionHead, latent: np.ndarray, target: np.ndarray) -> dict[str, Any]:
-    """How closely the head reproduces the library's action, exact tanh and paper polynomial."""
+def head_figures(head: ActionHead, latent: np.ndarray, target: np.ndarray,
+                 against: str = "library") -> dict[str, Any]:
+    """How closely the head reproduces its target (the library's action, or the teacher's
+    plan: `against` names it), with exact tanh and with the paper's polynomial."""
     z = torch.as_tensor(latent).float()
     out, pre = head.preactivations(z)
     poly = head.with_paper_tanh7()(z)
     allpre = torch.cat([p.flatten() for p in pre])
     return {
-        "vs_library": action_figures(target, torch.clamp(out, -1, 1).numpy()),
-        "vs_library_with_paper_tanh7": action_figures(target, torch.clamp(poly, -1, 1).numpy()),
+        f"vs_{against}": action_figures(target, torch.clamp(out, -1, 1).numpy()),
+        f"vs_{against}_with_paper_tanh7": action_figures(target,
+                                                         torch.clamp(poly, -1, 1).numpy()),
         "preactivation_fraction_outside_[-2,2]": float((allpre.abs() > 2).float().mean()),
         "preactivation_max_abs": float(allpre.abs().max()),
     }
