@@ -10,7 +10,10 @@ from typer.testing import CliRunner
 pytest.importorskip("PyFlyt", reason="PyFlyt is not installed: `make setup` installs it")
 
 from ciphernav.cli.main import app  # noqa: E402
+from ciphernav.cli.worlds import world_named  # noqa: E402
+from ciphernav.config import PPOConfig  # noqa: E402
 from ciphernav.rl.policy import load_teacher  # noqa: E402
+from ciphernav.rl.train import make_model  # noqa: E402
 
 
 def test_a_training_smoke_run_in_pyflyt_writes_a_teacher_and_its_figures(tmp_path):
@@ -27,3 +30,16 @@ def test_a_training_smoke_run_in_pyflyt_writes_a_teacher_and_its_figures(tmp_pat
     assert [r["file"] for r in rows] == ["checkpoints/teacher_128_steps.zip",
                                          "checkpoints/teacher_256_steps.zip", "teacher_final.zip"]
     load_teacher(tmp_path / "teacher.zip")
+
+
+def test_pyflyt_training_worlds_are_made_with_their_reward_terms_and_difficulty():
+    cfg = PPOConfig(n_envs=1, n_steps=16, batch_size=16, timesteps=16,
+                    train_rewards={"clearance_penalty": 0.7}, train_difficulties=("hard",))
+    model = make_model(cfg, world=world_named("pyflyt"))
+    assert model.env is not None
+    try:
+        model.env.reset()
+        (made,) = model.env.get_attr("cfg")
+        assert made.clearance_penalty == 0.7 and made.difficulty == "hard"
+    finally:
+        model.env.close()

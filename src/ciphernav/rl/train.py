@@ -7,6 +7,7 @@ is the built-in one unless an `EnvFactory` (e.g. AirSim's) is given.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import shutil
 import time
@@ -20,8 +21,8 @@ import torch
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from ciphernav.config import PPOConfig, SimConfig, save, to_dict
 from ciphernav.provenance import write_json
@@ -92,15 +93,10 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
         raise ValueError(f"the {world.name} world flies at most {world.max_envs} env(s) at once, "
                          f"n_envs is {cfg.n_envs}")
     sim = sim or SimConfig(difficulty=cfg.difficulty)
-    vec_cls = SubprocVecEnv if cfg.n_envs > 1 else DummyVecEnv
     delayed: Callable[[gym.Env], gym.Env] | None = None
     if cfg.plan > 1 or cfg.latency > 0:
         delayed = functools.partial(DelayedPlanEnv, plan=cfg.plan, latency=cfg.latency, dt=sim.dt)
-    env = make_vec_env(world.make, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls,
-                       env_kwargs={"config": sim}, wrapper_class=delayed)
-    options = training_options(cfg)
-    if any(options):
-        env.set_options(options)  # applied by the first reset (learn's); worlds keep options
+    env = training_envs(cfg, sim, world, delayed)
     hyper: dict[str, Any] = {
         "n_steps": cfg.n_steps, "batch_size": cfg.batch_size, "n_epochs": cfg.n_epochs,
         "learning_rate": learning_rate(cfg), "gamma": cfg.gamma, "gae_lambda": cfg.gae_lambda,
@@ -124,6 +120,25 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
     if isinstance(model.policy.mlp_extractor, SharedTrunkExtractor):
         model.policy.mlp_extractor.critic_detached = cfg.detach_critic
     return model
+
+
+def training_envs(cfg: PPOConfig, sim: SimConfig, world: EnvFactory,
+                  wrapper: Callable[[gym.Env], gym.Env] | None) -> VecEnv:
+    """`cfg.n_envs` training worlds in parallel processes (one: in this process), as SB3's
+    `make_vec_env` makes them (world i seeded `seed + i`, under a Monitor, then `wrapper`),
+    each made with its own `training_options` (a world such as PyFlyt's takes options only
+    when it is made)."""
+    def maker(rank: int, options: dict[str, Any]) -> Callable[[], gym.Env]:
+        def make() -> gym.Env:
+            env: gym.Env = Monitor(world.make(config=dataclasses.replace(sim, **options)))
+            env.action_space.seed(cfg.seed + rank)
+            return wrapper(env) if wrapper is not None else env
+        return make
+
+    vec_cls = SubprocVecEnv if cfg.n_envs > 1 else DummyVecEnv
+    env = vec_cls([maker(i, o) for i, o in enumerate(training_options(cfg))])
+    env.seed(cfg.seed)
+    return env
 
 
 def training_options(cfg: PPOConfig) -> list[dict[str, Any]]:
