@@ -27,18 +27,17 @@ console = Console()
 
 STRAIGHT_NAME = "straight"  # `evaluate --policy straight`: no model, never steer
 
+
 def reward_terms(pairs: list[str]) -> dict[str, float]:
     """`--train-reward TERM=VALUE` options as a dict; PPOConfig checks the names."""
     terms = {}
     for pair in pairs:
-        name, sep, value = pair.partition("=")
+        name, _, value = pair.partition("=")
         try:
             terms[name.strip()] = float(value)
         except ValueError:
-            sep = ""
-        if not sep:
             raise typer.BadParameter(f"{pair!r} is not TERM=NUMBER (e.g. clearance_penalty=0.3)",
-                                     param_hint="--train-reward")
+                                     param_hint="--train-reward") from None
     return terms
 
 
