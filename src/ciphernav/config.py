@@ -127,6 +127,10 @@ class PPOConfig:
     # {"clearance_penalty": 0.3}); validation and evaluation count successes, which no reward
     # term changes.
     train_rewards: dict[str, float] = dataclasses.field(default_factory=dict)
+    # An entropy schedule: the entropy bonus decays linearly from `ent_coef` at the start to
+    # this at the end of the run (None: `ent_coef` throughout), so that early updates keep
+    # exploring and late ones settle.
+    ent_coef_final: float | None = None
 
     def __post_init__(self) -> None:
         unknown = [d for d in self.train_difficulties if d not in DIFFICULTIES]
@@ -146,6 +150,12 @@ class PPOConfig:
         if final is not None and not 0 <= final <= self.learning_rate:
             raise ValueError(f"learning_rate_final must lie in [0, learning_rate "
                              f"{self.learning_rate}], got {final}")
+        if not self.ent_coef >= 0:
+            raise ValueError(f"ent_coef must be >= 0, got {self.ent_coef}")
+        ent_final = self.ent_coef_final
+        if ent_final is not None and not 0 <= ent_final <= self.ent_coef:
+            raise ValueError(f"ent_coef_final must lie in [0, ent_coef {self.ent_coef}], "
+                             f"got {ent_final}")
         if self.timesteps < 1 or self.n_envs < 1 or self.plan < 1:
             raise ValueError("timesteps >= 1, n_envs >= 1 and plan >= 1 are required")
         if not self.latency >= 0:

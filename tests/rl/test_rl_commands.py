@@ -62,15 +62,17 @@ def seen(monkeypatch):
     return seen
 
 
-def test_train_passes_the_difficulty_curriculum_and_reward_terms_to_ppo(tmp_path, seen):
+def test_train_passes_the_curriculum_reward_terms_and_entropy_schedule_to_ppo(tmp_path, seen):
     result = runner.invoke(app, ["train", "--out", str(tmp_path), "--train-difficulty", "medium",
                                  "--train-difficulty", "hard", "--train-reward",
                                  "clearance_penalty=0.3", "--train-reward",
-                                 "clearance_distance=1.5"])
+                                 "clearance_distance=1.5", "--ent-coef", "0.01",
+                                 "--ent-coef-final", "0"])
     assert result.exit_code == 0, result.output
     cfg = seen["cfg"]
     assert cfg.train_difficulties == ("medium", "hard") and cfg.difficulty == "medium"
     assert cfg.train_rewards == {"clearance_penalty": 0.3, "clearance_distance": 1.5}
+    assert cfg.ent_coef == 0.01 and cfg.ent_coef_final == 0.0
 
 
 @pytest.mark.parametrize("args, message", [
@@ -78,8 +80,10 @@ def test_train_passes_the_difficulty_curriculum_and_reward_terms_to_ppo(tmp_path
     (["--train-reward", "clearance_penalty=lots"], "is not TERM=NUMBER"),
     (["--train-reward", "max_depth=3"], "is not a reward term"),
     (["--train-difficulty", "brutal"], "unknown training difficulty"),
+    (["--ent-coef", "0.01", "--ent-coef-final", "0.1"], "ent_coef_final must lie in"),
 ])
-def test_train_refuses_a_malformed_curriculum_or_reward_term(tmp_path, seen, args, message):
+def test_train_refuses_a_malformed_curriculum_reward_or_entropy_schedule(tmp_path, seen, args,
+                                                                          message):
     result = runner.invoke(app, ["train", "--out", str(tmp_path), *args])
     assert result.exit_code == 2
     assert message in " ".join(result.output.replace("│", " ").split())

@@ -7,6 +7,8 @@ import torch
 from ciphernav.config import PPOConfig
 from ciphernav.rl.policy import NotATeacherError, TeacherPolicy, load_teacher
 from ciphernav.rl.train import (
+    EntropySchedule,
+    entropy_coefficient,
     learning_rate,
     make_model,
     plan_size,
@@ -79,6 +81,35 @@ def test_learning_rate_decays_linearly_to_the_final_value():
 def test_final_learning_rate_above_the_start_is_refused():
     with pytest.raises(ValueError, match="learning_rate_final"):
         PPOConfig(learning_rate=1e-4, learning_rate_final=1e-3)
+
+
+def test_entropy_bonus_decays_linearly_to_the_final_value():
+    schedule = entropy_coefficient(PPOConfig(ent_coef=0.01, ent_coef_final=0.0))
+    assert schedule(1.0) == pytest.approx(0.01) and schedule(0.0) == 0.0
+    assert schedule(0.25) == pytest.approx(0.0025)
+    assert entropy_coefficient(PPOConfig(ent_coef=0.02))(0.0) == pytest.approx(0.02)
+
+
+@pytest.mark.parametrize("start, final", [(0.01, 0.02), (0.01, -0.001), (-0.01, None)])
+def test_entropy_bonus_that_is_negative_or_grows_is_refused(start, final):
+    with pytest.raises(ValueError, match="ent_coef"):
+        PPOConfig(ent_coef=start, ent_coef_final=final)
+
+
+def test_each_ppo_update_uses_the_scheduled_entropy_bonus(smoke_run):
+    out, _ = smoke_run
+    cfg = PPOConfig(n_envs=1, n_steps=64, batch_size=64, n_epochs=1, timesteps=256, seed=3,
+                    init=str(out / "teacher.zip"), ent_coef=0.04, ent_coef_final=0.0)
+    model = make_model(cfg)
+    used, update = [], model.train
+
+    def recording_update() -> None:
+        used.append(model.ent_coef)
+        update()
+
+    model.train = recording_update
+    model.learn(cfg.timesteps, callback=EntropySchedule(cfg, cfg.timesteps))
+    assert used == pytest.approx([0.03, 0.02, 0.01, 0.0])
 
 
 def test_fine_tuning_starts_from_the_given_teacher_with_this_runs_hyperparameters(smoke_run):

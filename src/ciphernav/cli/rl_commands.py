@@ -83,6 +83,11 @@ def train_cmd(
         None, "--train-reward", help="TERM=VALUE: a reward term of the training worlds (e.g. "
         "clearance_penalty=0.3; repeat the option); success, which validation counts, does "
         "not depend on it"),
+    ent_coef: float = typer.Option(PPOConfig.ent_coef, "--ent-coef", min=0.0,
+                                   help="PPO's entropy bonus (at the start of the run)"),
+    ent_coef_final: float = typer.Option(None, "--ent-coef-final", min=0.0,
+                                         help="decay the entropy bonus linearly to this "
+                                         "(default: constant)"),
     env: str = ENV,
     airsim_host: str = AIRSIM_HOST,
     airsim_port: int = AIRSIM_PORT,
@@ -111,7 +116,8 @@ def train_cmd(
                         init_log_std=init_log_std, freeze_norm=freeze_norm,
                         critic_warmup=critic_warmup, detach_critic=detach_critic,
                         train_difficulties=tuple(train_difficulty or ()),
-                        train_rewards=reward_terms(train_reward or []))
+                        train_rewards=reward_terms(train_reward or []),
+                        ent_coef=ent_coef, ent_coef_final=ent_coef_final)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
     try:

@@ -85,6 +85,32 @@ def learning_rate(cfg: PPOConfig) -> float | Callable[[float], float]:
     return lambda remaining: final + (start - final) * remaining
 
 
+def entropy_coefficient(cfg: PPOConfig) -> Callable[[float], float]:
+    """The entropy bonus at a fraction `remaining` of the run still to go (1 -> 0): constant
+    `ent_coef`, or linear from it to `ent_coef_final`."""
+    start = cfg.ent_coef
+    final = start if cfg.ent_coef_final is None else cfg.ent_coef_final
+    return lambda remaining: final + (start - final) * remaining
+
+
+class EntropySchedule(BaseCallback):
+    """Sets PPO's `ent_coef` before each update from `entropy_coefficient` (SB3 keeps it a
+    constant; its updates read the attribute)."""
+
+    def __init__(self, cfg: PPOConfig, total: int) -> None:
+        super().__init__()
+        self.schedule, self.total = entropy_coefficient(cfg), total
+
+    def _on_training_start(self) -> None:
+        self.model.ent_coef = self.schedule(1.0)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.model.ent_coef = self.schedule(max(1.0 - self.num_timesteps / self.total, 0.0))
+
+
 def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory = BUILTIN) -> PPO:
     """A fresh PPO learner on `cfg.n_envs` parallel worlds."""
     if cfg.seed + cfg.n_envs >= EVAL_SEED_BASE:
@@ -234,7 +260,8 @@ def train(
     checkpoints = CheckpointCallback(max(cfg.checkpoint_every // cfg.n_envs, 1),
                                      str(out / "checkpoints"), name_prefix="teacher")
     model.learn(total_timesteps=cfg.timesteps,
-                callback=CallbackList([RichProgress(cfg.timesteps, progress), checkpoints]))
+                callback=CallbackList([RichProgress(cfg.timesteps, progress), checkpoints,
+                                       EntropySchedule(cfg, cfg.timesteps)]))
     wall = time.perf_counter() - start
     if model.env is not None:  # set by make_model; SB3 types it optional
         model.env.close()
