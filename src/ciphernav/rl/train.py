@@ -101,14 +101,18 @@ class EntropySchedule(BaseCallback):
         super().__init__()
         self.schedule, self.total = entropy_coefficient(cfg), total
 
+    def _set(self, remaining: float) -> None:
+        assert isinstance(self.model, PPO)
+        self.model.ent_coef = self.schedule(remaining)
+
     def _on_training_start(self) -> None:
-        self.model.ent_coef = self.schedule(1.0)
+        self._set(1.0)
 
     def _on_step(self) -> bool:
         return True
 
     def _on_rollout_end(self) -> None:
-        self.model.ent_coef = self.schedule(max(1.0 - self.num_timesteps / self.total, 0.0))
+        self._set(max(1.0 - self.num_timesteps / self.total, 0.0))
 
 
 def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory = BUILTIN) -> PPO:
