@@ -9,7 +9,6 @@ import numpy as np
 
 from ciphernav.config import SimConfig
 from ciphernav.sim import obstacle_nav
-from ciphernav.sim.world import COLUMN, Obstacles
 
 SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "teacher" / "failures.py"
 TEACHER = Path("src/ciphernav/assets/teacher.zip")
@@ -22,16 +21,8 @@ def _load_script():
     return mod
 
 
-def _wall(cfg: SimConfig, rng) -> Obstacles:
-    """Columns from floor to ceiling across the whole corridor at x = 15."""
-    cy = np.arange(-cfg.corridor_half_width, cfg.corridor_half_width + 1e-9, 1.0)
-    n = cy.size
-    return Obstacles(np.full(n, COLUMN), np.full(n, 15.0), cy, np.full(n, 0.6),
-                     np.full(n, 0.6), np.zeros(n), np.full(n, cfg.ceiling))
-
-
-def test_a_wall_across_the_corridor_fails_every_episode_as_an_obstacle_collision(monkeypatch):
-    monkeypatch.setattr(obstacle_nav, "generate", _wall)
+def test_a_wall_across_the_corridor_fails_every_episode_as_an_obstacle_collision(
+        closed_corridor):
     result = _load_script().fly(TEACHER, seed=0, episodes=2)
     assert result["success_rate"] == 0.0 and result["endings"] == {"obstacle": 2}
     assert all(13.0 < f["position"][0] < 15.5 for f in result["failures"])

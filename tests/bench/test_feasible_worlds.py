@@ -9,8 +9,6 @@ from pathlib import Path
 import numpy as np
 
 from ciphernav.config import SimConfig
-from ciphernav.sim import obstacle_nav
-from ciphernav.sim.world import COLUMN, Obstacles
 
 SCRIPT = Path(__file__).resolve().parents[2] / "bench" / "feasible_worlds.py"
 
@@ -23,14 +21,6 @@ def _load_script():
     return mod
 
 
-def _wall(cfg: SimConfig, rng) -> Obstacles:
-    """Columns across the whole corridor at x = 15, touching each other."""
-    cy = np.arange(-cfg.corridor_half_width, cfg.corridor_half_width + 1e-9, 1.0)
-    n = cy.size
-    return Obstacles(np.full(n, COLUMN), np.full(n, 15.0), cy, np.full(n, 0.6),
-                     np.full(n, 0.6), np.zeros(n), np.full(n, cfg.ceiling))
-
-
 def test_a_found_path_flies_to_the_goal_in_the_real_world():
     fw = _load_script()
     cfg = SimConfig(goal_distance=30.0, difficulty="hard")
@@ -40,8 +30,7 @@ def test_a_found_path_flies_to_the_goal_in_the_real_world():
     assert not fw.replayed(7, cfg, np.zeros((3, 2)))
 
 
-def test_a_corridor_closed_by_a_wall_is_not_feasible(monkeypatch):
+def test_a_corridor_closed_by_a_wall_is_not_feasible(closed_corridor):
     fw = _load_script()
-    monkeypatch.setattr(obstacle_nav, "generate", _wall)
     found = fw.search(0, SimConfig(goal_distance=30.0), 0.1, 0.5, 500)
     assert not found.feasible and found.commands.shape == (0, 2)
