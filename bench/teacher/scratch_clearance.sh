@@ -3,8 +3,9 @@
 # PPO from a fresh policy for 800,000 steps (twice the shipped teacher's 400,000), the learning
 # rate decaying from 3e-4 to 0, training worlds charging clearance_penalty 0.3 within 1.5 m
 # (the first clearance round's terms). Checkpoints every 100,000 steps, chosen on 200
-# validation worlds (seed 9), reported on 200 (seed 0), compared on seed 6's 400 with clear2
-# and soup5. About 45 min alone on this 2-core machine.
+# validation worlds (seed 9), reported on 200 (seed 0), then flown on seed 6's 400 (where clear2
+# and soup5 fly 0.9625). 52 min on this 2-core machine beside the test suite; kept as
+# bench/teacher/teacher_scratch_clear.zip.
 set -euo pipefail
 export PATH="$PWD/.venv/bin:$PATH"  # run from the repository root after `make setup`
 OUT=${OUT:-runs}
