@@ -78,19 +78,21 @@ class RichProgress(BaseCallback):
 def learning_rate(cfg: PPOConfig) -> float | Callable[[float], float]:
     """The PPO learning rate: constant, or linear from `learning_rate` at the start to
     `learning_rate_final` at the end (SB3 passes the fraction of the run remaining, 1 -> 0)."""
-    final = cfg.learning_rate_final
-    if final is None:
+    if cfg.learning_rate_final is None:
         return cfg.learning_rate
-    start = cfg.learning_rate
+    return linear(cfg.learning_rate, cfg.learning_rate_final)
+
+
+def linear(start: float, final: float) -> Callable[[float], float]:
+    """A value going linearly from `start` to `final` as SB3's `remaining` goes from 1 to 0."""
     return lambda remaining: final + (start - final) * remaining
 
 
 def entropy_coefficient(cfg: PPOConfig) -> Callable[[float], float]:
     """The entropy bonus at a fraction `remaining` of the run still to go (1 -> 0): constant
     `ent_coef`, or linear from it to `ent_coef_final`."""
-    start = cfg.ent_coef
-    final = start if cfg.ent_coef_final is None else cfg.ent_coef_final
-    return lambda remaining: final + (start - final) * remaining
+    final = cfg.ent_coef if cfg.ent_coef_final is None else cfg.ent_coef_final
+    return linear(cfg.ent_coef, final)
 
 
 class EntropySchedule(BaseCallback):
