@@ -6,15 +6,18 @@
 # plan student chosen on validation worlds (seed 9); then the encrypted flight, served. About
 # 90 min on this 2-core machine (the training 10 min, its validation 15 min, each distillation
 # 2-4 min plus its closed-loop check, the encrypted flight 15-20 min).
+# INIT is the built-in teacher it starts from: by default the one shipped until 2026-12-24
+# (bench/teacher/teacher_first.zip), which the shipped PyFlyt models come from.
 set -euo pipefail
 export PATH="$PWD/.venv/bin:$PATH"  # run from the repository root after `make setup`
 OUT=${OUT:-runs/pf2}
+INIT=${INIT:-bench/teacher/teacher_first.zip}
 SHAPE=(--filters 16 --kernel 6 --stride 4 --hidden 64 --no-fc2)
 mkdir -p "$OUT"
 data() { for f in "$@"; do printf -- '--data %s ' "$OUT/$f.npz"; done; }
 # 1. the teacher: PPO in PyFlyt from the built-in teacher, BatchNorm statistics frozen, the
 #    critic's loss kept off the shared trunk, exploration std 0.22; checkpoint by validation
-ciphernav train --env pyflyt --init src/ciphernav/assets/teacher.zip --freeze-norm \
+ciphernav train --env pyflyt --init "$INIT" --freeze-norm \
   --detach-critic --init-log-std -1.5 --n-envs 8 --learning-rate 3e-5 --lr-final 0 \
   --timesteps 40960 --checkpoint-every 10240 --validation-episodes 100 --eval-episodes 100 \
   --out "$OUT/teacher"

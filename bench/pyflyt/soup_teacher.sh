@@ -5,12 +5,14 @@
 # three chosen teachers (the shipped one included), flown on the evaluation worlds of seed 0
 # (the 100) and the fresh sets of seeds 2 and 3 on which the shipped PyFlyt teacher
 # flew 0.87 and 0.81. About 45 min on this 2-core machine, both runs at once.
+# The built-in teacher here is the one shipped until 2026-12-24, kept as
+# bench/teacher/teacher_first.zip (the shipped teacher.zip is now bench/teacher/scratch_clearance.sh's).
 set -euo pipefail
 export PATH="$PWD/.venv/bin:$PATH"  # run from the repository root after `make setup`
 OUT=${OUT:-runs/pfsoup}
 mkdir -p "$OUT"
 run() {
-  ciphernav train --env pyflyt --init src/ciphernav/assets/teacher.zip --freeze-norm \
+  ciphernav train --env pyflyt --init bench/teacher/teacher_first.zip --freeze-norm \
     --detach-critic --init-log-std -1.5 --n-envs 8 --learning-rate 3e-5 --lr-final 0 \
     --timesteps 40960 --checkpoint-every 10240 --validation-episodes 100 --eval-episodes 100 \
     --seed "$1" --out "$OUT/teacher_s$1"

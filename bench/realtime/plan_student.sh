@@ -4,10 +4,12 @@
 # the shipped one, two collections flown by that student under 1.5-2.5 s latency and labelled
 # by the teacher, the student retrained on all of it; then the latency sweep. About 70 min of
 # CPU on this 2-core machine (the plan labels, 50 teacher steps each, dominate).
+# The built-in teacher here is the one shipped until 2026-12-24, kept as
+# bench/teacher/teacher_first.zip (the shipped teacher.zip is now bench/teacher/scratch_clearance.sh's).
 set -euo pipefail
 export PATH="$PWD/.venv/bin:$PATH"  # run from the repository root after `make setup`
 OUT=${OUT:-runs/rt}
-T=src/ciphernav/assets/teacher.zip
+T=bench/teacher/teacher_first.zip
 mkdir -p "$OUT"
 for s in 3000000 3100000; do
   ciphernav collect --policy $T --plan 50 --latency 0,0.5,1,2 --every 2 --steps 10000 \

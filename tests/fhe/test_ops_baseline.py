@@ -10,6 +10,10 @@ are compared as their exact hex form, arrays as SHA-256 of their bytes: bit-iden
 outputs, weights, diagonals, layouts, levels and rotation keys. The on-disk format is
 unchanged: the shipped program.json saves back to the same text. The plans are compiled with
 Horner's giant chain (`lazy_key_bytes=0`), the only form of a linear layer there was then.
+The student_fhe entries were re-recorded on 2026-12-24 by this file's functions, when the
+shipped student was redistilled from the new teacher (same shape, same plan apart from its
+weights and decode scales); until then the current code reproduced aaf5afc's record of the
+previous Program bit for bit.
 """
 
 from __future__ import annotations
