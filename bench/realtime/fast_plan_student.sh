@@ -1,63 +1,85 @@
 #!/usr/bin/env bash
 # The fast FHE-aware plan student (src/ciphernav/assets/realtime): the shape the cost model
 # chose (bench/student_shapes.py: conv 16 filters 6x6 stride 4, fc1 64, no fc2; depth 5),
-# distilled from the shipped teacher, grown to a plan of 20 commands, improved by DAgger under
-# 0.4-0.75 s latency; the shipped one is q2, chosen among p1, q1 and q2 on validation worlds
-# (seed 9); then the latency sweep on evaluation worlds. About 75 min on this 2-core machine.
+# distilled from the shipped teacher, grown to a plan of 20 commands, improved by two DAgger
+# rounds under 0.4-0.75 s latency, a line w on four times the labels and a line f whose DAgger
+# labels start from where the drone is when an answer lands; the shipped one is chosen among
+# them on validation worlds (seed 9, 200 at 0.5 s). About 80 min on this 2-core machine.
+# (The first teacher's student also had a line p0-p2 grown from a_probe; it lost to the a2
+# line, so this recipe trains the a2 line only.)
 set -euo pipefail
 export PATH="$PWD/.venv/bin:$PATH"  # run from the repository root after `make setup`
 OUT=${OUT:-runs/fast}
 T=src/ciphernav/assets/teacher.zip
 SHAPE=(--filters 16 --kernel 6 --stride 4 --hidden 64 --no-fc2)
+THREADS=${THREADS:-2}
 mkdir -p "$OUT"
 plans() { for f in "$@"; do printf -- '--data %s ' "$OUT/$f.npz"; done; }
+# Each step is skipped when its output is there, so an interrupted run goes on where it stopped.
 # 1. the hold-last student: 300,000 teacher steps, 10 epochs; then 300,000 more, 5 epochs on all
-ciphernav collect --policy $T --steps 300000 --seed 4000000 --out "$OUT/data_a.npz"
-ciphernav distill-fhe --teacher $T --out "$OUT/a_probe" --data "$OUT/data_a.npz" "${SHAPE[@]}" \
-  --epochs 10 --episodes 100
-ciphernav collect --policy $T --steps 300000 --seed 4100000 --out "$OUT/data_b.npz"
-ciphernav distill-fhe --teacher $T --out "$OUT/a2" --data "$OUT/data_a.npz" \
-  --data "$OUT/data_b.npz" --init "$OUT/a_probe/student_fhe.pt" --epochs 5 --episodes 100 \
-  --threads 2
+[ -f "$OUT/data_a.npz" ] || ciphernav collect --policy $T --steps 300000 --seed 4000000 \
+  --out "$OUT/data_a.npz"
+[ -f "$OUT/a_probe/program/program.json" ] || ciphernav distill-fhe --teacher $T --out "$OUT/a_probe" \
+  --data "$OUT/data_a.npz" "${SHAPE[@]}" --epochs 10 --episodes 100 --threads "$THREADS"
+[ -f "$OUT/data_b.npz" ] || ciphernav collect --policy $T --steps 300000 --seed 4100000 \
+  --out "$OUT/data_b.npz"
+[ -f "$OUT/a2/program/program.json" ] || ciphernav distill-fhe --teacher $T --out "$OUT/a2" \
+  --data "$OUT/data_a.npz" --data "$OUT/data_b.npz" --init "$OUT/a_probe/student_fhe.pt" \
+  --epochs 5 --episodes 100 --threads "$THREADS"
 # 2. plans of 20 commands: 40,000 teacher-flown states labelled with the teacher's next 20
 for s in 4500000 4600000; do
-  ciphernav collect --policy $T --plan 20 --latency 0,0.25,0.5,1 --every 2 --steps 20000 \
-    --seed $s --out "$OUT/plan_r0_$s.npz"
+  [ -f "$OUT/plan_r0_$s.npz" ] || ciphernav collect --policy $T --plan 20 \
+    --latency 0,0.25,0.5,1 --every 2 --steps 20000 --seed $s --out "$OUT/plan_r0_$s.npz"
 done
 R0=(plan_r0_4500000 plan_r0_4600000)
 # 3. DAgger: states a plan student visits flying under latency, labelled by the teacher.
 #    states POLICY LATENCIES NAME SEED...: 12,000 states per seed -> $OUT/NAME_SEED.npz
+#    (FROM_ARRIVAL=--from-arrival: each label starts from where the drone is when the answer lands)
 states() {
   local policy=$1 lat=$2 name=$3; shift 3
   for s in "$@"; do
-    ciphernav collect --policy "$OUT/$policy/student_fhe.pt" --teacher $T --plan 20 \
-      --latency "$lat" --every 2 --steps 12000 --seed "$s" --out "$OUT/${name}_$s.npz"
+    [ -f "$OUT/${name}_$s.npz" ] || ciphernav collect --policy "$OUT/$policy/student_fhe.pt" \
+      --teacher $T --plan 20 --latency "$lat" --every 2 --steps 12000 --seed "$s" \
+      ${FROM_ARRIVAL:-} --out "$OUT/${name}_$s.npz"
   done
 }
 #    student NAME INIT EPOCHS LATENCY DATA...: the plan student grown from / trained on from INIT
 student() {
   local name=$1 init=$2 epochs=$3 lat=$4; shift 4
+  [ -f "$OUT/$name/program/program.json" ] && return
   ciphernav distill-fhe --teacher $T --out "$OUT/$name" $(plans "$@") --plan 20 \
     --init "$OUT/$init/student_fhe.pt" --epochs "$epochs" --latency "$lat" --episodes 100 \
-    --threads 2
+    --threads "$THREADS"
 }
-#    two rounds of the first line (p0, p1, grown from a_probe), one of the second (q1, from a2)
-student p0 a_probe 8 0.6 "${R0[@]}"
-states p0 0.5,0.75 plan_r1 4700000 4800000
-R1=("${R0[@]}" plan_r1_4700000 plan_r1_4800000)
-student p1 p0 6 0.6 "${R1[@]}"
-states p1 0.5,0.75 plan_r2 4900000 5000000
-R2=("${R1[@]}" plan_r2_4900000 plan_r2_5000000)
-student q1 a2 8 0.6 "${R2[@]}"
+student q0 a2 8 0.6 "${R0[@]}"
+states q0 0.5,0.75 plan_q0 4700000 4800000
+R1=("${R0[@]}" plan_q0_4700000 plan_q0_4800000)
+student q1 q0 6 0.6 "${R1[@]}"
 states q1 0.4,0.6 plan_q1 5100000 5200000
-student q2 q1 6 0.5 "${R2[@]}" plan_q1_5100000 plan_q1_5200000
-# 4. the choice, on validation worlds (seed 9, 200 of them) at 0.5 s
+student q2 q1 6 0.5 "${R1[@]}" plan_q1_5100000 plan_q1_5200000
+# 4. a line with four times the labels (w): 160,000 teacher-flown plan labels, and two DAgger
+#    rounds of 48,000 states each at 0.4-0.6 s; each collection skipped if its file is there
+for s in 4500000 4600000 5300000 5400000 5500000 5600000 5700000 5800000; do
+  [ -f "$OUT/plan_r0_$s.npz" ] || ciphernav collect --policy $T --plan 20 \
+    --latency 0,0.25,0.5,1 --every 2 --steps 20000 --seed $s --out "$OUT/plan_r0_$s.npz"
+done
+W0=(plan_r0_4500000 plan_r0_4600000 plan_r0_5300000 plan_r0_5400000 plan_r0_5500000
+    plan_r0_5600000 plan_r0_5700000 plan_r0_5800000)
+student w0 a2 8 0.5 "${W0[@]}"
+states w0 0.4,0.5,0.6 plan_w0 5900000 6000000 6100000 6200000
+W1=("${W0[@]}" plan_w0_5900000 plan_w0_6000000 plan_w0_6100000 plan_w0_6200000)
+student w1 w0 6 0.5 "${W1[@]}"
+states w1 0.4,0.5,0.6 plan_w1 6300000 6400000 6500000 6600000
+student w2 w1 6 0.5 "${W1[@]}" plan_w1_6300000 plan_w1_6400000 plan_w1_6500000 plan_w1_6600000
+# 5. the f line: w0's two DAgger rounds again (the same worlds), labelled from arrival
+FROM_ARRIVAL=--from-arrival states w0 0.4,0.5,0.6 plan_f0 5900000 6000000 6100000 6200000
+F1=("${W0[@]}" plan_f0_5900000 plan_f0_6000000 plan_f0_6100000 plan_f0_6200000)
+student f1 w0 6 0.5 "${F1[@]}"
+FROM_ARRIVAL=--from-arrival states f1 0.4,0.5,0.6 plan_f1 6300000 6400000 6500000 6600000
+student f2 f1 6 0.5 "${F1[@]}" plan_f1_6300000 plan_f1_6400000 plan_f1_6500000 plan_f1_6600000
+# 6. the choice, on validation worlds (seed 9, 200 of them) at 0.5 s
 mkdir -p "$OUT/sel"
-for m in p1 q1 q2; do cp "$OUT/$m/student_fhe.pt" "$OUT/sel/$m.pt"; done
-ciphernav latency-sweep --policy "$OUT/sel/p1.pt" --policy "$OUT/sel/q1.pt" \
-  --policy "$OUT/sel/q2.pt" --latencies 0.5 --episodes 200 --seed 9 \
-  --json "$OUT/latency_sweep_selection_seed9.json"
-# 5. success against latency on evaluation worlds, beside the teacher and the shipped student
-ciphernav latency-sweep --policy $T --policy src/ciphernav/assets/student_fhe.pt \
-  --policy "$OUT/a2/student_fhe.pt" --policy "$OUT/q2/student_fhe.pt" \
-  --latencies 0,0.25,0.5,0.75,1,2,3 --episodes 100 --json "$OUT/latency_sweep.json"
+M=(q0 q1 q2 w0 w1 w2 f1 f2)
+for m in "${M[@]}"; do cp "$OUT/$m/student_fhe.pt" "$OUT/sel/$m.pt"; done
+ciphernav latency-sweep $(for m in "${M[@]}"; do printf -- '--policy %s ' "$OUT/sel/$m.pt"; done) \
+  --latencies 0.5 --episodes 200 --seed 9 --json "$OUT/latency_sweep_selection_seed9.json"
