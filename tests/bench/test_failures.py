@@ -26,6 +26,8 @@ def test_a_wall_across_the_corridor_fails_every_episode_as_an_obstacle_collision
     result = _load_script().fly(TEACHER, seed=0, episodes=2)
     assert result["success_rate"] == 0.0 and result["endings"] == {"obstacle": 2}
     assert all(13.0 < f["position"][0] < 15.5 for f in result["failures"])
+    lateral, vertical = result["mean_abs_command"]
+    assert 0.0 < lateral <= 1.0 and 0.0 <= vertical <= 1.0  # it steers at the wall
 
 
 def test_each_way_out_is_named_by_where_the_drone_ended():
