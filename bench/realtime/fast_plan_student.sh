@@ -26,12 +26,15 @@ plans() { for f in "$@"; do printf -- '--data %s ' "$OUT/$f.npz"; done; }
 [ -f "$OUT/a2/program/program.json" ] || ciphernav distill-fhe --teacher $T --out "$OUT/a2" \
   --data "$OUT/data_a.npz" --data "$OUT/data_b.npz" --init "$OUT/a_probe/student_fhe.pt" \
   --epochs 5 --episodes 100 --threads "$THREADS"
-# 2. plans of 20 commands: 40,000 teacher-flown states labelled with the teacher's next 20
-for s in 4500000 4600000; do
+# 2. plans of 20 commands: 160,000 teacher-flown states labelled with the teacher's next 20,
+#    20,000 per seed; the q line trains on the first two seeds' (R0), the w and f lines on all (W0)
+W0=()
+for s in 4500000 4600000 5300000 5400000 5500000 5600000 5700000 5800000; do
   [ -f "$OUT/plan_r0_$s.npz" ] || ciphernav collect --policy $T --plan 20 \
     --latency 0,0.25,0.5,1 --every 2 --steps 20000 --seed $s --out "$OUT/plan_r0_$s.npz"
+  W0+=("plan_r0_$s")
 done
-R0=(plan_r0_4500000 plan_r0_4600000)
+R0=("${W0[@]:0:2}")
 # 3. DAgger: states a plan student visits flying under latency, labelled by the teacher.
 #    states POLICY LATENCIES NAME SEED...: 12,000 states per seed -> $OUT/NAME_SEED.npz
 #    (FROM_ARRIVAL=--from-arrival: each label starts from where the drone is when the answer lands)
@@ -57,14 +60,8 @@ R1=("${R0[@]}" plan_q0_4700000 plan_q0_4800000)
 student q1 q0 6 0.6 "${R1[@]}"
 states q1 0.4,0.6 plan_q1 5100000 5200000
 student q2 q1 6 0.5 "${R1[@]}" plan_q1_5100000 plan_q1_5200000
-# 4. a line with four times the labels (w): 160,000 teacher-flown plan labels, and two DAgger
-#    rounds of 48,000 states each at 0.4-0.6 s; each collection skipped if its file is there
-for s in 4500000 4600000 5300000 5400000 5500000 5600000 5700000 5800000; do
-  [ -f "$OUT/plan_r0_$s.npz" ] || ciphernav collect --policy $T --plan 20 \
-    --latency 0,0.25,0.5,1 --every 2 --steps 20000 --seed $s --out "$OUT/plan_r0_$s.npz"
-done
-W0=(plan_r0_4500000 plan_r0_4600000 plan_r0_5300000 plan_r0_5400000 plan_r0_5500000
-    plan_r0_5600000 plan_r0_5700000 plan_r0_5800000)
+# 4. a line with four times the labels (w): all 160,000 teacher-flown plan labels, and two
+#    DAgger rounds of 48,000 states each at 0.4-0.6 s
 student w0 a2 8 0.5 "${W0[@]}"
 states w0 0.4,0.5,0.6 plan_w0 5900000 6000000 6100000 6200000
 W1=("${W0[@]}" plan_w0_5900000 plan_w0_6000000 plan_w0_6100000 plan_w0_6200000)

@@ -12,7 +12,7 @@ T=src/ciphernav/assets/teacher.zip
 S2=src/ciphernav/assets/student2.pt
 mkdir -p "$OUT/sel"
 # 1. 160,000 teacher-flown states labelled with the teacher's next 20 commands (the same files
-#    as bench/realtime/fast_plan_student.sh's steps 2 and 4: R0DIR=runs/fast reuses them)
+#    as bench/realtime/fast_plan_student.sh's step 2: R0DIR=runs/fast reuses them)
 R0DIR=${R0DIR:-$OUT}
 R0=()
 for s in 4500000 4600000 5300000 5400000 5500000 5600000 5700000 5800000; do
