@@ -14,7 +14,11 @@ def _fly(drone: Drone, steps: int, answer, seconds) -> list:
     for _ in range(steps):
         drone.deliver()
         if drone.wants_decision:
-            drone.ask(answer(drone.step), seconds(drone.decisions))
+            plan = answer(drone.step)
+            if plan is None:  # the drone asks, the answer never comes
+                drone.wait(1e9)
+            else:
+                drone.ask(plan, seconds(drone.decisions))
         flown.append(drone.command())
         drone.advance()
     return flown
@@ -38,7 +42,7 @@ def test_zero_latency_is_lockstep_each_step_flies_its_own_answer():
 
 def test_fixed_delay_applies_each_answer_at_the_right_step_and_holds_meanwhile():
     # a one-command policy whose answer names the step it was asked at; delay 0.25 s = 3 steps
-    d = Drone(0.1)
+    d = Drone(0.1, catch_up=False)
     flown = _fly(d, 10, lambda s: np.array([float(s), 0.0]), lambda k: 0.25)
     # hover until the first answer (asked at 0) lands at step 3; the next is asked at 3, lands 6
     assert [c.value[0] for c in flown] == [0, 0, 0, 0, 0, 0, 3, 3, 3, 6]
@@ -49,7 +53,7 @@ def test_fixed_delay_applies_each_answer_at_the_right_step_and_holds_meanwhile()
 
 def test_a_plan_is_flown_from_its_frame_time_and_the_next_plan_replaces_its_rest():
     # plans of 8 commands; command i of the plan asked at step s is s * 100 + i
-    d = Drone(0.1)
+    d = Drone(0.1, catch_up=False)
     flown = _fly(d, 9, lambda s: np.array([[s * 100 + i, 0.0] for i in range(8)]),
                  lambda k: 0.2)
     values = [int(c.value[0]) for c in flown]
@@ -60,7 +64,7 @@ def test_a_plan_is_flown_from_its_frame_time_and_the_next_plan_replaces_its_rest
 
 
 def test_hold_last_baseline_past_the_end_of_a_plan():
-    d = Drone(0.1)
+    d = Drone(0.1, catch_up=False)
     flown = _fly(d, 6, lambda s: np.array([[1.0, 0.5], [0.2, 0.1]]), lambda k: 0.0 if k == 0
                  else 10.0)
     assert [tuple(c.value) for c in flown] == [(1.0, 0.5), (0.2, 0.1)] + [(0.2, 0.1)] * 4
@@ -68,7 +72,7 @@ def test_hold_last_baseline_past_the_end_of_a_plan():
 
 
 def test_an_answer_older_than_the_plan_in_force_is_dropped_and_counted():
-    d = Drone(0.1, in_flight=2)
+    d = Drone(0.1, in_flight=2, catch_up=False)
     # decision 0 (frame 0) is slow, decision 1 (frame 1) fast: 1 lands first, 0 is stale
     flown = _fly(d, 12, lambda s: np.array([[float(s), 0.0]] * 20),
                  lambda k: {0: 0.8, 1: 0.2}.get(k, 5.0))
@@ -78,9 +82,48 @@ def test_an_answer_older_than_the_plan_in_force_is_dropped_and_counted():
 
 
 def test_several_decisions_in_flight_are_asked_at_consecutive_steps():
-    d = Drone(0.1, in_flight=3)
+    d = Drone(0.1, in_flight=3, catch_up=False)
     _fly(d, 3, lambda s: np.zeros(2), lambda k: 10.0)
     assert [p.frame_step for p in d.pending] == [0, 1, 2]
+
+
+def test_catch_up_makes_the_commands_add_up_to_the_plan_over_twice_its_delay():
+    # a plan of 10 x (0.4, -0.2) asked at step 0 lands at step 3 after hovering 3 steps: the gap
+    # 3 x (0.4, -0.2) is closed over the next 3 steps, then the plan flies as it is
+    d = Drone(0.1)
+    flown = _fly(d, 8, lambda s: np.array([[0.4, -0.2]] * 10) if s == 0 else None,
+                 lambda k: 0.3 if k == 0 else 100.0)
+    values = np.array([c.value for c in flown])
+    np.testing.assert_allclose(values[:3], 0.0)
+    np.testing.assert_allclose(values[3:6], [[0.8, -0.4]] * 3)
+    np.testing.assert_allclose(values[6:], [[0.4, -0.2]] * 2)
+    np.testing.assert_allclose(values[:6].sum(axis=0), [6 * 0.4, 6 * -0.2])
+    assert [c.plan_step for c in flown[3:]] == [3, 4, 5, 6, 7]
+
+
+def test_catch_up_is_clipped_to_the_command_range_and_remaining_shows_it():
+    d = Drone(0.1)
+    _fly(d, 5, lambda s: np.array([[0.9, 0.0]] * 10) if s == 0 else None,
+         lambda k: 0.4 if k == 0 else 100.0)
+    # landed at step 4 after 4 hover steps: 0.9 + 0.9 clips to 1; one step of it flown
+    rest = d.remaining()
+    np.testing.assert_allclose(rest[:3, 0], 1.0)
+    np.testing.assert_allclose(rest[3:, 0], 0.9)
+    assert len(rest) == 10 - 5
+
+
+def test_catch_up_corrects_against_the_previous_plan_and_not_in_lockstep():
+    lock = Drone(0.1)
+    flown = _fly(lock, 4, lambda s: np.array([[0.1 * s, 0.0]] * 4), lambda k: 0.0)
+    np.testing.assert_allclose([c.value[0] for c in flown], [0.0, 0.1, 0.2, 0.3])
+    # plan 0 (all 0.2) lands at step 2 after 2 hover steps: 0.2 + 0.4 / 2 twice. Plan 1 (asked
+    # at 2, all 0.5) lands at 4 and closes the 2 x (0.5 - 0.4) it could not fly: 0.6 twice,
+    # so that steps 2-5 add up to plan 1's 4 x 0.5; then 0.5
+    d = Drone(0.1)
+    plans = {0: 0.2, 2: 0.5}
+    flown = _fly(d, 7, lambda s: np.array([[plans.get(s, 0.0), 0.0]] * 10),
+                 lambda k: 0.2 if k < 2 else 100.0)
+    np.testing.assert_allclose([c.value[0] for c in flown], [0, 0, 0.4, 0.4, 0.6, 0.6, 0.5])
 
 
 @pytest.mark.parametrize("text", ["-1", "nan", "inf", "fast", ""])

@@ -12,7 +12,7 @@ def test_evaluation_seeds_are_disjoint_from_training_seeds():
 def test_evaluate_reports_the_expected_keys_and_ranges():
     r = evaluate_policy(lambda o: np.zeros((len(o), 2), np.float32), episodes=3, seed=1)
     assert set(r) == {"episodes", "success_rate", "collision_rate", "mean_return", "mean_steps",
-                      "latency_seconds", "in_flight", "decisions", "dropped_plans",
+                      "latency_seconds", "in_flight", "catch_up", "decisions", "dropped_plans",
                       "late_plans", "held_steps"}
     assert r["decisions"] == 3 * r["mean_steps"] and r["held_steps"] == 0
     assert r["episodes"] == 3 and 0 <= r["success_rate"] <= 1

@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from ciphernav.cli.options import CATCH_UP
 from ciphernav.cli.worlds import (
     AIRSIM_CAMERA,
     AIRSIM_HOST,
@@ -146,6 +147,7 @@ def evaluate_cmd(
     latency: str = typer.Option("0", "--latency", help="seconds each decision takes while "
                                 "the world moves on (0: lockstep); plan models fly their plans"),
     in_flight: int = typer.Option(1, "--in-flight", min=1, help="decisions in flight at once"),
+    catch_up: bool = CATCH_UP,
 ) -> None:
     """Fly a policy over evaluation worlds: success rate, collisions, return, steps."""
     from ciphernav.provenance import write_json
@@ -158,7 +160,8 @@ def evaluate_cmd(
     act = straight_policy if str(policy) == STRAIGHT_NAME else load_batch_policy(policy)
     try:
         result = evaluate_policy(act, episodes, seed, SimConfig(difficulty=difficulty),
-                                 world=world, latency=lat, in_flight=in_flight)
+                                 world=world, latency=lat, in_flight=in_flight,
+                                 catch_up=catch_up)
     except world_errors() as exc:
         raise unavailable(env, exc) from exc
     if json_out is not None:
@@ -190,6 +193,7 @@ def latency_sweep_cmd(
     episodes: int = typer.Option(100, min=1),
     seed: int = typer.Option(0, help="evaluation seed (worlds disjoint from training)"),
     in_flight: int = typer.Option(1, "--in-flight", min=1, help="decisions in flight at once"),
+    catch_up: bool = CATCH_UP,
     json_out: Path = typer.Option(..., "--json", help="write the sweep here"),
     png: Path = typer.Option(None, "--png", help="the figure (default: beside the JSON)"),
     env: str = ENV,
@@ -209,7 +213,7 @@ def latency_sweep_cmd(
                                on_point=lambda p: console.print(
                                    f"{p.policy} at {p.latency_seconds:g} s: success "
                                    f"{p.success_rate:.2f} ({p.decisions} decisions)"),
-                               world=world)
+                               world=world, catch_up=catch_up)
     except world_errors() as exc:
         raise unavailable(env, exc) from exc
     lines = curves(result)

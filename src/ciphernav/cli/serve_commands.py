@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from ciphernav.cli.options import CATCH_UP
 from ciphernav.cli.worlds import ENV, unavailable, world_errors, world_named
 from ciphernav.config import FleetConfig, ServerConfig
 from ciphernav.sim.latency import Latency, LatencyError
@@ -181,6 +182,7 @@ def fly_cmd(
     secret_key: Path = typer.Option(None, help="also keep the secret key in this file (0600)"),
     ca_cert: Path = typer.Option(None, help="CA certificate to trust for an https:// server"),
     latency: str = LATENCY,
+    catch_up: bool = CATCH_UP,
     env: str = ENV,
 ) -> None:
     """Fly a world (--env: the built-in one by default) with every decision computed
@@ -225,7 +227,8 @@ def fly_cmd(
     try:
         with console.status("flying encrypted") as status:
             result = fly(session, episodes, seed, gif=gif, on_episode=episode_line,
-                         latency=lat, world=world, on_step=lambda r: status.update(
+                         latency=lat, world=world, catch_up=catch_up,
+                         on_step=lambda r: status.update(
                              f"episode {r.episode + 1}/{episodes}, step {r.step + 1}: "
                              f"decision took {r.step_seconds or float('nan'):.2f} s"))
     except world_errors() as exc:

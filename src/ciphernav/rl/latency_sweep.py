@@ -3,7 +3,8 @@
 Each policy (a model file: the teacher zip, a student, an FHE-aware student, a plan student)
 flies the same `episodes` evaluation worlds (evaluation seed `seed`) at each latency L, as
 `sim.latency` states: the world moves on while a decision is computed; a one-action policy
-holds its last command, a plan policy flies its plan from the time of its frame. Straight
+holds its last command, a plan policy flies its plan from the time of its frame (catching up
+with it, unless `catch_up` is False). Straight
 flight (never steering) is the floor every curve is read against. The worlds are the
 built-in obstacle world's unless `world` names another (PyFlyt, AirSim).
 """
@@ -46,12 +47,13 @@ class SweepPoint:
 def sweep_policy(name: str, policy: BatchPolicy, latencies: Sequence[float], episodes: int,
                  seed: int, sim: SimConfig | None = None, in_flight: int = 1,
                  on_point: Callable[[SweepPoint], None] | None = None,
-                 world: EnvFactory = BUILTIN) -> list[SweepPoint]:
+                 world: EnvFactory = BUILTIN, catch_up: bool = True) -> list[SweepPoint]:
     """`policy` at each latency, on the same worlds."""
     points = []
     for seconds in latencies:
         r = evaluate_policy(policy, episodes, seed, sim, world=world,
-                            latency=Latency(float(seconds)), in_flight=in_flight)
+                            latency=Latency(float(seconds)), in_flight=in_flight,
+                            catch_up=catch_up)
         point = SweepPoint(name, float(seconds), float(r["success_rate"]),
                            float(r["collision_rate"]), float(r["mean_steps"]),
                            int(r["decisions"]), int(r["late_plans"]), int(r["held_steps"]))
@@ -64,7 +66,7 @@ def sweep_policy(name: str, policy: BatchPolicy, latencies: Sequence[float], epi
 def latency_sweep(policies: dict[str, Path], latencies: Sequence[float] = DEFAULT_LATENCIES,
                   episodes: int = 100, seed: int = 0, sim: SimConfig | None = None,
                   in_flight: int = 1, on_point: Callable[[SweepPoint], None] | None = None,
-                  world: EnvFactory = BUILTIN) -> dict[str, Any]:
+                  world: EnvFactory = BUILTIN, catch_up: bool = True) -> dict[str, Any]:
     """Every policy (name -> model file) and straight flight at every latency (JSON-ready)."""
     if not policies:
         raise ValueError("give at least one policy")
@@ -74,8 +76,9 @@ def latency_sweep(policies: dict[str, Path], latencies: Sequence[float] = DEFAUL
                           world)
     for name, path in policies.items():
         points += sweep_policy(name, load_batch_policy(path), latencies, episodes, seed, sim,
-                               in_flight, on_point, world)
+                               in_flight, on_point, world, catch_up)
     return {"world": world.name, "episodes": episodes, "seed": seed, "in_flight": in_flight,
+            "catch_up": catch_up,
             "latencies": [float(s) for s in latencies],
             "policies": {name: str(path) for name, path in policies.items()},
             "points": [asdict(p) for p in points]}

@@ -80,7 +80,8 @@ class _Tally:
         for k in self.counts:
             self.counts[k] += figures[k]
 
-    def summary(self, latency: Latency, in_flight: int) -> dict[str, float | int]:
+    def summary(self, latency: Latency, in_flight: int, catch_up: bool
+                ) -> dict[str, float | int]:
         return {
             "episodes": int(self.returns.size),
             "success_rate": float(self.success.mean()),
@@ -89,6 +90,7 @@ class _Tally:
             "mean_steps": float(self.steps.mean()),
             "latency_seconds": float(latency.of(None)),
             "in_flight": int(in_flight),
+            "catch_up": bool(catch_up),
             **self.counts,
         }
 
@@ -143,13 +145,15 @@ def evaluate_policy(
     latency: Latency | None = None,
     in_flight: int = 1,
     first_episode: int = 0,
+    catch_up: bool = True,
 ) -> dict[str, float | int]:
     """Fly `episodes` evaluation worlds; success, collision rate, mean return and steps.
 
     The policy answers each observation with a plan (B, 2 P): P commands; P = 1 for a policy
     that makes no plans. With `latency` (fixed seconds; default 0, lockstep) the world keeps
     moving while a decision is computed, as `sim.latency` states: the drone flies its plan in
-    force and holds the last command past its end. The episodes fly in waves of at most
+    force (catching up with a plan that arrives late, unless `catch_up` is False) and holds the
+    last command past its end. The episodes fly in waves of at most
     `world.max_envs` (all at once in the built-in world), one policy call per step for every
     drone that asks a decision at that step. The worlds are evaluation episodes
     `first_episode .. first_episode + episodes - 1` of evaluation seed `seed`.
@@ -167,12 +171,12 @@ def evaluate_policy(
         for first in range(0, episodes, wave):
             episode = np.arange(first, min(first + wave, episodes))
             seeds = [evaluation_seed(seed, first_episode + int(e)) for e in episode]
-            drones = [Drone(cfg.dt, in_flight) for _ in episode]
+            drones = [Drone(cfg.dt, in_flight, catch_up=catch_up) for _ in episode]
             _fly_wave(policy, envs, episode, seeds, drones, latency, tally, on_episode)
     finally:
         for env in envs:
             env.close()
-    return tally.summary(latency, in_flight)
+    return tally.summary(latency, in_flight, catch_up)
 
 
 def record_frames(

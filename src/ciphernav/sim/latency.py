@@ -19,6 +19,21 @@ command"). A newer plan replaces the rest of the one in force. Until the first a
 the drone holds `initial` (hover: zero lateral and vertical velocity). `L = 0` is lockstep
 flight: the answer to step s's observation flies at step s.
 
+## Catching up with a plan (`catch_up`, on by default)
+A plan applied at `r_k > s_k` could not fly its first `m = r_k - s_k` commands: the drone flew
+others `f_s` then (the plan before it, or a held command). So it is off the path the plan
+predicts by what those steps commanded differently,
+
+    gap = sum_{s = s_k}^{r_k - 1} (plan[s - s_k] - f_s)       (command x dt units)
+
+and it closes the gap over the next `m` steps, flying `plan[s - s_k] + gap / m` there
+(clipped to the command range [-1, 1], so a large gap is only partly closed). Over
+`[s_k, r_k + m)` its commands then add up to the plan's: for a drone whose velocity follows the
+command (the built-in world; a first-order lag delays both alike) it is back on the plan's path
+when the correction ends, and flies the rest of the plan from there. It needs nothing but the
+commands the drone itself flew. A plan past its own end (`late`) counts its last command for
+the steps it has not. With `catch_up=False` the plan's commands fly as they are.
+
 ## Decisions in flight
 At most `in_flight` decisions are outstanding (1 by default: the next observation is sent at
 the step its predecessor's answer is applied). With more, a new observation is sent at every
@@ -145,8 +160,12 @@ class Drone:
     dropped: int = 0
     late: int = 0
     held_steps: int = 0
+    catch_up: bool = True
     _asked_at: int = -1
     _busy_until: int = 0
+    _flown: dict[int, np.ndarray] = field(default_factory=dict)
+    _fix: np.ndarray = field(default_factory=lambda: HOVER.copy())
+    _fix_until: int = 0
 
     def __post_init__(self) -> None:
         if self.in_flight < 1:
@@ -188,18 +207,43 @@ class Drone:
                 continue
             self.late += plan.late
             self.current = plan
+            self._catch_up(plan)
+
+    def _catch_up(self, plan: Plan) -> None:
+        """The correction that brings the drone back onto `plan`'s path (module docstring)."""
+        m = self.step - plan.frame_step
+        self._flown = {s: c for s, c in self._flown.items() if s >= plan.frame_step}
+        if not self.catch_up or m <= 0:
+            self._fix_until = 0
+            return
+        last = len(plan.commands) - 1
+        gap = sum(plan.commands[min(s - plan.frame_step, last)] - self._flown[s]
+                  for s in range(plan.frame_step, self.step))
+        self._fix = np.asarray(gap, dtype=np.float64) / m
+        self._fix_until = self.step + m
 
     def command(self) -> Command:
-        """The command for this step."""
+        """The command for this step (call it once per step: the drone remembers it)."""
         plan = self.current
         if plan is None:
             self.held_steps += 1
-            return Command(self.initial.copy(), None, None)
-        i = self.step - plan.frame_step
-        if i < len(plan.commands):
-            return Command(plan.commands[i].copy(), plan, i)
-        self.held_steps += 1
-        return Command(plan.commands[-1].copy(), plan, None)
+            cmd = Command(self.initial.copy(), None, None)
+        else:
+            i = self.step - plan.frame_step
+            if i >= len(plan.commands):
+                self.held_steps += 1
+            cmd = Command(self._planned(self.step), plan, i if i < len(plan.commands) else None)
+        self._flown[self.step] = cmd.value.copy()
+        return cmd
+
+    def _planned(self, step: int) -> np.ndarray:
+        """What the plan in force flies at `step`, with the catch-up correction."""
+        plan = self.current
+        assert plan is not None
+        value = plan.commands[min(step - plan.frame_step, len(plan.commands) - 1)].copy()
+        if step < self._fix_until:
+            value = np.clip(value + self._fix, -1.0, 1.0)
+        return value
 
     def advance(self) -> None:
         self.step += 1
@@ -209,10 +253,13 @@ class Drone:
         return (self.initial if self.current is None else self.current.commands[-1]).copy()
 
     def remaining(self) -> np.ndarray:
-        """The commands of the plan in force from this step on ((0, 2) when none)."""
+        """What the plan in force flies from this step to its end, catch-up included ((0, 2)
+        when none or past its end)."""
         if self.current is None:
             return np.zeros((0, COMMAND_SIZE))
-        return self.current.commands[max(0, self.step - self.current.frame_step):]
+        end = self.current.frame_step + len(self.current.commands)
+        steps = range(self.step, end)
+        return np.array([self._planned(s) for s in steps]).reshape(len(steps), COMMAND_SIZE)
 
     def figures(self) -> dict[str, int]:
         return {"decisions": self.decisions, "dropped_plans": self.dropped,

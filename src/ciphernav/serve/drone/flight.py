@@ -128,11 +128,12 @@ def program_policy(program: Any) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def fly_plain(program: Any, seed: int, episode: int, sim: SimConfig | None = None,
-              latency: float = 0.0, world: EnvFactory = BUILTIN) -> dict[str, Any]:
+              latency: float = 0.0, world: EnvFactory = BUILTIN, catch_up: bool = True
+              ) -> dict[str, Any]:
     """Evaluation episode `episode` of seed `seed` of `world` with every decision from the
     plaintext Program (`fhe.plain`), at a fixed `latency` (0: lockstep)."""
     r = evaluate_policy(program_policy(program), 1, seed, sim, latency=Latency(latency),
-                        first_episode=episode, world=world)
+                        first_episode=episode, world=world, catch_up=catch_up)
     return {"success": r["success_rate"] == 1.0, "steps": int(r["mean_steps"])}
 
 
@@ -179,10 +180,10 @@ def _ask(ep: _Episode, session: DroneSession, obs: np.ndarray, e: int, latency: 
 
 def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None,
                  latency: Latency, record_gif: bool, deadline: float | None,
-                 on_step: Callable[[StepRecord], None] | None, world: EnvFactory = BUILTIN
-                 ) -> tuple[_Episode, dict, bool]:
+                 on_step: Callable[[StepRecord], None] | None, world: EnvFactory = BUILTIN,
+                 catch_up: bool = True) -> tuple[_Episode, dict, bool]:
     env = cast(FlownWorld, world.make(sim, render_mode="rgb_array" if record_gif else None))
-    ep = _Episode(env, Drone(env.cfg.dt), [], [] if record_gif else None)
+    ep = _Episode(env, Drone(env.cfg.dt, catch_up=catch_up), [], [] if record_gif else None)
     plan_steps = int(np.prod(session.program.shapes()[-1])) // COMMAND_SIZE
     obs, info = env.reset(seed=evaluation_seed(seed, e))
     total, done, stopped = 0.0, False, False
@@ -210,10 +211,12 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
         gif: Path | None = None, on_step: Callable[[StepRecord], None] | None = None,
         time_budget: float | None = None,
         on_episode: Callable[[dict[str, Any]], None] | None = None,
-        latency: Latency | None = None, world: EnvFactory = BUILTIN) -> dict[str, Any]:
+        latency: Latency | None = None, world: EnvFactory = BUILTIN, catch_up: bool = True
+        ) -> dict[str, Any]:
     """Fly `episodes` evaluation worlds of `world` encrypted; the figures (JSON-ready).
 
-    `latency` defaults to measured. `gif` records the first episode (camera view beside the
+    `latency` defaults to measured; a plan that arrives late is caught up with unless
+    `catch_up` is False (`sim.latency`). `gif` records the first episode (camera view beside the
     top-down map with the plan's predicted path, each frame labelled). With `time_budget`
     (seconds of wall time for the whole flight) an episode still flying when it runs out is
     stopped and marked `stopped_by_time_budget` (not a success).
@@ -230,7 +233,8 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
     frames: list[np.ndarray] = []
     for e in range(episodes):
         ep, info, stopped = _fly_episode(session, e, seed, sim, latency,
-                                         gif is not None and e == 0, deadline, on_step, world)
+                                         gif is not None and e == 0, deadline, on_step, world,
+                                         catch_up)
         records += ep.records
         frames += ep.frames or []
         summaries.append(_episode_summary(session, ep, info, stopped, e, seed, sim, world))
@@ -240,7 +244,7 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
         gif.parent.mkdir(parents=True, exist_ok=True)
         imageio.mimsave(gif, [np.asarray(f) for f in frames], duration=0.1, loop=0)
     result = summarise(session, summaries, records, seed)
-    return {**result, "world": world.name, "latency": str(latency),
+    return {**result, "world": world.name, "latency": str(latency), "catch_up": catch_up,
             "plan_steps": int(np.prod(out_shape)) // COMMAND_SIZE,
             "wall_seconds": time.monotonic() - start}
 
@@ -251,7 +255,8 @@ def _episode_summary(session: DroneSession, ep: _Episode, info: dict[str, Any], 
     ok = [s for s in ep.records if s.fault is None]
     median_latency = _median([s.latency_seconds for s in ok])
     lockstep = fly_plain(session.program, seed, e, sim, world=world)
-    delayed = fly_plain(session.program, seed, e, sim, median_latency or 0.0, world)
+    delayed = fly_plain(session.program, seed, e, sim, median_latency or 0.0, world,
+                        ep.drone.catch_up)
     return {
         "episode": e, "world_seed": evaluation_seed(seed, e), "steps": ep.drone.step,
         "decisions": len(ep.records), "sim_seconds": ep.drone.step * ep.env.cfg.dt,
