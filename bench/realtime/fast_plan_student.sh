@@ -3,8 +3,9 @@
 # chose (bench/student_shapes.py: conv 16 filters 6x6 stride 4, fc1 64, no fc2; depth 5),
 # distilled from the shipped teacher, grown to a plan of 20 commands, improved by two DAgger
 # rounds under 0.4-0.75 s latency, a line w on four times the labels and a line f whose DAgger
-# labels start from where the drone is when an answer lands; the shipped one is chosen among
-# them on validation worlds (seed 9, 200 at 0.5 s). About 80 min on this 2-core machine.
+# labels start from where the drone is when an answer lands (f1, f2; f3's states flown with
+# catch-up); the shipped one is chosen among them on validation worlds (seed 9, 200 at 0.5 s).
+# About 100 min on this 2-core machine.
 # (The first teacher's student also had a line p0-p2 grown from a_probe; it lost to the a2
 # line, so this recipe trains the a2 line only.)
 set -euo pipefail
@@ -37,13 +38,15 @@ done
 R0=("${W0[@]:0:2}")
 # 3. DAgger: states a plan student visits flying under latency, labelled by the teacher.
 #    states POLICY LATENCIES NAME SEED...: 12,000 states per seed -> $OUT/NAME_SEED.npz
-#    (FROM_ARRIVAL=--from-arrival: each label starts from where the drone is when the answer lands)
+#    (FROM_ARRIVAL=--from-arrival: each label starts from where the drone is when the answer lands;
+#    CATCH=--catch-up: the drone catches up with late plans, as it has flown since 2026-12-24
+#    18:30 UTC; the rounds made before that fly without)
 states() {
   local policy=$1 lat=$2 name=$3; shift 3
   for s in "$@"; do
     [ -f "$OUT/${name}_$s.npz" ] || ciphernav collect --policy "$OUT/$policy/student_fhe.pt" \
       --teacher $T --plan 20 --latency "$lat" --every 2 --steps 12000 --seed "$s" \
-      ${FROM_ARRIVAL:-} --out "$OUT/${name}_$s.npz"
+      ${FROM_ARRIVAL:-} ${CATCH:---no-catch-up} --out "$OUT/${name}_$s.npz"
   done
 }
 #    student NAME INIT EPOCHS LATENCY DATA...: the plan student grown from / trained on from INIT
@@ -73,10 +76,16 @@ FROM_ARRIVAL=--from-arrival states w0 0.4,0.5,0.6 plan_f0 5900000 6000000 610000
 F1=("${W0[@]}" plan_f0_5900000 plan_f0_6000000 plan_f0_6100000 plan_f0_6200000)
 student f1 w0 6 0.5 "${F1[@]}"
 FROM_ARRIVAL=--from-arrival states f1 0.4,0.5,0.6 plan_f1 6300000 6400000 6500000 6600000
-student f2 f1 6 0.5 "${F1[@]}" plan_f1_6300000 plan_f1_6400000 plan_f1_6500000 plan_f1_6600000
-# 6. the choice, on validation worlds (seed 9, 200 of them) at 0.5 s
+F2=("${F1[@]}" plan_f1_6300000 plan_f1_6400000 plan_f1_6500000 plan_f1_6600000)
+student f2 f1 6 0.5 "${F2[@]}"
+# 6. a third round from arrival (f3), its states flown with catch-up at 0.3-0.5 s (what an
+#    encrypted decision takes on the quiet machine: median 0.31-0.35 s, p95 0.47-0.48 s)
+CATCH=--catch-up FROM_ARRIVAL=--from-arrival states f2 0.3,0.4,0.5 plan_f2 6700000 6800000 \
+  6900000 7000000
+student f3 f2 6 0.4 "${F2[@]}" plan_f2_6700000 plan_f2_6800000 plan_f2_6900000 plan_f2_7000000
+# 7. the choice, on validation worlds (seed 9, 200 of them) at 0.5 s
 mkdir -p "$OUT/sel"
-M=(q0 q1 q2 w0 w1 w2 f1 f2)
+M=(q0 q1 q2 w0 w1 w2 f1 f2 f3)
 for m in "${M[@]}"; do cp "$OUT/$m/student_fhe.pt" "$OUT/sel/$m.pt"; done
 ciphernav latency-sweep $(for m in "${M[@]}"; do printf -- '--policy %s ' "$OUT/sel/$m.pt"; done) \
   --latencies 0.5 --episodes 200 --seed 9 --json "$OUT/latency_sweep_selection_seed9.json"

@@ -14,7 +14,6 @@ from ciphernav.distill.losses import normalized_mse
 from ciphernav.distill.plans import (
     collect_flight_plans,
     collect_plans,
-    queued_commands,
     teacher_plans,
 )
 from ciphernav.models.files import save_model
@@ -109,21 +108,34 @@ def test_a_student_grown_from_a_one_action_model_starts_by_holding_its_action(te
 
 def test_queued_commands_are_the_rest_of_the_plan_then_its_last_held():
     d = Drone(0.1)
-    assert queued_commands(d, 2).tolist() == [[0.0, 0.0], [0.0, 0.0]]      # hover first
+    assert d.upcoming(2).tolist() == [[0.0, 0.0], [0.0, 0.0]]      # hover first
     d.ask(np.array([[0.1, 0.0], [0.2, 0.0], [0.3, 0.0]]), 0.0)
     d.advance()
-    assert queued_commands(d, 4)[:, 0].tolist() == [0.2, 0.3, 0.3, 0.3]
+    assert d.upcoming(4)[:, 0].tolist() == [0.2, 0.3, 0.3, 0.3]
+
+
+def test_queued_commands_include_the_catch_up_past_a_one_command_plan():
+    d = Drone(0.1)
+    for _ in range(2):                       # hover 2 steps while the answer is on its way
+        d.deliver()
+        if d.wants_decision:
+            d.ask(np.array([0.3, 0.0]), 0.2)
+        d.command()
+        d.advance()
+    d.deliver()                              # lands at step 2: 2 x 0.3 to catch up over 2 steps
+    np.testing.assert_allclose(d.upcoming(4)[:, 0], [0.6, 0.6, 0.3, 0.3])
 
 
 def test_arrival_labels_start_with_what_the_drone_flies_until_the_answer_lands(teacher):
     ds = collect_plans(teacher, 30, 8, CFG, latencies=(0.3,), progress=False,
-                       from_arrival=True)
+                       from_arrival=True, catch_up=False)
     plans = ds.action.reshape(30, 8, 2)
     # the teacher flies one-command plans: until an answer asked now lands (3 steps at 0.3 s)
-    # the drone holds one command, and only then do the teacher's own commands follow
+    # the drone (not catching up) holds one command, and only then do the teacher's own
+    # commands follow
     np.testing.assert_allclose(plans[:, 1], plans[:, 0])
     np.testing.assert_allclose(plans[:, 2], plans[:, 0])
-    assert ds.meta["labels_from"] == "arrival"
+    assert ds.meta["labels_from"] == "arrival" and ds.meta["catch_up"] is False
     assert np.abs(plans[:, 3:] - plans[:, :1]).max() > 0
 
 

@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from ciphernav.cli.options import CATCH_UP
 from ciphernav.cli.output import LOG, evaluate_with_bar
 from ciphernav.cli.worlds import ENV, unavailable, world_errors, world_named
 from ciphernav.config import CKKSConfig, DistillConfig, ExportConfig
@@ -44,6 +45,7 @@ def collect_cmd(
     from_arrival: bool = typer.Option(False, "--from-arrival", help="label each plan from "
                                       "where the drone is when an answer asked now lands "
                                       "(--plan)"),
+    catch_up: bool = CATCH_UP,
     threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
     env: str = ENV,
 ) -> None:
@@ -69,7 +71,8 @@ def collect_cmd(
         try:
             ds = run_collect_plans(teacher or policy, policy, plan, latencies, every, steps,
                                    out, cfg, progress=sys.stderr.isatty(),
-                                   from_arrival=from_arrival, world=world)
+                                   from_arrival=from_arrival, world=world,
+                                   catch_up=catch_up)
         except ValueError as e:
             raise typer.BadParameter(str(e)) from None
         except world_errors() as exc:

@@ -13,10 +13,11 @@ training worlds under a latency drawn per episode from `latencies`, with the sam
 as `distill.data.collect` (a noise level per episode, random bursts), and stores every
 `every`-th observation with the teacher's labels there: its features, latent and plan. With
 `from_arrival` a plan label is instead what the drone will fly anyway until an answer asked now
-lands (`queued_commands`: the rest of its plan in force, then held), followed by the teacher's
+lands (`Drone.upcoming`: the rest of its plan in force, then held), followed by the teacher's
 plan from where that leaves the drone (`arrival_states`): the commands that matter are those
 flown after the answer lands, and they start from where the drone will be, not from where the
-teacher would have flown it. The
+teacher would have flown it. The drones fly as `sim.latency.Drone` does, catching up with a
+late plan unless `catch_up` is False (the queued commands then include the catch-up). The
 plan lands in `Dataset.action` as (N, 2 horizon) values, command after command (its first two
 are the teacher's action at the observation), with `meta["plan_steps"] = horizon`.
 
@@ -89,14 +90,6 @@ def teacher_plans(teacher: ConvPolicyNet, copies: Sequence[ObstacleNavEnv], obs:
     return plans
 
 
-def queued_commands(drone: Drone, count: int) -> np.ndarray:
-    """(count, 2): what `drone` flies over its next `count` steps if no answer lands: the rest
-    of its plan in force, then its last command held (hover before any plan)."""
-    rest = drone.remaining()
-    last = drone.command_after_plan()
-    pad = np.repeat(last[None], max(0, count - len(rest)), axis=0)
-    return np.concatenate([rest[:count], pad]).reshape(count, 2)
-
 
 def arrival_states(copies: Sequence[ObstacleNavEnv], obs: np.ndarray,
                    queued: Sequence[np.ndarray]) -> np.ndarray:
@@ -122,6 +115,7 @@ def collect_plans(
     sim: SimConfig | None = None, flyer: BatchPolicy | None = None,
     latencies: Sequence[float] = (0.0,), every: int = 1, progress: bool = True,
     from_arrival: bool = False,
+    catch_up: bool = True,
 ) -> Dataset:
     """Fly `flyer` (default: the teacher) until `steps` observations are stored; see the module
     docstring."""
@@ -137,7 +131,7 @@ def collect_plans(
     n_envs = max(1, min(cfg.collect_envs, steps))
     envs = [ObstacleNavEnv(sim) for _ in range(n_envs)]
     obs = np.zeros((n_envs, 1, sim.frame_size, sim.frame_size * sim.stack), np.uint8)
-    drones: list[Drone] = [Drone(sim.dt) for _ in range(n_envs)]
+    drones: list[Drone] = [Drone(sim.dt, catch_up=catch_up) for _ in range(n_envs)]
     latency = [lat[0]] * n_envs
     shake = Perturbation(cfg, rng, n_envs)
     ep_id = np.zeros(n_envs, np.int64)
@@ -146,7 +140,7 @@ def collect_plans(
     def start(e: int) -> None:
         nonlocal next_episode
         obs[e] = envs[e].reset(seed=training_world(cfg, next_episode))[0]
-        drones[e] = Drone(sim.dt)
+        drones[e] = Drone(sim.dt, catch_up=catch_up)
         latency[e] = lat[int(rng.integers(len(lat)))]
         ep_id[e] = next_episode
         shake.start(e)
@@ -189,7 +183,7 @@ def collect_plans(
                 waiting.append(copy.deepcopy(envs[e]))
                 if from_arrival:
                     steps_away = arrival_step(0, latency[e].of(None), sim.dt)
-                    queue.append(queued_commands(drones[e], min(steps_away, horizon)))
+                    queue.append(drones[e].upcoming(min(steps_away, horizon)))
                 keep_obs.append(obs[e].copy())
                 keep_ep.append(int(ep_id[e]))
                 keep_pert.append(shake.perturbed(e))
@@ -208,7 +202,7 @@ def collect_plans(
                     np.array(keep_ep), np.array(keep_pert, bool), rng, cfg, sim,
                     {"plan_steps": int(horizon), "latencies": [float(s) for s in latencies],
                      "every": int(every), "labels_from": "arrival" if from_arrival
-                     else "frame"})
+                     else "frame", "catch_up": catch_up})
 
 
 def _flight_labels(actions: list[np.ndarray], stored: list[int], horizon: int) -> np.ndarray:

@@ -248,18 +248,20 @@ class Drone:
     def advance(self) -> None:
         self.step += 1
 
-    def command_after_plan(self) -> np.ndarray:
-        """The command held once the plan in force runs out (`initial` before any plan)."""
-        return (self.initial if self.current is None else self.current.commands[-1]).copy()
+    def upcoming(self, count: int) -> np.ndarray:
+        """(count, 2): what the drone flies over its next `count` steps if no answer lands: the
+        plan in force with its catch-up, then its last command held (`initial` before any)."""
+        if self.current is None:
+            return np.repeat(self.initial[None], count, axis=0)
+        return np.array([self._planned(s) for s in range(self.step, self.step + count)]
+                        ).reshape(count, COMMAND_SIZE)
 
     def remaining(self) -> np.ndarray:
-        """What the plan in force flies from this step to its end, catch-up included ((0, 2)
-        when none or past its end)."""
+        """`upcoming` to the end of the plan in force ((0, 2) when none or past its end)."""
         if self.current is None:
             return np.zeros((0, COMMAND_SIZE))
         end = self.current.frame_step + len(self.current.commands)
-        steps = range(self.step, end)
-        return np.array([self._planned(s) for s in steps]).reshape(len(steps), COMMAND_SIZE)
+        return self.upcoming(max(0, end - self.step))
 
     def figures(self) -> dict[str, int]:
         return {"decisions": self.decisions, "dropped_plans": self.dropped,
