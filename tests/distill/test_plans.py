@@ -115,7 +115,7 @@ def test_queued_commands_are_the_rest_of_the_plan_then_its_last_held():
 
 
 def test_queued_commands_include_the_catch_up_past_a_one_command_plan():
-    d = Drone(0.1)
+    d = Drone(0.1, catch_up=True)
     for _ in range(2):                       # hover 2 steps while the answer is on its way
         d.deliver()
         if d.wants_decision:

@@ -23,14 +23,16 @@ def _plan_policy(plan: int):
     return act
 
 
+@pytest.mark.parametrize("catch_up", [True, False])
 @pytest.mark.parametrize("latency", [0.0, 0.35, 1.0])
-def test_delayed_episode_flies_exactly_as_evaluation_under_the_same_latency(latency):
+def test_delayed_episode_flies_exactly_as_evaluation_under_the_same_latency(latency, catch_up):
     plan, cfg = 6, SimConfig()
     policy = _plan_policy(plan)
-    expected = evaluate_policy(policy, 3, seed=2, config=cfg, latency=Latency(latency))
+    expected = evaluate_policy(policy, 3, seed=2, config=cfg, latency=Latency(latency),
+                               catch_up=catch_up)
     returns, steps, decisions = [], [], 0
     for e in range(3):
-        env = DelayedPlanEnv(ObstacleNavEnv(cfg), plan, latency, cfg.dt)
+        env = DelayedPlanEnv(ObstacleNavEnv(cfg), plan, latency, cfg.dt, catch_up=catch_up)
         obs, _ = env.reset(seed=evaluation_seed(2, e))
         total, done = 0.0, False
         while not done:

@@ -90,7 +90,7 @@ def test_several_decisions_in_flight_are_asked_at_consecutive_steps():
 def test_catch_up_makes_the_commands_add_up_to_the_plan_over_twice_its_delay():
     # a plan of 10 x (0.4, -0.2) asked at step 0 lands at step 3 after hovering 3 steps: the gap
     # 3 x (0.4, -0.2) is closed over the next 3 steps, then the plan flies as it is
-    d = Drone(0.1)
+    d = Drone(0.1, catch_up=True)
     flown = _fly(d, 8, lambda s: np.array([[0.4, -0.2]] * 10) if s == 0 else None,
                  lambda k: 0.3 if k == 0 else 100.0)
     values = np.array([c.value for c in flown])
@@ -102,7 +102,7 @@ def test_catch_up_makes_the_commands_add_up_to_the_plan_over_twice_its_delay():
 
 
 def test_catch_up_is_clipped_to_the_command_range_and_remaining_shows_it():
-    d = Drone(0.1)
+    d = Drone(0.1, catch_up=True)
     _fly(d, 5, lambda s: np.array([[0.9, 0.0]] * 10) if s == 0 else None,
          lambda k: 0.4 if k == 0 else 100.0)
     # landed at step 4 after 4 hover steps: 0.9 + 0.9 clips to 1; one step of it flown
@@ -113,13 +113,13 @@ def test_catch_up_is_clipped_to_the_command_range_and_remaining_shows_it():
 
 
 def test_catch_up_corrects_against_the_previous_plan_and_not_in_lockstep():
-    lock = Drone(0.1)
+    lock = Drone(0.1, catch_up=True)
     flown = _fly(lock, 4, lambda s: np.array([[0.1 * s, 0.0]] * 4), lambda k: 0.0)
     np.testing.assert_allclose([c.value[0] for c in flown], [0.0, 0.1, 0.2, 0.3])
     # plan 0 (all 0.2) lands at step 2 after 2 hover steps: 0.2 + 0.4 / 2 twice. Plan 1 (asked
     # at 2, all 0.5) lands at 4 and closes the 2 x (0.5 - 0.4) it could not fly: 0.6 twice,
     # so that steps 2-5 add up to plan 1's 4 x 0.5; then 0.5
-    d = Drone(0.1)
+    d = Drone(0.1, catch_up=True)
     plans = {0: 0.2, 2: 0.5}
     flown = _fly(d, 7, lambda s: np.array([[plans.get(s, 0.0), 0.0]] * 10),
                  lambda k: 0.2 if k < 2 else 100.0)

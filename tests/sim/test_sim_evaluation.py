@@ -1,7 +1,15 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
-from ciphernav.sim.evaluation import EVAL_SEED_BASE, evaluate_policy, evaluation_seed
+from ciphernav.sim.evaluation import (
+    BUILTIN,
+    EVAL_SEED_BASE,
+    evaluate_policy,
+    evaluation_seed,
+    straight_policy,
+)
 
 
 def test_evaluation_seeds_are_disjoint_from_training_seeds():
@@ -29,3 +37,11 @@ def test_record_frames_keeps_every_kth_step_of_each_world():
     frames = record_frames(lambda o: np.zeros((len(o), 2), np.float32), [5, 6], every=10)
     assert frames.dtype == np.uint8 and frames.shape[1:] == (1, 50, 150)
     assert 2 <= len(frames) <= 2 * 40
+
+
+def test_each_world_says_whether_its_drones_catch_up_and_a_choice_overrides_it():
+    never = dataclasses.replace(BUILTIN, name="no catch-up", catch_up=False)
+    assert evaluate_policy(straight_policy, 1, seed=1)["catch_up"] is True
+    assert evaluate_policy(straight_policy, 1, seed=1, catch_up=False)["catch_up"] is False
+    assert evaluate_policy(straight_policy, 1, seed=1, world=never)["catch_up"] is False
+    assert evaluate_policy(straight_policy, 1, seed=1, world=never, catch_up=True)["catch_up"]

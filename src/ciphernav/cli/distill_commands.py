@@ -45,7 +45,7 @@ def collect_cmd(
     from_arrival: bool = typer.Option(False, "--from-arrival", help="label each plan from "
                                       "where the drone is when an answer asked now lands "
                                       "(--plan)"),
-    catch_up: bool = CATCH_UP,
+    catch_up: bool | None = CATCH_UP,
     threads: int = typer.Option(DistillConfig.torch_threads, min=1, help="torch threads"),
     env: str = ENV,
 ) -> None:

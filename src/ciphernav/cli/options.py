@@ -17,9 +17,10 @@ TANH_MARGIN = typer.Option(ExportConfig.tanh_margin, "--tanh-margin", min=1.0, h
                            "deeper and keeps more held-out inputs inside (check-intervals)")
 MAX_RING = typer.Option(CKKSConfig.max_ring_dim, "--max-ring", help="largest ring dimension "
                         "the compiler may choose (a power of two); deeper Programs bootstrap")
-CATCH_UP = typer.Option(True, "--catch-up/--no-catch-up", help="a plan that arrives late "
+CATCH_UP = typer.Option(None, "--catch-up/--no-catch-up", help="a plan that arrives late "
                         "steers back onto its own path over as many steps as it was late "
-                        "(sim.latency); --no-catch-up flies its commands as they are")
+                        "(sim.latency), or flies its commands as they are (default: the "
+                        "world's: on in the built-in world, off in PyFlyt and AirSim)")
 MAX_LAYER_KEYS = typer.Option(0, "--max-layer-keys", min=0, help="at most this many baby and "
                               "giant rotation keys per layer where a split allows (fewer keys, "
                               "more key switches); 0: no limit")

@@ -147,7 +147,7 @@ def evaluate_cmd(
     latency: str = typer.Option("0", "--latency", help="seconds each decision takes while "
                                 "the world moves on (0: lockstep); plan models fly their plans"),
     in_flight: int = typer.Option(1, "--in-flight", min=1, help="decisions in flight at once"),
-    catch_up: bool = CATCH_UP,
+    catch_up: bool | None = CATCH_UP,
 ) -> None:
     """Fly a policy over evaluation worlds: success rate, collisions, return, steps."""
     from ciphernav.provenance import write_json
@@ -193,7 +193,7 @@ def latency_sweep_cmd(
     episodes: int = typer.Option(100, min=1),
     seed: int = typer.Option(0, help="evaluation seed (worlds disjoint from training)"),
     in_flight: int = typer.Option(1, "--in-flight", min=1, help="decisions in flight at once"),
-    catch_up: bool = CATCH_UP,
+    catch_up: bool | None = CATCH_UP,
     json_out: Path = typer.Option(..., "--json", help="write the sweep here"),
     png: Path = typer.Option(None, "--png", help="the figure (default: beside the JSON)"),
     env: str = ENV,

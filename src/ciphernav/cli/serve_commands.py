@@ -182,7 +182,7 @@ def fly_cmd(
     secret_key: Path = typer.Option(None, help="also keep the secret key in this file (0600)"),
     ca_cert: Path = typer.Option(None, help="CA certificate to trust for an https:// server"),
     latency: str = LATENCY,
-    catch_up: bool = CATCH_UP,
+    catch_up: bool | None = CATCH_UP,
     env: str = ENV,
 ) -> None:
     """Fly a world (--env: the built-in one by default) with every decision computed

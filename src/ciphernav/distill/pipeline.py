@@ -66,7 +66,7 @@ def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int
                       latencies: Sequence[float], every: int, steps: int, out: str | Path,
                       cfg: DistillConfig | None = None, progress: bool = True,
                       from_arrival: bool = False, world: EnvFactory = BUILTIN,
-                      catch_up: bool = True) -> Dataset:
+                      catch_up: bool | None = None) -> Dataset:
     """`collect_plans`: `policy` flies (the teacher itself, or a student: DAgger) under the
     latencies, the teacher at `teacher_path` labels plans of `horizon` commands. In a world
     that cannot be copied (`EnvFactory.copyable`), `collect_flight_plans`: only the teacher
@@ -85,7 +85,7 @@ def run_collect_plans(teacher_path: str | Path, policy: str | Path, horizon: int
     else:
         flyer = None if Path(policy) == Path(teacher_path) else load_batch_policy(policy)
         ds = collect_plans(teacher, steps, horizon, cfg, sim, flyer, latencies, every, progress,
-                           from_arrival, catch_up)
+                           from_arrival, world.catches_up(catch_up))
     ds.meta.update({"policy": str(policy), "teacher": str(teacher_path)})
     save_dataset(ds, out)
     write_json(Path(out).with_suffix(".json"), {"data": str(out), **ds.meta})

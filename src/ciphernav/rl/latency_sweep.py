@@ -4,7 +4,7 @@ Each policy (a model file: the teacher zip, a student, an FHE-aware student, a p
 flies the same `episodes` evaluation worlds (evaluation seed `seed`) at each latency L, as
 `sim.latency` states: the world moves on while a decision is computed; a one-action policy
 holds its last command, a plan policy flies its plan from the time of its frame (catching up
-with it, unless `catch_up` is False). Straight
+with it where the world does, or as `catch_up` says). Straight
 flight (never steering) is the floor every curve is read against. The worlds are the
 built-in obstacle world's unless `world` names another (PyFlyt, AirSim).
 """
@@ -47,7 +47,7 @@ class SweepPoint:
 def sweep_policy(name: str, policy: BatchPolicy, latencies: Sequence[float], episodes: int,
                  seed: int, sim: SimConfig | None = None, in_flight: int = 1,
                  on_point: Callable[[SweepPoint], None] | None = None,
-                 world: EnvFactory = BUILTIN, catch_up: bool = True) -> list[SweepPoint]:
+                 world: EnvFactory = BUILTIN, catch_up: bool | None = None) -> list[SweepPoint]:
     """`policy` at each latency, on the same worlds."""
     points = []
     for seconds in latencies:
@@ -66,7 +66,7 @@ def sweep_policy(name: str, policy: BatchPolicy, latencies: Sequence[float], epi
 def latency_sweep(policies: dict[str, Path], latencies: Sequence[float] = DEFAULT_LATENCIES,
                   episodes: int = 100, seed: int = 0, sim: SimConfig | None = None,
                   in_flight: int = 1, on_point: Callable[[SweepPoint], None] | None = None,
-                  world: EnvFactory = BUILTIN, catch_up: bool = True) -> dict[str, Any]:
+                  world: EnvFactory = BUILTIN, catch_up: bool | None = None) -> dict[str, Any]:
     """Every policy (name -> model file) and straight flight at every latency (JSON-ready)."""
     if not policies:
         raise ValueError("give at least one policy")
@@ -78,7 +78,7 @@ def latency_sweep(policies: dict[str, Path], latencies: Sequence[float] = DEFAUL
         points += sweep_policy(name, load_batch_policy(path), latencies, episodes, seed, sim,
                                in_flight, on_point, world, catch_up)
     return {"world": world.name, "episodes": episodes, "seed": seed, "in_flight": in_flight,
-            "catch_up": catch_up,
+            "catch_up": world.catches_up(catch_up),
             "latencies": [float(s) for s in latencies],
             "policies": {name: str(path) for name, path in policies.items()},
             "points": [asdict(p) for p in points]}

@@ -127,7 +127,8 @@ def make_model(cfg: PPOConfig, sim: SimConfig | None = None, world: EnvFactory =
     sim = sim or SimConfig(difficulty=cfg.difficulty)
     delayed: Callable[[gym.Env], gym.Env] | None = None
     if cfg.plan > 1 or cfg.latency > 0:
-        delayed = functools.partial(DelayedPlanEnv, plan=cfg.plan, latency=cfg.latency, dt=sim.dt)
+        delayed = functools.partial(DelayedPlanEnv, plan=cfg.plan, latency=cfg.latency, dt=sim.dt,
+                                    catch_up=world.catch_up)
     env = training_envs(cfg, sim, world, delayed)
     hyper: dict[str, Any] = {
         "n_steps": cfg.n_steps, "batch_size": cfg.batch_size, "n_epochs": cfg.n_epochs,

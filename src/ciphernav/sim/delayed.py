@@ -14,7 +14,8 @@ a learner (PPO) trains on exactly the flight that `sim.latency` defines and
 `reset` returns the observation of decision 0, asked at step 0 (the drone hovers until its
 answer arrives). `step(plan)` records the answer to the last observation, arriving `latency`
 seconds later (`sim.latency.Drone`, one decision in flight), then flies the wrapped world one
-control step at a time (the plan in force, or the held command) until the answer is applied
+control step at a time (the plan in force, caught up with when `catch_up` is set as the
+world's `EnvFactory.catch_up` says, or the held command) until the answer is applied
 and the drone asks its next decision, or the episode ends. With latency L and control period
 dt, that is `max(1, ceil(L / dt))` control steps per decision.
 
@@ -39,19 +40,20 @@ from ciphernav.sim.latency import COMMAND_SIZE, Drone, Latency
 class DelayedPlanEnv(gym.Wrapper):
     """A world flown one latency-delayed plan at a time (see the module docstring)."""
 
-    def __init__(self, env: gym.Env, plan: int, latency: float, dt: float) -> None:
+    def __init__(self, env: gym.Env, plan: int, latency: float, dt: float,
+                 catch_up: bool = False) -> None:
         super().__init__(env)
         if plan < 1:
             raise ValueError(f"a plan has at least one command, got plan={plan}")
         self.latency = Latency(latency).of(None)  # refuses a negative or non-finite latency
-        self.dt, self.plan = float(dt), int(plan)
+        self.dt, self.plan, self.catch_up = float(dt), int(plan), bool(catch_up)
         self.action_space = spaces.Box(-1.0, 1.0, (COMMAND_SIZE * self.plan,), np.float32)
-        self.drone = Drone(self.dt)
+        self.drone = Drone(self.dt, catch_up=self.catch_up)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
-        self.drone = Drone(self.dt)
+        self.drone = Drone(self.dt, catch_up=self.catch_up)
         self.drone.deliver()
         return obs, info
 

@@ -29,15 +29,23 @@ class EnvFactory:
     world's spaces and info keys. `max_envs` is how many may be alive at once (None: any number;
     1 for a simulator that flies one vehicle, where a second environment would steer the same
     drone). `copyable`: `copy.deepcopy` of one of its environments is an independent world in
-    the same state (a pure-Python world; not one whose state lives in a simulator)."""
+    the same state (a pure-Python world; not one whose state lives in a simulator).
+    `catch_up`: whether drones there catch up with late plans unless told otherwise
+    (`sim.latency`): for a drone whose velocity follows its command, as in the built-in world.
+    In PyFlyt it loses (the fast plan student at 0.5 s over 50 worlds: 0.58 against 0.74)."""
 
     name: str
     make: Callable[..., gym.Env]
     max_envs: int | None = None
     copyable: bool = False
+    catch_up: bool = False
+
+    def catches_up(self, choice: bool | None) -> bool:
+        """`choice` where given, else this world's `catch_up`."""
+        return self.catch_up if choice is None else choice
 
 
-BUILTIN = EnvFactory("builtin", ObstacleNavEnv, copyable=True)
+BUILTIN = EnvFactory("builtin", ObstacleNavEnv, copyable=True, catch_up=True)
 
 # Training seeds stay below this; evaluation seed S, episode e flies EVAL_SEED_BASE + 1000 S + e.
 EVAL_SEED_BASE = 1_000_000_000
@@ -145,15 +153,15 @@ def evaluate_policy(
     latency: Latency | None = None,
     in_flight: int = 1,
     first_episode: int = 0,
-    catch_up: bool = True,
+    catch_up: bool | None = None,
 ) -> dict[str, float | int]:
     """Fly `episodes` evaluation worlds; success, collision rate, mean return and steps.
 
     The policy answers each observation with a plan (B, 2 P): P commands; P = 1 for a policy
     that makes no plans. With `latency` (fixed seconds; default 0, lockstep) the world keeps
     moving while a decision is computed, as `sim.latency` states: the drone flies its plan in
-    force (catching up with a plan that arrives late, unless `catch_up` is False) and holds the
-    last command past its end. The episodes fly in waves of at most
+    force (catching up with a plan that arrives late where `world.catches_up(catch_up)`) and
+    holds the last command past its end. The episodes fly in waves of at most
     `world.max_envs` (all at once in the built-in world), one policy call per step for every
     drone that asks a decision at that step. The worlds are evaluation episodes
     `first_episode .. first_episode + episodes - 1` of evaluation seed `seed`.
@@ -161,6 +169,7 @@ def evaluate_policy(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     latency = latency or Latency(0.0)
+    catch_up = world.catches_up(catch_up)
     if latency.measured:
         raise LatencyError("plaintext evaluation has no measured latency: give seconds")
     cfg = config or SimConfig()

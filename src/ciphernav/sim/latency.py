@@ -19,7 +19,7 @@ command"). A newer plan replaces the rest of the one in force. Until the first a
 the drone holds `initial` (hover: zero lateral and vertical velocity). `L = 0` is lockstep
 flight: the answer to step s's observation flies at step s.
 
-## Catching up with a plan (`catch_up`, on by default)
+## Catching up with a plan (`catch_up`)
 A plan applied at `r_k > s_k` could not fly its first `m = r_k - s_k` commands: the drone flew
 others `f_s` then (the plan before it, or a held command). So it is off the path the plan
 predicts by what those steps commanded differently,
@@ -32,7 +32,10 @@ and it closes the gap over the next `m` steps, flying `plan[s - s_k] + gap / m` 
 command (the built-in world; a first-order lag delays both alike) it is back on the plan's path
 when the correction ends, and flies the rest of the plan from there. It needs nothing but the
 commands the drone itself flew. A plan past its own end (`late`) counts its last command for
-the steps it has not. With `catch_up=False` the plan's commands fly as they are.
+the steps it has not. With `catch_up=False` (the `Drone` default) the plan's commands fly as
+they are; each world says which it flies (`sim.evaluation.EnvFactory.catch_up`): on in the
+built-in world, off where a flight controller's own dynamics make the commanded displacement a
+poor guide to the flown one (PyFlyt; AirSim, unmeasured).
 
 ## Decisions in flight
 At most `in_flight` decisions are outstanding (1 by default: the next observation is sent at
@@ -160,7 +163,7 @@ class Drone:
     dropped: int = 0
     late: int = 0
     held_steps: int = 0
-    catch_up: bool = True
+    catch_up: bool = False
     _asked_at: int = -1
     _busy_until: int = 0
     _flown: dict[int, np.ndarray] = field(default_factory=dict)

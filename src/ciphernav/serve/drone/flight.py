@@ -128,7 +128,7 @@ def program_policy(program: Any) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def fly_plain(program: Any, seed: int, episode: int, sim: SimConfig | None = None,
-              latency: float = 0.0, world: EnvFactory = BUILTIN, catch_up: bool = True
+              latency: float = 0.0, world: EnvFactory = BUILTIN, catch_up: bool | None = None
               ) -> dict[str, Any]:
     """Evaluation episode `episode` of seed `seed` of `world` with every decision from the
     plaintext Program (`fhe.plain`), at a fixed `latency` (0: lockstep)."""
@@ -181,7 +181,7 @@ def _ask(ep: _Episode, session: DroneSession, obs: np.ndarray, e: int, latency: 
 def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None,
                  latency: Latency, record_gif: bool, deadline: float | None,
                  on_step: Callable[[StepRecord], None] | None, world: EnvFactory = BUILTIN,
-                 catch_up: bool = True) -> tuple[_Episode, dict, bool]:
+                 catch_up: bool = False) -> tuple[_Episode, dict, bool]:
     env = cast(FlownWorld, world.make(sim, render_mode="rgb_array" if record_gif else None))
     ep = _Episode(env, Drone(env.cfg.dt, catch_up=catch_up), [], [] if record_gif else None)
     plan_steps = int(np.prod(session.program.shapes()[-1])) // COMMAND_SIZE
@@ -211,19 +211,20 @@ def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | No
         gif: Path | None = None, on_step: Callable[[StepRecord], None] | None = None,
         time_budget: float | None = None,
         on_episode: Callable[[dict[str, Any]], None] | None = None,
-        latency: Latency | None = None, world: EnvFactory = BUILTIN, catch_up: bool = True
-        ) -> dict[str, Any]:
+        latency: Latency | None = None, world: EnvFactory = BUILTIN,
+        catch_up: bool | None = None) -> dict[str, Any]:
     """Fly `episodes` evaluation worlds of `world` encrypted; the figures (JSON-ready).
 
-    `latency` defaults to measured; a plan that arrives late is caught up with unless
-    `catch_up` is False (`sim.latency`). `gif` records the first episode (camera view beside the
-    top-down map with the plan's predicted path, each frame labelled). With `time_budget`
-    (seconds of wall time for the whole flight) an episode still flying when it runs out is
-    stopped and marked `stopped_by_time_budget` (not a success).
+    `latency` defaults to measured; a plan that arrives late is caught up with where
+    `world.catches_up(catch_up)` (`sim.latency`). `gif` records the first episode (camera
+    view beside the top-down map with the plan's predicted path, each frame labelled). With
+    `time_budget` (seconds of wall time for the whole flight) an episode still flying when it
+    runs out is stopped and marked `stopped_by_time_budget` (not a success).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     latency = latency or Latency(None)
+    catch_up = world.catches_up(catch_up)
     out_shape = tuple(session.program.shapes()[-1])
     as_plan(np.zeros(int(np.prod(out_shape))))  # a model output that is no plan: refused here
     start = time.monotonic()
