@@ -172,6 +172,11 @@ def test_latency_section_quotes_each_policy_at_each_latency(run_dir: Path,
         {"episodes": 100, "seed": 0, "latencies": [0.0, 2.0], "points": points}))
     text = build_report(run_dir, tmp_path / "out").read_text()
     assert "| teacher.zip | 0.92 | 0.13 |" in text and "straight flight 0.25" in text
+    assert "flying plans as they are (before catch-up)" in text  # a record without the field
     assert (tmp_path / "out" / "latency.png").stat().st_size > 0
     empty = build_report(tmp_path / "none", tmp_path / "out2").read_text()
     assert not_measured("latency_sweep.json") in empty
+    (run_dir / "latency_sweep.json").write_text(json.dumps(
+        {"episodes": 100, "seed": 0, "latencies": [0.0, 2.0], "points": points,
+         "catch_up": True}))
+    assert "catching up with late plans" in build_report(run_dir, tmp_path / "o3").read_text()

@@ -99,6 +99,7 @@ def test_catch_up_makes_the_commands_add_up_to_the_plan_over_twice_its_delay():
     np.testing.assert_allclose(values[6:], [[0.4, -0.2]] * 2)
     np.testing.assert_allclose(values[:6].sum(axis=0), [6 * 0.4, 6 * -0.2])
     assert [c.plan_step for c in flown[3:]] == [3, 4, 5, 6, 7]
+    assert [c.catching_up for c in flown] == [False] * 3 + [True] * 3 + [False] * 2
 
 
 def test_catch_up_is_clipped_to_the_command_range_and_remaining_shows_it():

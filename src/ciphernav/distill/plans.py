@@ -90,7 +90,6 @@ def teacher_plans(teacher: ConvPolicyNet, copies: Sequence[ObstacleNavEnv], obs:
     return plans
 
 
-
 def arrival_states(copies: Sequence[ObstacleNavEnv], obs: np.ndarray,
                    queued: Sequence[np.ndarray]) -> np.ndarray:
     """Fly each copy through its queued commands (where the drone is when an answer asked now

@@ -377,10 +377,12 @@ class Report:
         lats = sweep["latencies"]
         rows = [[name, *(fmt(dict(zip(xs, ys)).get(v), ".2f") for v in lats)]
                 for name, (xs, ys) in curves.items()]
+        flown = {True: "catching up with late plans", False: "flying plans as they are",
+                 None: "flying plans as they are (before catch-up)"}[sweep.get("catch_up")]
         self.add("## Success against latency (the world keeps moving)\n\n"
                  + provenance_line(LATENCY_SWEEP, sweep)
-                 + f"\n\n{sweep['episodes']} evaluation worlds (seed {sweep['seed']}); straight "
-                 f"flight {fmt(floor, '.2f')}.\n\n"
+                 + f"\n\n{sweep['episodes']} evaluation worlds (seed {sweep['seed']}), the drones "
+                 f"{flown}; straight flight {fmt(floor, '.2f')}.\n\n"
                  + md_table(["policy", *(f"{v:g} s" for v in lats)], rows))
         fig, axes = F.new_axes()
         F.plot_latency_curves(axes[0], curves, floor)

@@ -138,11 +138,13 @@ class Plan:
 
 @dataclass(frozen=True, eq=False)
 class Command:
-    """What the drone flies at one step and where it came from (`plan_step` None: held)."""
+    """What the drone flies at one step and where it came from (`plan_step` None: held;
+    `catching_up`: the value carries a catch-up correction)."""
 
     value: np.ndarray
     plan: Plan | None
     plan_step: int | None
+    catching_up: bool = False
 
 
 @dataclass
@@ -235,7 +237,8 @@ class Drone:
             i = self.step - plan.frame_step
             if i >= len(plan.commands):
                 self.held_steps += 1
-            cmd = Command(self._planned(self.step), plan, i if i < len(plan.commands) else None)
+            cmd = Command(self._planned(self.step), plan, i if i < len(plan.commands) else None,
+                          self.step < self._fix_until)
         self._flown[self.step] = cmd.value.copy()
         return cmd
 

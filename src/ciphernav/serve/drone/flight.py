@@ -160,7 +160,7 @@ def _label(ep: _Episode, cmd: Command, plan_steps: int) -> list[str]:
         src = f"encrypted plan, step {cmd.plan_step + 1}/{plan_steps}"
     else:
         src = "encrypted action"
-    return [head, lat, src]
+    return [head, lat, src + (", catching up" if cmd.catching_up else "")]
 
 
 def _ask(ep: _Episode, session: DroneSession, obs: np.ndarray, e: int, latency: Latency,
