@@ -48,6 +48,16 @@ def test_evaluate_straight_flies_the_baseline_that_never_steers(tmp_path):
     assert figures["mean_steps"] == want["mean_steps"]
 
 
+@pytest.mark.parametrize("flag, flown", [([], True), (["--no-catch-up"], False),
+                                          (["--catch-up"], True)])
+def test_evaluate_catches_up_as_the_world_does_unless_told(tmp_path, flag, flown):
+    out = tmp_path / "late.json"
+    result = runner.invoke(app, ["evaluate", "--policy", "straight", "--episodes", "1",
+                                 "--latency", "0.5", *flag, "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    assert json.loads(out.read_text())["catch_up"] is flown
+
+
 @pytest.fixture
 def seen(monkeypatch):
     """The PPOConfig `ciphernav train` hands to the trainer (which does not run)."""
