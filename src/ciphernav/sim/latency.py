@@ -235,11 +235,12 @@ class Drone:
             cmd = Command(self.initial.copy(), None, None)
         else:
             i = self.step - plan.frame_step
-            if i >= len(plan.commands):
-                self.held_steps += 1
-            cmd = Command(self._planned(self.step), plan, i if i < len(plan.commands) else None,
+            held = i >= len(plan.commands)
+            self.held_steps += held
+            cmd = Command(self._planned(self.step), plan, None if held else i,
                           self.step < self._fix_until)
-        self._flown[self.step] = cmd.value.copy()
+        if self.catch_up:
+            self._flown[self.step] = cmd.value.copy()
         return cmd
 
     def _planned(self, step: int) -> np.ndarray:

@@ -180,8 +180,8 @@ def _ask(ep: _Episode, session: DroneSession, obs: np.ndarray, e: int, latency: 
 
 def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None,
                  latency: Latency, record_gif: bool, deadline: float | None,
-                 on_step: Callable[[StepRecord], None] | None, world: EnvFactory = BUILTIN,
-                 catch_up: bool = False) -> tuple[_Episode, dict, bool]:
+                 on_step: Callable[[StepRecord], None] | None, world: EnvFactory,
+                 catch_up: bool) -> tuple[_Episode, dict, bool]:
     env = cast(FlownWorld, world.make(sim, render_mode="rgb_array" if record_gif else None))
     ep = _Episode(env, Drone(env.cfg.dt, catch_up=catch_up), [], [] if record_gif else None)
     plan_steps = int(np.prod(session.program.shapes()[-1])) // COMMAND_SIZE
