@@ -245,6 +245,12 @@ class DistillConfig:
     # FHE-aware student to start from ("": a fresh network); its head grows to the plan.
     fhe_plan: int = 1
     fhe_init: str = ""
+    # Which plan steps the action loss fits: the first `fhe_plan_focus` commands of each plan
+    # weigh 1, the rest `fhe_plan_tail_weight` (0: every step weighs 1). A drone whose answers
+    # land m steps late flies steps m..2m-1 of each plan and catches up over 0..m-1, so the
+    # tail beyond the next answer is flown only when one is late.
+    fhe_plan_focus: int = 0
+    fhe_plan_tail_weight: float = 0.2
     # evaluation
     eval_episodes: int = 100
     eval_library_action: bool = True  # also fly each student with the library's action
@@ -254,6 +260,17 @@ class DistillConfig:
     # One thread: OpenMP's barrier spinning collapses throughput on the two shared cores.
     torch_threads: int = 1
     difficulty: str = "medium"
+
+    def __post_init__(self) -> None:
+        if self.fhe_plan_focus < 0:
+            raise ValueError(f"fhe_plan_focus must be >= 0 (0: every plan step weighs 1), got "
+                             f"{self.fhe_plan_focus}")
+        if self.fhe_plan_focus > self.fhe_plan:
+            raise ValueError(f"fhe_plan_focus {self.fhe_plan_focus} is past the plan's "
+                             f"{self.fhe_plan} commands: give at most {self.fhe_plan}")
+        if not 0.0 <= self.fhe_plan_tail_weight <= 1.0:
+            raise ValueError(f"fhe_plan_tail_weight must be in [0, 1], got "
+                             f"{self.fhe_plan_tail_weight}")
 
 
 @dataclasses.dataclass(frozen=True)

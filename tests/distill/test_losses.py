@@ -2,6 +2,8 @@ import numpy as np
 import pytest
 import torch
 
+from ciphernav.config import DistillConfig
+from ciphernav.distill.fhe import plan_step_weights
 from ciphernav.distill.losses import cosine_loss, normalized_mse
 from ciphernav.metrics import mae, r2
 from ciphernav.models.size import count_macs, count_params
@@ -33,6 +35,35 @@ def test_normalized_mse_is_the_mean_of_one_minus_r2_per_column():
     cols = [float(normalized_mse(torch.as_tensor(p[:, [i]]), torch.as_tensor(y[:, [i]]),
                                  var[[i]])) for i in range(2)]
     assert cols[1] > 10 * cols[0]
+
+
+def test_weighted_normalized_mse_is_the_weighted_mean_and_ignores_a_zero_weight_column():
+    rng = np.random.default_rng(4)
+    y = torch.as_tensor(rng.normal(0, 1, (200, 3)))
+    p = y + torch.as_tensor(rng.normal(0, [0.1, 0.3, 5.0], (200, 3)))
+    var = y.var(dim=0)
+    per = [float(normalized_mse(p[:, [i]], y[:, [i]], var[[i]])) for i in range(3)]
+    w = torch.tensor([1.0, 3.0, 0.0])
+    got = float(normalized_mse(p, y, var, w))
+    assert got == pytest.approx((per[0] + 3 * per[1]) / 4, rel=1e-9)
+    assert float(normalized_mse(p, y, var, torch.ones(3))) == pytest.approx(np.mean(per))
+
+
+def test_plan_step_weights_fit_the_focused_commands_fully_and_the_tail_less():
+    w = plan_step_weights(DistillConfig(fhe_plan=5, fhe_plan_focus=2,
+                                        fhe_plan_tail_weight=0.25), 10)
+    assert w.tolist() == [1, 1, 1, 1, 0.25, 0.25, 0.25, 0.25, 0.25, 0.25]
+    assert plan_step_weights(DistillConfig(fhe_plan=5), 10).tolist() == [1.0] * 10
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"fhe_plan": 5, "fhe_plan_focus": 6}, "past the plan's 5 commands"),
+    ({"fhe_plan_focus": -1}, "fhe_plan_focus must be >= 0"),
+    ({"fhe_plan_tail_weight": 1.5}, r"fhe_plan_tail_weight must be in \[0, 1\]"),
+])
+def test_a_plan_focus_past_the_plan_or_a_tail_weight_out_of_range_is_refused(kw, match):
+    with pytest.raises(ValueError, match=match):
+        DistillConfig(**kw)
 
 
 def test_mae_of_arrays_whose_shapes_differ_is_refused():

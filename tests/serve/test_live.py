@@ -169,6 +169,59 @@ def test_a_measured_flight_advances_the_world_by_each_decisions_latency(nav, fli
     assert result["sim_seconds"] == pytest.approx(result["steps"] * dt)
 
 
+def test_two_decisions_in_flight_overlap_and_each_lands_by_its_fixed_latency(nav, flight_sim):
+    sessions = [DroneSession.open(nav(), "flight8") for _ in range(2)]
+    try:
+        result = fly(sessions, 1, seed=0, sim=flight_sim, latency=Latency(0.35))
+    finally:
+        for s in sessions:
+            s.close()
+    recs = sorted(result["per_step"], key=lambda r: r["step"])
+    assert result["in_flight"] == 2 and result["faults"] == 0
+    assert all(r["arrive_step"] == r["step"] + 4 for r in recs)
+    # a new frame at every step while fewer than two are outstanding: steps 0, 1, 4, 5, 8, ...
+    assert [r["step"] for r in recs] == [s for s in range(result["steps"]) if s % 4 < 2]
+    assert result["max_action_diff"] < 1e-3
+    episode = result["per_episode"][0]
+    assert episode["plaintext_at_latency_success"] == episode["success"]
+    assert result["key_upload_bytes"] == sum(s.upload.upload_bytes for s in sessions)
+
+
+def test_measured_decisions_in_flight_each_land_by_what_they_took(nav, flight_sim):
+    """Decisions made slow (0.25 s more on the wire) overlap, and each lands at the first
+    step after the time it measured, while the world moves on between them."""
+    sessions = [DroneSession.open(nav(), "flight8") for _ in range(2)]
+    for s in sessions:
+        post = s.post_observation
+        s.post_observation = lambda body, post=post: (time.sleep(0.25), post(body))[1]
+    try:
+        result = fly(sessions, 1, seed=0, sim=flight_sim)
+    finally:
+        for s in sessions:
+            s.close()
+    recs = sorted(result["per_step"], key=lambda r: r["step"])
+    dt = flight_sim.dt
+    assert result["latency"] == "measured" and result["faults"] == 0
+    assert all(r["latency_seconds"] > 0.25 for r in recs)
+    for r in recs:
+        assert r["arrive_step"] == r["step"] + math.ceil(r["latency_seconds"] / dt - 1e-9)
+    assert any(b["step"] < a["arrive_step"] for a, b in zip(recs, recs[1:]))  # they overlap
+    for step in range(result["steps"]):
+        assert sum(r["step"] <= step < r["arrive_step"] for r in recs) <= 2
+
+
+def test_fly_with_more_decisions_in_flight_than_the_server_allows_says_so(live, tmp_path,
+                                                                          enrolled, nav):
+    before = nav().health()["sessions"]
+    result = CliRunner().invoke(app, ["fly", "--server", live.url, "--model", "flight8",
+                                      "--credentials", str(enrolled.paths["D1"]),
+                                      "--in-flight", "9", "--json", str(tmp_path / "f.json")])
+    assert result.exit_code == 1
+    assert "refused session 9 of 9" in " ".join(result.output.split())
+    assert nav().health()["sessions"] == before  # the eight it opened are closed again
+    assert not (tmp_path / "f.json").exists()
+
+
 def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim, enrolled):
     import ciphernav.serve.drone.flight as flight
 
@@ -178,7 +231,8 @@ def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim,
     out, gif = tmp_path / "fly.json", tmp_path / "fly.gif"
     result = CliRunner().invoke(app, ["fly", "--server", live.url, "--model", "flight8",
                                       "--credentials", str(enrolled.paths["D1"]),
-                                      "--episodes", "2", "--json", str(out), "--gif", str(gif)])
+                                      "--episodes", "2", "--json", str(out), "--gif", str(gif),
+                                      "--in-flight", "2"])
     assert result.exit_code == 0, result.output
     figures = json.loads(out.read_text())
     for key in ("success_rate", "median_step_seconds", "p95_step_seconds", "max_action_diff",
@@ -186,6 +240,7 @@ def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim,
                 "key_upload_seconds"):
         assert figures[key] is not None, key
     assert figures["episodes"] == 2 and len(figures["per_episode"]) == 2
+    assert figures["in_flight"] == 2
     plain_success = [e["plaintext_success"] for e in figures["per_episode"]]
     assert figures["plaintext_success_rate"] == np.mean(plain_success)
     assert figures["success_gap_vs_plaintext"] == (figures["plaintext_success_rate"]

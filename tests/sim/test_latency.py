@@ -87,6 +87,26 @@ def test_several_decisions_in_flight_are_asked_at_consecutive_steps():
     assert [p.frame_step for p in d.pending] == [0, 1, 2]
 
 
+def test_a_sent_decision_counts_in_flight_until_its_answer_lands_by_its_own_frame():
+    d = Drone(0.1, in_flight=2, catch_up=False)
+    first = d.send()
+    assert d.wants_decision is False  # one decision a step
+    d.advance()
+    second = d.send()
+    d.advance()
+    assert d.wants_decision is False and d.pending == []  # two computed, none answered yet
+    # the second answers first, 0.15 s after its frame at step 1: it lands at step 3
+    plan = d.answer(second, np.array([[0.5, 0.0]] * 5), 0.15)
+    assert (plan.frame_step, plan.arrive_step, plan.decision) == (1, 3, 1)
+    assert d.wants_decision is False  # answered, but it lands only at step 3
+    d.advance()
+    d.deliver()
+    assert d.current is plan and d.wants_decision
+    d.fail(first, 0.25)  # the first brings nothing (by step 3): the plan in force flies on
+    assert d.current is plan and d.decisions == 2 and d.wants_decision
+    assert d.command().plan_step == 2
+
+
 def test_catch_up_makes_the_commands_add_up_to_the_plan_over_twice_its_delay():
     # a plan of 10 x (0.4, -0.2) asked at step 0 lands at step 3 after hovering 3 steps: the gap
     # 3 x (0.4, -0.2) is closed over the next 3 steps, then the plan flies as it is

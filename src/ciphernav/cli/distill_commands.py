@@ -142,6 +142,12 @@ def distill_fhe_cmd(
                                 "this latency (seconds)"),
     init: Path = typer.Option(None, "--init", help="start from this FHE-aware student (its "
                               "head grown to the plan) instead of a fresh network"),
+    plan_focus: int = typer.Option(DistillConfig.fhe_plan_focus, min=0, help="the action loss "
+                                   "fits the first N commands of each plan fully and the rest "
+                                   "at --plan-tail-weight (0: every command alike)"),
+    plan_tail_weight: float = typer.Option(DistillConfig.fhe_plan_tail_weight, min=0.0,
+                                           max=1.0, help="weight of the plan's commands past "
+                                           "--plan-focus"),
     env: str = ENV,
 ) -> None:
     """Distil only the FHE-aware student: OUT/student_fhe.pt, its Program OUT/program and
@@ -156,7 +162,8 @@ def distill_fhe_cmd(
     cfg = _cfg(steps=steps, fhe_epochs=epochs, fhe_filters=filters, fhe_kernel=kernel,
                fhe_stride=stride, fhe_hidden=hidden, fhe_fc2=fc2,
                fhe_action_weight=action_weight, eval_episodes=episodes, torch_threads=threads,
-               fhe_plan=plan, eval_latency=eval_latency, fhe_init=str(init) if init else None)
+               fhe_plan=plan, eval_latency=eval_latency, fhe_init=str(init) if init else None,
+               fhe_plan_focus=plan_focus, fhe_plan_tail_weight=plan_tail_weight)
     world = world_named(env)
     try:
         result = run_distill_fhe(teacher, out, cfg, data, progress=sys.stderr.isatty(),

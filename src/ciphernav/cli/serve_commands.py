@@ -183,6 +183,9 @@ def fly_cmd(
     ca_cert: Path = typer.Option(None, help="CA certificate to trust for an https:// server"),
     latency: str = LATENCY,
     catch_up: bool | None = CATCH_UP,
+    in_flight: int = typer.Option(1, "--in-flight", min=1, help="decisions in flight at once "
+                                  "(one session each: the server must allow this many per "
+                                  "drone, `serve --max-sessions-per-drone`)"),
     env: str = ENV,
 ) -> None:
     """Fly a world (--env: the built-in one by default) with every decision computed
@@ -205,15 +208,20 @@ def fly_cmd(
         console.print(f"[red]cannot fly:[/] {exc}")
         raise typer.Exit(2) from exc
     client = NavClient(server, credentials=creds, ca_cert=ca_cert)
+    sessions: list[DroneSession] = []
     try:
-        session = DroneSession.open(client, model, secret_key_path=secret_key,
-                                    log=console.print)
-    except ServeError as exc:
-        console.print(f"[red]server refused the session[/] ({exc.status} {exc.code}): "
-                      f"{exc.message}")
-        raise typer.Exit(1) from exc
-    except IntegrityError as exc:
-        console.print(f"[red]session refused by the drone:[/] {exc}")
+        for _ in range(in_flight):
+            sessions.append(DroneSession.open(client, model, secret_key_path=secret_key,
+                                              log=console.print))
+    except (ServeError, IntegrityError) as exc:
+        for s in sessions:
+            s.close()
+        client.close()
+        if isinstance(exc, ServeError):
+            console.print(f"[red]server refused session {len(sessions) + 1} of {in_flight}[/] "
+                          f"({exc.status} {exc.code}): {exc.message}")
+        else:
+            console.print(f"[red]session refused by the drone:[/] {exc}")
         raise typer.Exit(1) from exc
     def episode_line(e: dict) -> None:
         lat = e["median_latency_seconds"]  # 0 in lockstep, None when no decision succeeded
@@ -226,7 +234,7 @@ def fly_cmd(
 
     try:
         with console.status("flying encrypted") as status:
-            result = fly(session, episodes, seed, gif=gif, on_episode=episode_line,
+            result = fly(sessions, episodes, seed, gif=gif, on_episode=episode_line,
                          latency=lat, world=world, catch_up=catch_up,
                          on_step=lambda r: status.update(
                              f"episode {r.episode + 1}/{episodes}, step {r.step + 1}: "
@@ -234,10 +242,11 @@ def fly_cmd(
     except world_errors() as exc:
         raise unavailable(env, exc) from exc
     finally:
-        session.close()
+        for s in sessions:
+            s.close()
         client.close()
     write_json(json_out, {**result, "server": server})
-    keys = ("world", "latency", "plan_steps", "success_rate", "plaintext_success_rate",
+    keys = ("world", "latency", "in_flight", "plan_steps", "success_rate", "plaintext_success_rate",
             "plaintext_at_latency_success_rate", "median_latency_seconds",
             "p95_latency_seconds", "median_server_seconds", "decisions", "dropped_plans",
             "late_plans", "held_steps", "max_action_diff", "bytes_up_per_step",

@@ -28,6 +28,7 @@ from ciphernav.models.fhe_student import FHEStudent
 from ciphernav.models.files import load_model, save_model
 from ciphernav.models.poly import poly_modules, range_penalty
 from ciphernav.models.student import ConvPolicyNet
+from ciphernav.sim.latency import COMMAND_SIZE
 
 
 def initial_student(cfg: DistillConfig, outputs: int) -> FHEStudent:
@@ -64,6 +65,8 @@ def train_fhe_student(
     a_t = torch.as_tensor(train.action)
     var = a_t.var(dim=0).clamp_min(1e-6)
     wa, wr = cfg.fhe_action_weight, cfg.fhe_range_weight
+    steps = plan_step_weights(cfg, int(a_t.shape[1]))
+    w_steps = None if cfg.fhe_plan_focus == 0 else torch.as_tensor(steps, dtype=a_t.dtype)
 
     def step(idx: np.ndarray) -> torch.Tensor:
         net.train()
@@ -71,17 +74,28 @@ def train_fhe_student(
         a = net.head(z)
         zp = z if probe is None else probe(z)
         loss = cosine_loss(zp, z_t[idx]) + wa * normalized_mse(torch.clamp(a, -1, 1), a_t[idx],
-                                                                var)
+                                                                var, w_steps)
         return loss + wr * (range_penalty(net) + (torch.relu(a.abs() - 2.0) ** 2).mean())
 
     hist = fit(params, len(train), step, epochs or cfg.fhe_epochs,
                cfg.batch_size, cfg.learning_rate, "fhe student", cfg.seed, progress,
                cfg.weight_decay)
+    mean = "mean_j" if w_steps is None else \
+        f"(mean_j weighted {cfg.fhe_plan_tail_weight:g} past plan step {cfg.fhe_plan_focus})"
     return net.eval(), {"loss_history": hist,
+                        "plan_step_weights": steps.tolist(),
                         "loss": f"1 - cos({'latent' if probe is None else 'P latent'}, "
-                                f"teacher latent) + {wa} * mean_j "
+                                f"teacher latent) + {wa} * {mean} "
                                 f"MSE_j(clip(action), teacher action) / var_j + {wr} * range "
                                 "penalties"}
+
+
+def plan_step_weights(cfg: DistillConfig, outputs: int) -> np.ndarray:
+    """The action loss's weight of each of `outputs` values (`COMMAND_SIZE` per plan command,
+    command by command): 1 for the first `cfg.fhe_plan_focus` commands (all of them at 0),
+    `cfg.fhe_plan_tail_weight` for the rest."""
+    step = np.arange(outputs) // COMMAND_SIZE
+    return np.where(step < (cfg.fhe_plan_focus or outputs), 1.0, cfg.fhe_plan_tail_weight)
 
 
 @torch.no_grad()

@@ -40,7 +40,10 @@ poor guide to the flown one (PyFlyt; AirSim, unmeasured).
 ## Decisions in flight
 At most `in_flight` decisions are outstanding (1 by default: the next observation is sent at
 the step its predecessor's answer is applied). With more, a new observation is sent at every
-step while fewer than `in_flight` are outstanding.
+step while fewer than `in_flight` are outstanding. A decision is outstanding from the step it
+is sent until its answer is applied (or it fails); whether its latency is known when it is
+sent (`ask`, fixed latencies) or only once it answers (`send`, then `answer`: an encrypted
+flight measuring it) makes no difference to when it lands.
 
 ## Stale and late answers
 A plan answering an observation older than the one of the plan in force is dropped and
@@ -152,7 +155,9 @@ class Drone:
     """One drone's plan bookkeeping over one episode (see the module docstring).
 
     Per step: `deliver()` the answers due, `ask(...)` while `wants_decision`, then
-    `command()` and `advance()` after flying it.
+    `command()` and `advance()` after flying it. A drone whose answers are computed while it
+    flies (`serve.drone.flight`) splits `ask` into `send()` at the step of the observation and
+    `answer(...)` (or `fail(...)`) once the latency is known.
     """
 
     dt: float
@@ -168,6 +173,7 @@ class Drone:
     catch_up: bool = False
     _asked_at: int = -1
     _busy_until: int = 0
+    _sent: dict[int, int] = field(default_factory=dict)  # ticket -> frame step, unanswered
     _flown: dict[int, np.ndarray] = field(default_factory=dict)
     _fix: np.ndarray = field(default_factory=lambda: HOVER.copy())
     _fix_until: int = 0
@@ -181,25 +187,40 @@ class Drone:
     @property
     def wants_decision(self) -> bool:
         """Room for another decision in flight, and none asked at this step yet."""
-        return (len(self.pending) < self.in_flight and self._asked_at != self.step
-                and self.step >= self._busy_until)
+        return (len(self.pending) + len(self._sent) < self.in_flight
+                and self._asked_at != self.step and self.step >= self._busy_until)
 
-    def ask(self, values: np.ndarray, seconds: float) -> Plan:
-        """Record the answer to this step's observation, arriving `seconds` later."""
-        plan = Plan(as_plan(values), self.step, arrival_step(self.step, seconds, self.dt),
-                    float(seconds), self.decisions)
+    def send(self) -> int:
+        """Ask a decision on this step's observation whose answer is not known yet (it is
+        being computed); it counts as in flight until `answer` or `fail`. Returns its ticket."""
+        ticket = self.decisions
         self.decisions += 1
         self._asked_at = self.step
+        self._sent[ticket] = self.step
+        return ticket
+
+    def answer(self, ticket: int, values: np.ndarray, seconds: float) -> Plan:
+        """The answer to decision `ticket` arrived `seconds` after its observation was sent."""
+        frame = self._sent.pop(ticket)
+        plan = Plan(as_plan(values), frame, arrival_step(frame, seconds, self.dt),
+                    float(seconds), ticket)
         self.pending.append(plan)
         self.deliver()
         return plan
 
+    def fail(self, ticket: int, seconds: float) -> None:
+        """Decision `ticket` brought no answer (it failed after `seconds`): no new one is
+        asked before then, and the plan in force flies on."""
+        frame = self._sent.pop(ticket)
+        self._busy_until = max(self._busy_until, arrival_step(frame, seconds, self.dt))
+
+    def ask(self, values: np.ndarray, seconds: float) -> Plan:
+        """Record the answer to this step's observation, arriving `seconds` later."""
+        return self.answer(self.send(), values, seconds)
+
     def wait(self, seconds: float) -> None:
-        """A decision asked at this step that brings no answer (it failed after `seconds`):
-        no new one is asked until then, and the plan in force flies on."""
-        self.decisions += 1
-        self._asked_at = self.step
-        self._busy_until = arrival_step(self.step, seconds, self.dt)
+        """A decision asked at this step that brings no answer (it failed after `seconds`)."""
+        self.fail(self.send(), seconds)
 
     def deliver(self) -> None:
         """Apply the answers that have arrived by this step, in order of arrival."""

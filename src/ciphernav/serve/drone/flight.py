@@ -9,6 +9,14 @@ s_k + ceil(L_k / dt) on. A fixed latency (seconds) does the same with every L_k 
 lockstep flight (the world waits). A model whose output is a plan of K commands flies it from
 the time of its frame; a one-action model holds its last command.
 
+Each decision is computed on a worker thread while the drone flies on: with a measured latency
+the world steps in time with the wall clock while an answer is awaited (step s_k + j no
+earlier than j dt after the frames were sent), so an answer lands at the step its measured
+latency says. With N sessions of the same model (`fly --in-flight N`) N decisions are in
+flight at once, a new observation at every step while fewer are outstanding
+(`sim.latency`); each session answers one decision at a time, so its sequence numbers stay in
+order, and the server must allow N sessions per drone.
+
 Per decision it records the latency split, the bytes each way and how far the decrypted plan
 is from the same Program's plaintext plan (`fhe.plain`, computed here on the drone). Each
 world is also flown with the plaintext Program alone, in lockstep and at the episode's median
@@ -23,6 +31,8 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as futures_wait
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Protocol, cast
@@ -36,11 +46,12 @@ from ciphernav.serve.drone.client import (
     DroneSession,
     IntegrityError,
     ServerUnavailable,
+    StepResult,
     encode_observation,
 )
 from ciphernav.serve.wire.errors import ServeError
 from ciphernav.sim.evaluation import BUILTIN, EnvFactory, evaluate_policy, evaluation_seed
-from ciphernav.sim.latency import COMMAND_SIZE, Command, Drone, Latency, as_plan
+from ciphernav.sim.latency import COMMAND_SIZE, Command, Drone, Latency, arrival_step, as_plan
 from ciphernav.sim.render import labelled
 
 
@@ -103,23 +114,45 @@ def plain_action(program: Any, obs: np.ndarray) -> np.ndarray:
         return np.asarray(plain.run(program, x).output, float).reshape(-1)
 
 
-def decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> StepRecord:
-    """One encrypted decision on `obs`, checked against the plaintext Program. A refused or
-    tampered answer becomes the record's `fault` with no action: the flight goes on with the
-    commands it already has."""
-    reference = plain_action(session.program, obs)
+@dataclass(frozen=True)
+class _Outcome:
+    """One encrypted attempt: its result, or the fault and how long the attempt took."""
+
+    result: StepResult | None
+    fault: str | None
+    seconds: float
+
+
+def _attempt(session: DroneSession, obs: np.ndarray) -> _Outcome:
+    """One encrypted decision (on a worker thread while the drone flies on)."""
     t0 = time.perf_counter()
     try:
         r = session.act(obs)
     except (ServerUnavailable, IntegrityError, ServeError) as exc:
-        return StepRecord(episode, step, [], reference.tolist(), None,
-                          time.perf_counter() - t0, None, None, None, None, 0, 0,
-                          f"{type(exc).__name__}: {exc}")
+        return _Outcome(None, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0)
+    return _Outcome(r, None, r.step_seconds)
+
+
+def _record(outcome: _Outcome, program: Any, obs: np.ndarray, episode: int, step: int
+            ) -> StepRecord:
+    """The decision's record, checked against the plaintext Program on the same frames."""
+    reference = plain_action(program, obs)
+    r = outcome.result
+    if r is None:
+        return StepRecord(episode, step, [], reference.tolist(), None, outcome.seconds, None,
+                          None, None, None, 0, 0, outcome.fault)
     action = r.action.reshape(-1)
     return StepRecord(episode, step, action.tolist(), reference.tolist(),
                       float(np.max(np.abs(action - reference))), r.step_seconds,
                       r.encrypt_seconds, r.network_seconds, r.server_seconds, r.decrypt_seconds,
                       r.bytes_up, r.bytes_down)
+
+
+def decide(session: DroneSession, obs: np.ndarray, episode: int, step: int) -> StepRecord:
+    """One encrypted decision on `obs`, checked against the plaintext Program. A refused or
+    tampered answer becomes the record's `fault` with no action: the flight goes on with the
+    commands it already has."""
+    return _record(_attempt(session, obs), session.program, obs, episode, step)
 
 
 def program_policy(program: Any) -> Callable[[np.ndarray], np.ndarray]:
@@ -128,12 +161,13 @@ def program_policy(program: Any) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def fly_plain(program: Any, seed: int, episode: int, sim: SimConfig | None = None,
-              latency: float = 0.0, world: EnvFactory = BUILTIN, catch_up: bool | None = None
-              ) -> dict[str, Any]:
+              latency: float = 0.0, world: EnvFactory = BUILTIN, catch_up: bool | None = None,
+              in_flight: int = 1) -> dict[str, Any]:
     """Evaluation episode `episode` of seed `seed` of `world` with every decision from the
     plaintext Program (`fhe.plain`), at a fixed `latency` (0: lockstep)."""
     r = evaluate_policy(program_policy(program), 1, seed, sim, latency=Latency(latency),
-                        first_episode=episode, world=world, catch_up=catch_up)
+                        first_episode=episode, world=world, catch_up=catch_up,
+                        in_flight=in_flight)
     return {"success": r["success_rate"] == 1.0, "steps": int(r["mean_steps"])}
 
 
@@ -163,37 +197,95 @@ def _label(ep: _Episode, cmd: Command, plan_steps: int) -> list[str]:
     return [head, lat, src + (", catching up" if cmd.catching_up else "")]
 
 
-def _ask(ep: _Episode, session: DroneSession, obs: np.ndarray, e: int, latency: Latency,
-         on_step: Callable[[StepRecord], None] | None) -> None:
-    rec = decide(session, obs, e, ep.drone.step)
+#: How long past an answer's due time the drone still looks for it before flying the next
+#: step without it: the hand-over from the worker thread that measured it, never the latency.
+_NOTICE_SLACK = 0.02
+
+
+@dataclass
+class _Asked:
+    """A decision being computed: the drone flies on while `lane` (a session answering one
+    decision at a time) works on it."""
+
+    ticket: int
+    step: int
+    obs: np.ndarray
+    lane: DroneSession
+    sent: float
+    future: Future[_Outcome]
+
+
+def _send(ep: _Episode, lanes: Sequence[DroneSession], asked: list[_Asked],
+          pool: ThreadPoolExecutor, obs: np.ndarray) -> _Asked:
+    """Send this step's frames to a free lane (`Drone.wants_decision` leaves one free)."""
+    busy = {id(a.lane) for a in asked}
+    lane = next(lane for lane in lanes if id(lane) not in busy)
+    ticket = ep.drone.send()
+    return _Asked(ticket, ep.drone.step, obs.copy(), lane, time.monotonic(),
+                  pool.submit(_attempt, lane, obs.copy()))
+
+
+def _wait_seconds(a: _Asked, latency: Latency, step: int, dt: float) -> float | None:
+    """How long to wait for `a` before flying `step` without it (None: until it answers).
+    A fixed latency says when the answer is due, and the world waits for the compute if
+    it is slower; a measured one is due by `step` only if it answers within
+    (step - a.step) dt of being sent."""
+    if latency.seconds is not None:
+        return None if arrival_step(a.step, latency.seconds, dt) <= step else 0.0
+    if step == a.step:
+        return 0.0
+    return max(0.0, a.sent + (step - a.step) * dt + _NOTICE_SLACK - time.monotonic())
+
+
+def _register(ep: _Episode, a: _Asked, e: int, latency: Latency,
+              on_step: Callable[[StepRecord], None] | None) -> None:
+    """Hand the drone `a`'s answer (or its fault) with the latency it measured."""
+    rec = _record(a.future.result(), a.lane.program, a.obs, e, a.step)
     seconds = latency.of(rec.step_seconds)
     if rec.fault is None:
-        plan = ep.drone.ask(np.clip(rec.action, -1.0, 1.0), seconds)
+        plan = ep.drone.answer(a.ticket, np.clip(rec.action, -1.0, 1.0), seconds)
         rec.arrive_step = plan.arrive_step
     else:
-        ep.drone.wait(seconds)
+        ep.drone.fail(a.ticket, seconds)
     rec.latency_seconds = seconds
     ep.records.append(rec)
     if on_step is not None:
         on_step(rec)
 
 
-def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None,
-                 latency: Latency, record_gif: bool, deadline: float | None,
-                 on_step: Callable[[StepRecord], None] | None, world: EnvFactory,
-                 catch_up: bool) -> tuple[_Episode, dict, bool]:
+def _settle(ep: _Episode, asked: list[_Asked], e: int, latency: Latency,
+            on_step: Callable[[StepRecord], None] | None, final: bool = False) -> None:
+    """Wait for the answers due by this step and hand over every answer that has come
+    (`final`: all of them, at the end of an episode)."""
+    for a in list(asked):
+        wait = None if final else _wait_seconds(a, latency, ep.drone.step, ep.env.cfg.dt)
+        if wait != 0.0:
+            futures_wait([a.future], timeout=wait)
+        if a.future.done():
+            asked.remove(a)
+            _register(ep, a, e, latency, on_step)
+
+
+def _fly_episode(lanes: Sequence[DroneSession], pool: ThreadPoolExecutor, e: int, seed: int,
+                 sim: SimConfig | None, latency: Latency, record_gif: bool,
+                 deadline: float | None, on_step: Callable[[StepRecord], None] | None,
+                 world: EnvFactory, catch_up: bool) -> tuple[_Episode, dict, bool]:
     env = cast(FlownWorld, world.make(sim, render_mode="rgb_array" if record_gif else None))
-    ep = _Episode(env, Drone(env.cfg.dt, catch_up=catch_up), [], [] if record_gif else None)
-    plan_steps = int(np.prod(session.program.shapes()[-1])) // COMMAND_SIZE
+    ep = _Episode(env, Drone(env.cfg.dt, in_flight=len(lanes), catch_up=catch_up), [],
+                  [] if record_gif else None)
+    plan_steps = int(np.prod(lanes[0].program.shapes()[-1])) // COMMAND_SIZE
+    asked: list[_Asked] = []
     obs, info = env.reset(seed=evaluation_seed(seed, e))
     total, done, stopped = 0.0, False, False
     while not done:
         if deadline is not None and time.monotonic() > deadline:
             stopped = True
             break
+        _settle(ep, asked, e, latency, on_step)
         ep.drone.deliver()
         if ep.drone.wants_decision:
-            _ask(ep, session, obs, e, latency, on_step)
+            asked.append(_send(ep, lanes, asked, pool, obs))
+            _settle(ep, asked, e, latency, on_step)
         cmd = ep.drone.command()
         if ep.frames is not None:
             frame = env.render(env.predict_path(ep.drone.remaining()))
@@ -203,61 +295,72 @@ def _fly_episode(session: DroneSession, e: int, seed: int, sim: SimConfig | None
         ep.drone.advance()
         total += reward
         done = term or trunc
+    _settle(ep, asked, e, latency, on_step, final=True)  # answers the episode did not need
     env.close()
     return ep, {**info, "return": total}, stopped
 
 
-def fly(session: DroneSession, episodes: int, seed: int = 0, sim: SimConfig | None = None,
-        gif: Path | None = None, on_step: Callable[[StepRecord], None] | None = None,
+def fly(session: DroneSession | Sequence[DroneSession], episodes: int, seed: int = 0,
+        sim: SimConfig | None = None, gif: Path | None = None,
+        on_step: Callable[[StepRecord], None] | None = None,
         time_budget: float | None = None,
         on_episode: Callable[[dict[str, Any]], None] | None = None,
         latency: Latency | None = None, world: EnvFactory = BUILTIN,
         catch_up: bool | None = None) -> dict[str, Any]:
     """Fly `episodes` evaluation worlds of `world` encrypted; the figures (JSON-ready).
 
-    `latency` defaults to measured; a plan that arrives late is caught up with where
-    `world.catches_up(catch_up)` (`sim.latency`). `gif` records the first episode (camera
-    view beside the top-down map with the plan's predicted path, each frame labelled). With
+    Each decision is computed on a worker thread while the drone flies on. `session` is one
+    session, or N sessions of the same model for N decisions in flight (`sim.latency`: a
+    new observation at every step while fewer than N are outstanding; each session answers
+    one at a time). `latency` defaults to measured; a plan that arrives late is caught up
+    with where `world.catches_up(catch_up)`. `gif` records the first episode (camera view
+    beside the top-down map with the plan's predicted path, each frame labelled). With
     `time_budget` (seconds of wall time for the whole flight) an episode still flying when it
     runs out is stopped and marked `stopped_by_time_budget` (not a success).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    lanes = [session] if isinstance(session, DroneSession) else list(session)
+    if not lanes or len({lane.description["digest"] for lane in lanes}) > 1:
+        raise ValueError("fly needs one session, or several of the same model (one per "
+                         "decision in flight)")
     latency = latency or Latency(None)
     catch_up = world.catches_up(catch_up)
-    out_shape = tuple(session.program.shapes()[-1])
+    out_shape = tuple(lanes[0].program.shapes()[-1])
     as_plan(np.zeros(int(np.prod(out_shape))))  # a model output that is no plan: refused here
     start = time.monotonic()
     deadline = start + time_budget if time_budget is not None else None
     records: list[StepRecord] = []
     summaries: list[dict[str, Any]] = []
     frames: list[np.ndarray] = []
-    for e in range(episodes):
-        ep, info, stopped = _fly_episode(session, e, seed, sim, latency,
-                                         gif is not None and e == 0, deadline, on_step, world,
-                                         catch_up)
-        records += ep.records
-        frames += ep.frames or []
-        summaries.append(_episode_summary(session, ep, info, stopped, e, seed, sim, world))
-        if on_episode is not None:
-            on_episode(summaries[-1])
+    with ThreadPoolExecutor(len(lanes), thread_name_prefix="decision") as pool:
+        for e in range(episodes):
+            ep, info, stopped = _fly_episode(lanes, pool, e, seed, sim, latency,
+                                             gif is not None and e == 0, deadline, on_step,
+                                             world, catch_up)
+            records += ep.records
+            frames += ep.frames or []
+            summaries.append(_episode_summary(lanes[0].program, ep, info, stopped, e, seed,
+                                              sim, world))
+            if on_episode is not None:
+                on_episode(summaries[-1])
     if gif is not None:
         gif.parent.mkdir(parents=True, exist_ok=True)
         imageio.mimsave(gif, [np.asarray(f) for f in frames], duration=0.1, loop=0)
-    result = summarise(session, summaries, records, seed)
+    result = summarise(lanes, summaries, records, seed)
     return {**result, "world": world.name, "latency": str(latency), "catch_up": catch_up,
-            "plan_steps": int(np.prod(out_shape)) // COMMAND_SIZE,
+            "in_flight": len(lanes), "plan_steps": int(np.prod(out_shape)) // COMMAND_SIZE,
             "wall_seconds": time.monotonic() - start}
 
 
-def _episode_summary(session: DroneSession, ep: _Episode, info: dict[str, Any], stopped: bool,
-                     e: int, seed: int, sim: SimConfig | None, world: EnvFactory = BUILTIN
+def _episode_summary(program: Any, ep: _Episode, info: dict[str, Any], stopped: bool,
+                     e: int, seed: int, sim: SimConfig | None, world: EnvFactory
                      ) -> dict[str, Any]:
     ok = [s for s in ep.records if s.fault is None]
     median_latency = _median([s.latency_seconds for s in ok])
-    lockstep = fly_plain(session.program, seed, e, sim, world=world)
-    delayed = fly_plain(session.program, seed, e, sim, median_latency or 0.0, world,
-                        ep.drone.catch_up)
+    lockstep = fly_plain(program, seed, e, sim, world=world)
+    delayed = fly_plain(program, seed, e, sim, median_latency or 0.0, world,
+                        ep.drone.catch_up, ep.drone.in_flight)
     return {
         "episode": e, "world_seed": evaluation_seed(seed, e), "steps": ep.drone.step,
         "decisions": len(ep.records), "sim_seconds": ep.drone.step * ep.env.cfg.dt,
@@ -274,15 +377,16 @@ def _episode_summary(session: DroneSession, ep: _Episode, info: dict[str, Any], 
     }
 
 
-def summarise(session: DroneSession, episodes: list[dict[str, Any]],
+def summarise(lanes: Sequence[DroneSession], episodes: list[dict[str, Any]],
               records: list[StepRecord], seed: int) -> dict[str, Any]:
-    """The flight's headline figures, per-episode summaries and every step."""
+    """The flight's headline figures, per-episode summaries and every step (the key figures
+    summed over the flight's sessions)."""
+    session, uploads = lanes[0], [lane.upload for lane in lanes]
     ok = [r for r in records if r.fault is None]
     faults = [r for r in records if r.fault is not None]
     lat = _known([r.step_seconds for r in ok])
     diffs = _known([r.action_diff for r in ok])
     latencies = _known([r.latency_seconds for r in ok])
-    up = session.upload
     success = float(np.mean([e["success"] for e in episodes]))
     plain_success = float(np.mean([e["plaintext_success"] for e in episodes]))
     held = sum(e["held_steps"] for e in episodes)
@@ -319,10 +423,10 @@ def summarise(session: DroneSession, episodes: list[dict[str, Any]],
         "mean_action_diff": float(np.mean(diffs)) if diffs else None,
         "bytes_up_per_step": float(np.mean([r.bytes_up for r in ok])) if ok else None,
         "bytes_down_per_step": float(np.mean([r.bytes_down for r in ok])) if ok else None,
-        "key_upload_bytes": up.upload_bytes,
-        "key_upload_seconds": up.upload_seconds,
-        "keygen_seconds": up.keygen_seconds,
-        "key_parts_bytes": up.parts,
+        "key_upload_bytes": sum(up.upload_bytes for up in uploads),
+        "key_upload_seconds": sum(up.upload_seconds for up in uploads),
+        "keygen_seconds": sum(up.keygen_seconds for up in uploads),
+        "key_parts_bytes": uploads[0].parts,
         "per_episode": episodes,
         "per_step": [asdict(r) for r in records],
     }
