@@ -9,13 +9,13 @@ s_k + ceil(L_k / dt) on. A fixed latency (seconds) does the same with every L_k 
 lockstep flight (the world waits). A model whose output is a plan of K commands flies it from
 the time of its frame; a one-action model holds its last command.
 
-Each decision is computed on a worker thread while the drone flies on: with a measured latency
-the world steps in time with the wall clock while an answer is awaited (step s_k + j no
-earlier than j dt after the frames were sent), so an answer lands at the step its measured
-latency says. With N sessions of the same model (`fly --in-flight N`) N decisions are in
-flight at once, a new observation at every step while fewer are outstanding
+Each decision is computed on a worker thread. With one in flight the drone waits for it, then
+flies the steps it took. With N sessions of the same model (`fly --in-flight N`) N decisions
+are in flight at once, a new observation at every step while fewer are outstanding
 (`sim.latency`); each session answers one decision at a time, so its sequence numbers stay in
-order, and the server must allow N sessions per drone.
+order, and the server must allow N sessions per drone. The world then steps in time with the
+wall clock while answers are awaited (step s_k + j no earlier than j dt after decision k's
+frames were sent), so each answer lands at the step its measured latency says.
 
 Per decision it records the latency split, the bytes each way and how far the decrypted plan
 is from the same Program's plaintext plan (`fhe.plain`, computed here on the drone). Each
@@ -225,11 +225,16 @@ def _send(ep: _Episode, lanes: Sequence[DroneSession], asked: list[_Asked],
                   pool.submit(_attempt, lane, obs.copy()))
 
 
-def _wait_seconds(a: _Asked, latency: Latency, step: int, dt: float) -> float | None:
+def _wait_seconds(a: _Asked, latency: Latency, step: int, dt: float, paced: bool
+                  ) -> float | None:
     """How long to wait for `a` before flying `step` without it (None: until it answers).
-    A fixed latency says when the answer is due, and the world waits for the compute if
-    it is slower; a measured one is due by `step` only if it answers within
-    (step - a.step) dt of being sent."""
+    With one decision in flight (not `paced`) nothing else can happen before it lands, so the
+    drone waits for it and then flies the steps it took, which keeps its own flying off the
+    cores the answer is computed on. Otherwise a fixed latency says when the answer is due
+    (the world waits for the compute if it is slower), and a measured one is due by `step`
+    only if it answers within (step - a.step) dt of being sent."""
+    if not paced:
+        return None
     if latency.seconds is not None:
         return None if arrival_step(a.step, latency.seconds, dt) <= step else 0.0
     if step == a.step:
@@ -258,7 +263,8 @@ def _settle(ep: _Episode, asked: list[_Asked], e: int, latency: Latency,
     """Wait for the answers due by this step and hand over every answer that has come
     (`final`: all of them, at the end of an episode)."""
     for a in list(asked):
-        wait = None if final else _wait_seconds(a, latency, ep.drone.step, ep.env.cfg.dt)
+        wait = None if final else _wait_seconds(a, latency, ep.drone.step, ep.env.cfg.dt,
+                                                ep.drone.in_flight > 1)
         if wait != 0.0:
             futures_wait([a.future], timeout=wait)
         if a.future.done():
