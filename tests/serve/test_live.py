@@ -222,6 +222,15 @@ def test_fly_with_more_decisions_in_flight_than_the_server_allows_says_so(live, 
     assert not (tmp_path / "f.json").exists()
 
 
+def test_fly_refuses_to_keep_one_secret_key_for_several_sessions(tmp_path, enrolled):
+    result = CliRunner().invoke(app, ["fly", "--server", "http://127.0.0.1:1", "--credentials",
+                                      str(enrolled.paths["D1"]), "--in-flight", "2",
+                                      "--secret-key", str(tmp_path / "sk"),
+                                      "--json", str(tmp_path / "f.json")])
+    assert result.exit_code == 2 and "--in-flight 1" in " ".join(result.output.split())
+    assert not (tmp_path / "sk").exists()
+
+
 def test_fly_command_writes_the_figures(live, tmp_path, monkeypatch, flight_sim, enrolled):
     import ciphernav.serve.drone.flight as flight
 

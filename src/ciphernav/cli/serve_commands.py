@@ -195,6 +195,10 @@ def fly_cmd(
         raise typer.BadParameter("the server serves enrolled drones only: give the drone's "
                                  "credentials (`ciphernav enroll` writes NAME.drone.json)",
                                  param_hint="--credentials")
+    if secret_key is not None and in_flight > 1:
+        raise typer.BadParameter("each decision in flight has its own session and secret key; "
+                                 "--secret-key keeps one: fly with --in-flight 1 to keep it",
+                                 param_hint="--secret-key")
     world = world_named(env)
     from ciphernav.provenance import write_json
     from ciphernav.serve.drone.client import DroneSession, IntegrityError, NavClient
