@@ -220,9 +220,10 @@ def _send(ep: _Episode, lanes: Sequence[DroneSession], asked: list[_Asked],
     """Send this step's frames to a free lane (`Drone.wants_decision` leaves one free)."""
     busy = {id(a.lane) for a in asked}
     lane = next(lane for lane in lanes if id(lane) not in busy)
+    frames = obs.copy()  # the world's next step must not change what is being computed
     ticket = ep.drone.send()
-    return _Asked(ticket, ep.drone.step, obs.copy(), lane, time.monotonic(),
-                  pool.submit(_attempt, lane, obs.copy()))
+    return _Asked(ticket, ep.drone.step, frames, lane, time.monotonic(),
+                  pool.submit(_attempt, lane, frames))
 
 
 def _wait_seconds(a: _Asked, latency: Latency, step: int, dt: float, paced: bool
@@ -315,12 +316,13 @@ def fly(session: DroneSession | Sequence[DroneSession], episodes: int, seed: int
         catch_up: bool | None = None) -> dict[str, Any]:
     """Fly `episodes` evaluation worlds of `world` encrypted; the figures (JSON-ready).
 
-    Each decision is computed on a worker thread while the drone flies on. `session` is one
-    session, or N sessions of the same model for N decisions in flight (`sim.latency`: a
-    new observation at every step while fewer than N are outstanding; each session answers
-    one at a time). `latency` defaults to measured; a plan that arrives late is caught up
-    with where `world.catches_up(catch_up)`. `gif` records the first episode (camera view
-    beside the top-down map with the plan's predicted path, each frame labelled). With
+    Each decision is computed on a worker thread (the module docstring says how the world
+    moves meanwhile). `session` is one session, or N sessions of the same model for N
+    decisions in flight (`sim.latency`: a new observation at every step while fewer than N
+    are outstanding; each session answers one at a time). `latency` defaults to measured;
+    a plan that arrives late is caught up with where `world.catches_up(catch_up)`. `gif`
+    records the first episode (camera view beside the top-down map with the plan's predicted
+    path, each frame labelled). With
     `time_budget` (seconds of wall time for the whole flight) an episode still flying when it
     runs out is stopped and marked `stopped_by_time_budget` (not a success).
     """
