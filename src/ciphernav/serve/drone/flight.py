@@ -322,9 +322,9 @@ def fly(session: DroneSession | Sequence[DroneSession], episodes: int, seed: int
     are outstanding; each session answers one at a time). `latency` defaults to measured;
     a plan that arrives late is caught up with where `world.catches_up(catch_up)`. `gif`
     records the first episode (camera view beside the top-down map with the plan's predicted
-    path, each frame labelled). With
-    `time_budget` (seconds of wall time for the whole flight) an episode still flying when it
-    runs out is stopped and marked `stopped_by_time_budget` (not a success).
+    path, each frame labelled). With `time_budget` (seconds of wall time for the whole
+    flight) an episode still flying when it runs out is stopped and marked
+    `stopped_by_time_budget` (not a success).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
