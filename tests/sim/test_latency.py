@@ -16,7 +16,7 @@ def _fly(drone: Drone, steps: int, answer, seconds) -> list:
         if drone.wants_decision:
             plan = answer(drone.step)
             if plan is None:  # the drone asks, the answer never comes
-                drone.wait(1e9)
+                drone.fail(drone.send(), 1e9)
             else:
                 drone.ask(plan, seconds(drone.decisions))
         flown.append(drone.command())

@@ -218,10 +218,6 @@ class Drone:
         """Record the answer to this step's observation, arriving `seconds` later."""
         return self.answer(self.send(), values, seconds)
 
-    def wait(self, seconds: float) -> None:
-        """A decision asked at this step that brings no answer (it failed after `seconds`)."""
-        self.fail(self.send(), seconds)
-
     def deliver(self) -> None:
         """Apply the answers that have arrived by this step, in order of arrival."""
         due = sorted((p for p in self.pending if p.arrive_step <= self.step),
