@@ -46,14 +46,16 @@ def test_delayed_episode_flies_exactly_as_evaluation_under_the_same_latency(late
     assert decisions == expected["decisions"]
 
 
-def test_one_decision_flies_ceil_latency_over_dt_control_steps():
+def test_one_decision_flies_the_control_steps_until_the_next_is_sent():
     cfg = SimConfig()
     env = DelayedPlanEnv(ObstacleNavEnv(cfg), 4, 0.35, cfg.dt)
     env.reset(seed=evaluation_seed(0, 0))
-    _, _, term, trunc, info = env.step(np.zeros(8, np.float32))
-    assert not (term or trunc) and info["steps"] == 4   # hovering until ceil(0.35 / 0.1)
-    _, _, _, _, info = env.step(np.zeros(8, np.float32))
-    assert info["steps"] == 4
+    steps = []
+    for _ in range(4):
+        _, _, term, trunc, info = env.step(np.zeros(8, np.float32))
+        assert not (term or trunc)
+        steps.append(info["steps"])
+    assert steps == [3, 4, 3, 4]  # decisions sent at 0, 0.35, 0.7, 1.05 s: steps 0, 3, 7, 10
 
 
 @pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")

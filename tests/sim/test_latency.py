@@ -41,14 +41,48 @@ def test_zero_latency_is_lockstep_each_step_flies_its_own_answer():
 
 
 def test_fixed_delay_applies_each_answer_at_the_right_step_and_holds_meanwhile():
-    # a one-command policy whose answer names the step it was asked at; delay 0.25 s = 3 steps
+    # a one-command policy whose answer names the step it was asked at; delay 0.25 s
     d = Drone(0.1, catch_up=False)
     flown = _fly(d, 10, lambda s: np.array([float(s), 0.0]), lambda k: 0.25)
-    # hover until the first answer (asked at 0) lands at step 3; the next is asked at 3, lands 6
-    assert [c.value[0] for c in flown] == [0, 0, 0, 0, 0, 0, 3, 3, 3, 6]
+    # hover until the first answer (sent at 0) arrives at 0.25 s and flies from step 3; the
+    # next is sent at 0.25 s with step 2's frames, arrives at 0.5 s (step 5); the one sent then
+    # arrives at 0.75 s (step 8), and the next, sent at 0.75 s from step 7, by step 10
+    assert [c.value[0] for c in flown] == [0, 0, 0, 0, 0, 2, 2, 2, 5, 5]
     assert [c.plan is None for c in flown[:3]] == [True] * 3
     assert d.decisions == 4 and d.late == 3            # every 1-command answer is late
     assert d.held_steps == 10                          # nothing flown as planned
+
+
+def _asked(drone: Drone, steps: int, seconds: float) -> list:
+    """The plans (of 20 zero commands) a drone asks over `steps` steps at a fixed latency."""
+    plans = []
+    for _ in range(steps):
+        drone.deliver()
+        if drone.wants_decision:
+            plans.append(drone.ask(np.zeros((20, 2)), seconds))
+        drone.command()
+        drone.advance()
+    return plans
+
+
+def test_with_one_in_flight_the_next_decision_is_sent_the_moment_an_answer_arrives():
+    # 0.35 s a decision: sent at 0, 0.35, 0.7, 1.05, 1.4, 1.75 s, each with the newest frame
+    plans = _asked(Drone(0.1, catch_up=False), 18, 0.35)
+    assert [(p.frame_step, round(p.sent_offset, 9), p.arrive_step) for p in plans] == [
+        (0, 0.0, 4), (3, 0.05, 7), (7, 0.0, 11), (10, 0.05, 14), (14, 0.0, 18), (17, 0.05, 21)]
+
+
+def test_an_answer_arriving_on_a_step_boundary_frees_its_place_at_that_step():
+    plans = _asked(Drone(0.1, catch_up=False), 10, 0.3)
+    assert [(p.frame_step, p.sent_offset) for p in plans] == [(0, 0.0), (3, 0.0), (6, 0.0),
+                                                              (9, 0.0)]
+
+
+def test_sending_without_a_free_place_is_refused():
+    d = Drone(0.1)
+    d.send()
+    with pytest.raises(RuntimeError, match="wants_decision"):
+        d.send()
 
 
 def test_a_plan_is_flown_from_its_frame_time_and_the_next_plan_replaces_its_rest():
@@ -98,7 +132,7 @@ def test_a_sent_decision_counts_in_flight_until_its_answer_lands_by_its_own_fram
     # the second answers first, 0.15 s after its frame at step 1: it lands at step 3
     plan = d.answer(second, np.array([[0.5, 0.0]] * 5), 0.15)
     assert (plan.frame_step, plan.arrive_step, plan.decision) == (1, 3, 1)
-    assert d.wants_decision is False  # answered, but it lands only at step 3
+    assert d.pending == [plan] and d.wants_decision  # it arrives at 0.25 s, within step 2
     d.advance()
     d.deliver()
     assert d.current is plan and d.wants_decision

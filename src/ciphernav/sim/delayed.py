@@ -17,7 +17,9 @@ seconds later (`sim.latency.Drone`, one decision in flight), then flies the wrap
 control step at a time (the plan in force, caught up with when `catch_up` is set as the
 world's `EnvFactory.catch_up` says, or the held command) until the answer is applied
 and the drone asks its next decision, or the episode ends. With latency L and control period
-dt, that is `max(1, ceil(L / dt))` control steps per decision.
+dt the drone decides every L seconds (the next observation goes out the moment an answer
+arrives, `sim.latency`), so a decision flies `floor(L / dt)` or `ceil(L / dt)` control steps
+(at least 1).
 
 ## Reward, termination
 The reward of a decision is the sum of the wrapped world's rewards over its control steps.

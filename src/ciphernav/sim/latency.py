@@ -2,16 +2,17 @@
 
 ## Time
 The control period is the world's `dt` (0.1 s, also the camera's period). Control step `s`
-covers simulated time `[s dt, (s + 1) dt)`. Decision k is asked at step `s_k` with the
-observation the camera holds then (its last `stack` frames up to `s_k dt`). Its answer is a
-*plan*: `P >= 1` commands for the steps `s_k, s_k + 1, ..., s_k + P - 1`, counted from the
-time of the frame it came from. A policy that makes no plans answers `P = 1`.
+covers simulated time `[s dt, (s + 1) dt)`. Decision k is sent at time `t_k = s_k dt + o_k`
+(`0 <= o_k < dt`) with the observation the camera holds then: its last `stack` frames, the
+newest taken at step `s_k`. Its answer is a *plan*: `P >= 1` commands for the steps
+`s_k, s_k + 1, ..., s_k + P - 1`, counted from the time of the frame it came from. A policy
+that makes no plans answers `P = 1`.
 
-The answer arrives `L_k` seconds after it was asked (`L_k` fixed for studies, or what the
+The answer arrives `L_k` seconds after it was sent (`L_k` fixed for studies, or what the
 decision measured end to end: encrypt, upload, server, download, decrypt) and is applied from
-the first control step at or after `s_k dt + L_k`:
+the first control step at or after `t_k + L_k`:
 
-    r_k = s_k + ceil(L_k / dt)
+    r_k = s_k + ceil((o_k + L_k) / dt)
 
 From step `r_k` on the drone flies command `s - s_k` of the plan at step `s`; past the plan's
 end it holds the plan's last command (for `P = 1` that is the baseline "hold the last
@@ -38,17 +39,22 @@ built-in world, off where a flight controller's own dynamics make the commanded 
 poor guide to the flown one (PyFlyt; AirSim, unmeasured).
 
 ## Decisions in flight
-At most `in_flight` decisions are outstanding (1 by default: the next observation is sent at
-the step its predecessor's answer is applied). With more, a new observation is sent at every
-step while fewer than `in_flight` are outstanding. A decision is outstanding from the step it
-is sent until its answer is applied (or it fails); whether its latency is known when it is
-sent (`ask`, fixed latencies) or only once it answers (`send`, then `answer`: an encrypted
-flight measuring it) makes no difference to when it lands.
+At most `in_flight` decisions are outstanding (1 by default). A decision is outstanding from
+the time it is sent until its answer arrives (or it fails). The next observation is sent as
+soon as a place frees: at the start of a step (`o = 0`) when fewer than `in_flight` are
+outstanding then, or the moment an answer arrives within the step, `o = t_arrival - s dt`
+(the camera's newest frame is then the step's own; the answer that freed the place is applied
+from the next step). So with one in flight and a fixed latency L the drone decides every L
+seconds, not every `ceil(L / dt)` steps; an answer arriving exactly on a step boundary frees
+its place at that step (`o = 0`). With more in flight, a new observation is sent at every
+step while a place is free. Whether a decision's latency is known when it is sent (`ask`,
+fixed latencies) or only once it answers (`send`, then `answer`: an encrypted flight
+measuring it) makes no difference to when it lands.
 
 ## Stale and late answers
 A plan answering an observation older than the one of the plan in force is dropped and
 counted (`dropped`), never applied; it can happen with several decisions in flight. A plan
-that arrives after its own last step (`ceil(L / dt) >= P`) is `late`: it is applied, but only
+that arrives after its own last step (`ceil((o + L) / dt) >= P`) is `late`: it is applied, but only
 its last command is flown. `held_steps` counts the steps flown on a held command (before the
 first answer, or past the end of the plan in force).
 """
@@ -133,6 +139,12 @@ class Plan:
     arrive_step: int
     latency: float
     decision: int
+    sent_offset: float = 0.0
+
+    @property
+    def arrive_seconds(self) -> float:
+        """When it arrives, in seconds after its frame's step began (`o + L`)."""
+        return self.sent_offset + self.latency
 
     @property
     def late(self) -> bool:
@@ -173,7 +185,7 @@ class Drone:
     catch_up: bool = False
     _asked_at: int = -1
     _busy_until: int = 0
-    _sent: dict[int, int] = field(default_factory=dict)  # ticket -> frame step, unanswered
+    _sent: dict[int, tuple[int, float]] = field(default_factory=dict)  # ticket -> (step, o)
     _flown: dict[int, np.ndarray] = field(default_factory=dict)
     _fix: np.ndarray = field(default_factory=lambda: HOVER.copy())
     _fix_until: int = 0
@@ -186,24 +198,44 @@ class Drone:
 
     @property
     def wants_decision(self) -> bool:
-        """Room for another decision in flight, and none asked at this step yet."""
-        return (len(self.pending) + len(self._sent) < self.in_flight
-                and self._asked_at != self.step and self.step >= self._busy_until)
+        """A place for another decision frees within this step, and none was asked at it."""
+        return (self._send_offset() is not None and self._asked_at != self.step
+                and self.step >= self._busy_until)
+
+    def _send_offset(self) -> float | None:
+        """Seconds into this step at which a place in flight is free (None: not in this step;
+        module docstring): 0 if one is free now, else when enough answers due have arrived."""
+        need = len(self.pending) + len(self._sent) - self.in_flight + 1
+        if need <= 0:
+            return 0.0
+        within = sorted(p.arrive_seconds - (self.step - p.frame_step) * self.dt
+                        for p in self.pending if p.arrive_step == self.step + 1)
+        if len(within) < need or within[need - 1] >= self.dt - _EPS:
+            return None
+        return max(0.0, within[need - 1])
 
     def send(self) -> int:
         """Ask a decision on this step's observation whose answer is not known yet (it is
         being computed); it counts as in flight until `answer` or `fail`. Returns its ticket."""
+        offset = self._send_offset()
+        if offset is None:
+            raise RuntimeError("no place in flight frees at this step: ask only while "
+                               "`wants_decision`")
         ticket = self.decisions
         self.decisions += 1
         self._asked_at = self.step
-        self._sent[ticket] = self.step
+        self._sent[ticket] = (self.step, offset)
         return ticket
+
+    def sent_offset(self, ticket: int) -> float:
+        """Seconds into its step at which unanswered decision `ticket` was sent (`o`)."""
+        return self._sent[ticket][1]
 
     def answer(self, ticket: int, values: np.ndarray, seconds: float) -> Plan:
         """The answer to decision `ticket` arrived `seconds` after its observation was sent."""
-        frame = self._sent.pop(ticket)
-        plan = Plan(as_plan(values), frame, arrival_step(frame, seconds, self.dt),
-                    float(seconds), ticket)
+        frame, offset = self._sent.pop(ticket)
+        plan = Plan(as_plan(values), frame, arrival_step(frame, offset + seconds, self.dt),
+                    float(seconds), ticket, offset)
         self.pending.append(plan)
         self.deliver()
         return plan
@@ -211,8 +243,9 @@ class Drone:
     def fail(self, ticket: int, seconds: float) -> None:
         """Decision `ticket` brought no answer (it failed after `seconds`): no new one is
         asked before then, and the plan in force flies on."""
-        frame = self._sent.pop(ticket)
-        self._busy_until = max(self._busy_until, arrival_step(frame, seconds, self.dt))
+        frame, offset = self._sent.pop(ticket)
+        self._busy_until = max(self._busy_until,
+                               arrival_step(frame, offset + seconds, self.dt))
 
     def ask(self, values: np.ndarray, seconds: float) -> Plan:
         """Record the answer to this step's observation, arriving `seconds` later."""

@@ -3,10 +3,11 @@ PyFlyt's) with every decision computed on the server, in a world that keeps movi
 waits (`sim.latency`).
 
 With `latency` measured (the default) simulated time advances by what each decision measured
-end to end (encrypt, upload, server, download, decrypt): the drone sends the camera's frames at
-step s_k, keeps flying the commands it has, and applies the answer from step
-s_k + ceil(L_k / dt) on. A fixed latency (seconds) does the same with every L_k set to it; 0 is
-lockstep flight (the world waits). A model whose output is a plan of K commands flies it from
+end to end (encrypt, upload, server, download, decrypt): the drone sends the camera's frames
+(the newest of step s_k) at t_k, keeps flying the commands it has, and applies the answer from
+the first step at or after t_k + L_k; the next decision is sent when the answer arrives. A
+fixed latency (seconds) does the same with every L_k set to it; 0 is lockstep flight (the
+world waits). A model whose output is a plan of K commands flies it from
 the time of its frame; a one-action model holds its last command.
 
 Each decision is computed on a worker thread. With one in flight the drone waits for it, then
@@ -209,6 +210,7 @@ class _Asked:
 
     ticket: int
     step: int
+    offset: float  # seconds into `step` at which it counts as sent (`sim.latency`)
     obs: np.ndarray
     lane: DroneSession
     sent: float
@@ -222,8 +224,8 @@ def _send(ep: _Episode, lanes: Sequence[DroneSession], asked: list[_Asked],
     lane = next(lane for lane in lanes if id(lane) not in busy)
     frames = obs.copy()  # the world's next step must not change what is being computed
     ticket = ep.drone.send()
-    return _Asked(ticket, ep.drone.step, frames, lane, time.monotonic(),
-                  pool.submit(_attempt, lane, frames))
+    return _Asked(ticket, ep.drone.step, ep.drone.sent_offset(ticket), frames, lane,
+                  time.monotonic(), pool.submit(_attempt, lane, frames))
 
 
 def _wait_seconds(a: _Asked, latency: Latency, step: int, dt: float, paced: bool
@@ -233,14 +235,15 @@ def _wait_seconds(a: _Asked, latency: Latency, step: int, dt: float, paced: bool
     drone waits for it and then flies the steps it took, which keeps its own flying off the
     cores the answer is computed on. Otherwise a fixed latency says when the answer is due
     (the world waits for the compute if it is slower), and a measured one is due by `step`
-    only if it answers within (step - a.step) dt of being sent."""
+    only if it answers within (step - a.step) dt - a.offset of being sent."""
     if not paced:
         return None
     if latency.seconds is not None:
-        return None if arrival_step(a.step, latency.seconds, dt) <= step else 0.0
+        return None if arrival_step(a.step, a.offset + latency.seconds, dt) <= step else 0.0
     if step == a.step:
         return 0.0
-    return max(0.0, a.sent + (step - a.step) * dt + _NOTICE_SLACK - time.monotonic())
+    due = a.sent + (step - a.step) * dt - a.offset + _NOTICE_SLACK
+    return max(0.0, due - time.monotonic())
 
 
 def _register(ep: _Episode, a: _Asked, e: int, latency: Latency,
