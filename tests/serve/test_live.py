@@ -154,6 +154,16 @@ def test_a_vanished_server_leaves_the_drone_flying_its_last_command(models_dir, 
     assert result["faults"] == len(later) and "unreachable" in result["first_fault"]
 
 
+def _sent_at(rec: dict, dt: float) -> float:
+    """Simulated time at which a flight's decision was sent (`sim.latency`: t = s dt + o)."""
+    return rec["step"] * dt + rec["sent_offset"]
+
+
+def _arrive_step(rec: dict, dt: float) -> int:
+    """The first step at or after the time its answer arrived: s + ceil((o + L) / dt)."""
+    return rec["step"] + math.ceil((rec["sent_offset"] + rec["latency_seconds"]) / dt - 1e-9)
+
+
 def test_a_measured_flight_advances_the_world_by_each_decisions_latency(nav, flight_sim):
     session = DroneSession.open(nav(), "flight8")
     result = fly(session, 1, seed=0, sim=flight_sim)
@@ -162,11 +172,37 @@ def test_a_measured_flight_advances_the_world_by_each_decisions_latency(nav, fli
     decisions = result["per_step"]
     assert result["latency"] == "measured" and result["faults"] == 0
     for rec in decisions:
-        assert rec["arrive_step"] == rec["step"] + math.ceil(rec["latency_seconds"] / dt - 1e-9)
+        assert rec["arrive_step"] == _arrive_step(rec, dt)
         assert rec["latency_seconds"] == pytest.approx(rec["step_seconds"])
     for a, b in zip(decisions, decisions[1:]):
-        assert b["step"] == a["arrive_step"]      # the next frame is sent when an answer lands
+        # the next frame is sent the moment an answer lands, or at the next step if it lands
+        # within the step its own frame was sent in (one decision per frame)
+        if a["arrive_step"] == a["step"] + 1:
+            assert (b["step"], b["sent_offset"]) == (a["arrive_step"], 0.0)
+        else:
+            assert _sent_at(b, dt) == pytest.approx(_sent_at(a, dt) + a["latency_seconds"])
     assert result["sim_seconds"] == pytest.approx(result["steps"] * dt)
+
+
+def test_a_slow_measured_flight_sends_each_decision_the_moment_the_last_one_lands(nav,
+                                                                                 flight_sim):
+    """Decisions made slower than a control period (0.13 s more on the wire) are sent into
+    their step, at the time the previous answer arrived, not at the next step boundary."""
+    session = DroneSession.open(nav(), "flight8")
+    post = session.post_observation
+    session.post_observation = lambda body: (time.sleep(0.13), post(body))[1]
+    try:
+        result = fly(session, 1, seed=0, sim=flight_sim)
+    finally:
+        session.close()
+    dt = flight_sim.dt
+    recs = result["per_step"]
+    assert result["faults"] == 0 and len(recs) > 3
+    assert all(r["latency_seconds"] > 0.13 for r in recs)
+    for a, b in zip(recs, recs[1:]):
+        assert b["step"] == a["arrive_step"] - 1       # sent within the step before it applies
+        assert _sent_at(b, dt) == pytest.approx(_sent_at(a, dt) + a["latency_seconds"])
+    assert all(0.0 < r["sent_offset"] < dt for r in recs[1:])
 
 
 def test_two_decisions_in_flight_overlap_and_each_lands_by_its_fixed_latency(nav, flight_sim):
@@ -204,10 +240,12 @@ def test_measured_decisions_in_flight_each_land_by_what_they_took(nav, flight_si
     assert result["latency"] == "measured" and result["faults"] == 0
     assert all(r["latency_seconds"] > 0.25 for r in recs)
     for r in recs:
-        assert r["arrive_step"] == r["step"] + math.ceil(r["latency_seconds"] / dt - 1e-9)
+        assert r["arrive_step"] == _arrive_step(r, dt)
     assert any(b["step"] < a["arrive_step"] for a, b in zip(recs, recs[1:]))  # they overlap
-    for step in range(result["steps"]):
-        assert sum(r["step"] <= step < r["arrive_step"] for r in recs) <= 2
+    for r in recs:  # never more than two outstanding at the moment one is sent
+        now = _sent_at(r, dt) + 1e-9
+        assert sum(_sent_at(q, dt) <= now < _sent_at(q, dt) + q["latency_seconds"]
+                   for q in recs) <= 2
 
 
 def test_fly_with_more_decisions_in_flight_than_the_server_allows_says_so(live, tmp_path,

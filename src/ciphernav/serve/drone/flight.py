@@ -16,15 +16,20 @@ are in flight at once, a new observation at every step while fewer are outstandi
 (`sim.latency`); each session answers one decision at a time, so its sequence numbers stay in
 order, and the server must allow N sessions per drone. The world then steps in time with the
 wall clock while answers are awaited (step s_k + j no earlier than j dt after decision k's
-frames were sent), so each answer lands at the step its measured latency says.
+frames were sent), so each answer lands at the step its measured latency says. There the drone
+looks for answers once per step, so a place in flight frees within a step (and the next
+observation goes out at that moment, `sim.latency`) only for an answer already in by then; one
+that comes in while the world steps frees its place at the next step.
 
-Per decision it records the latency split, the bytes each way and how far the decrypted plan
-is from the same Program's plaintext plan (`fhe.plain`, computed here on the drone). Each
-world is also flown with the plaintext Program alone, in lockstep and at the episode's median
-latency, so the flight's success is compared with the same model's in plaintext on the same
-worlds. When a decision fails (server gone, a response that fails its MAC, a refusal) the
-drone keeps flying what it has (holding its last command past the plan's end), records the
-fault with the time the attempt took, and asks again; it never crashes mid-air.
+Per decision it records (`StepRecord`) the step and the offset into it at which the decision
+was sent, the step its answer was applied from, the latency split, the bytes each way and how
+far the decrypted plan is from the same Program's plaintext plan (`fhe.plain`, computed here
+on the drone). Each world is also flown with the plaintext Program alone, in lockstep and at
+the episode's median latency, so the flight's success is compared with the same model's in
+plaintext on the same worlds. When a decision fails (server gone, a response that fails its
+MAC, a refusal) the drone keeps flying what it has (holding its last command past the plan's
+end), records the fault with the time the attempt took, and asks again; it never crashes
+mid-air.
 """
 
 from __future__ import annotations
@@ -94,6 +99,7 @@ class StepRecord:
     fault: str | None = None
     latency_seconds: float | None = None
     arrive_step: int | None = None
+    sent_offset: float = 0.0  # seconds into `step` at which it was sent (`sim.latency`)
 
 
 def _known(xs: Sequence[float | None]) -> list[float]:
@@ -257,6 +263,7 @@ def _register(ep: _Episode, a: _Asked, e: int, latency: Latency,
     else:
         ep.drone.fail(a.ticket, seconds)
     rec.latency_seconds = seconds
+    rec.sent_offset = a.offset
     ep.records.append(rec)
     if on_step is not None:
         on_step(rec)
