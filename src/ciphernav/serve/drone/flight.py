@@ -216,7 +216,7 @@ class _Asked:
 
     ticket: int
     step: int
-    offset: float  # seconds into `step` at which it counts as sent (`sim.latency`)
+    sent_offset: float  # seconds into `step` at which it counts as sent (`sim.latency`)
     obs: np.ndarray
     lane: DroneSession
     sent: float
@@ -241,14 +241,14 @@ def _wait_seconds(a: _Asked, latency: Latency, step: int, dt: float, paced: bool
     drone waits for it and then flies the steps it took, which keeps its own flying off the
     cores the answer is computed on. Otherwise a fixed latency says when the answer is due
     (the world waits for the compute if it is slower), and a measured one is due by `step`
-    only if it answers within (step - a.step) dt - a.offset of being sent."""
+    only if it answers within (step - a.step) dt - a.sent_offset of being sent."""
     if not paced:
         return None
     if latency.seconds is not None:
-        return None if arrival_step(a.step, a.offset + latency.seconds, dt) <= step else 0.0
+        return None if arrival_step(a.step, a.sent_offset + latency.seconds, dt) <= step else 0.0
     if step == a.step:
         return 0.0
-    due = a.sent + (step - a.step) * dt - a.offset + _NOTICE_SLACK
+    due = a.sent + (step - a.step) * dt - a.sent_offset + _NOTICE_SLACK
     return max(0.0, due - time.monotonic())
 
 
@@ -263,7 +263,7 @@ def _register(ep: _Episode, a: _Asked, e: int, latency: Latency,
     else:
         ep.drone.fail(a.ticket, seconds)
     rec.latency_seconds = seconds
-    rec.sent_offset = a.offset
+    rec.sent_offset = a.sent_offset
     ep.records.append(rec)
     if on_step is not None:
         on_step(rec)
