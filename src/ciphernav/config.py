@@ -320,12 +320,15 @@ class ExportConfig:
     (seeds 100,000 on, never evaluated on) and keeps every `calibration_every`-th frame; the
     activation intervals come from those frames. A ReLU becomes the shallowest comparator whose
     mean error on them is at most `relu_target_mae` (larger: fewer levels, smaller keys, less
-    exact), its scale the largest |input| times `margin`. A tanh's calibrated range is widened
+    exact), its scale the largest |input| times `margin`; `relu_equalize` first puts narrow
+    channels on their own scale (`export.equalize`: the same function and a shallower
+    comparator, but a lower R2 against torch, so off). A tanh's calibrated range is widened
     by `tanh_margin` before a polynomial is fitted to within `tanh_tolerance` (wider: deeper,
     and more held-out inputs stay inside). The same settings rebuild the same Program.
     """
 
     relu_target_mae: float = 0.005
+    relu_equalize: bool = False
     margin: float = 1.1
     tanh_margin: float = 1.1
     tanh_tolerance: float = 1e-3

@@ -6,7 +6,9 @@ BatchNorm that follows them. Activations become the polynomials the encrypted ru
 from the ranges seen on calibration data:
 
 - ReLU: x (1 + S(x / s)) / 2 with S a composite sign polynomial (Cheon et al. 2019, the paper's
-  CompG), s = the largest |x| on calibration data times `margin`;
+  CompG), s = the largest |x| on calibration data times `margin`; with `relu_equalize`, narrow
+  channels first divided by their own scale and the next linear map multiplied back
+  (`export.equalize`: the same function, a shallower comparator for the same mean error);
 - tanh: the paper's degree-7 odd polynomial on [-2, 2] when the calibrated inputs stay inside
   it; otherwise (tanh is not scale-invariant) the lowest-degree Chebyshev interpolant on the
   calibrated interval (widened by `tanh_margin`) whose error there is below `tanh_tolerance`.
@@ -26,6 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ciphernav.export.equalize import equalise_relus, sample_units
 from ciphernav.export.fold import (
     BATCHNORMS,
     PASS_THROUGH,
@@ -99,13 +102,15 @@ class ExportSettings:
 @dataclass
 class Layer:
     """One torch layer as an exporter sees it: its position, its calibrated input, the
-    BatchNorm that follows it (folded by linear layers), the op name it gets."""
+    BatchNorm that follows it (folded by linear layers), the op name it gets, and for an
+    equalised ReLU its channels' ranges (`export.equalize`)."""
 
     index: int
     module: nn.Module
     seen: np.ndarray
     bn: BatchNorm | None
     name: str
+    units: np.ndarray | None = None
 
     @property
     def input_range(self) -> tuple[float, float]:
@@ -150,14 +155,18 @@ def _relu(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
           ) -> tuple[prog.Op, dict[str, Any] | None]:
     seen, name, span = layer.seen, layer.name, layer.input_range
     flat: np.ndarray = seen.ravel()
+    units = None if layer.units is None else sample_units(layer.units, seen.shape)
     if flat.size > cfg.max_relu_samples:
-        flat = rng.choice(flat, cfg.max_relu_samples, replace=False)
+        pick = rng.choice(flat.size, cfg.max_relu_samples, replace=False)
+        flat, units = flat[pick], None if units is None else units[pick]
     scale = float(np.abs(seen).max()) * cfg.margin or 1.0
-    choice = polys.choose_comparator(flat, scale, cfg.relu_target_mae)
-    return prog.relu_compare(name, scale, choice.stages, span), {
-        "op": name, "replaces": "relu", "input_range": span, "scale": scale,
-        "approximation": choice.name, "depth": choice.depth, "mae": choice.mae,
-        "max_error": choice.max_error}
+    choice = polys.choose_comparator(flat, scale, cfg.relu_target_mae, units=units)
+    row = {"op": name, "replaces": "relu", "input_range": span, "scale": scale,
+           "approximation": choice.name, "depth": choice.depth, "mae": choice.mae,
+           "max_error": choice.max_error}
+    if layer.units is not None:
+        row["channel_scales"] = [float(layer.units.min()), float(layer.units.max())]
+    return prog.relu_compare(name, scale, choice.stages, span), row
 
 
 def _tanh(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
@@ -210,12 +219,15 @@ def export_layers(
     relu_target_mae: float = 0.005,
     max_relu_samples: int = 200_000,
     tanh_margin: float | None = None,
+    relu_equalize: bool = False,
 ) -> tuple[prog.Program, ExportReport]:
     """The Program of `layers` applied in order to inputs of `input_shape`.
 
     `calibration` is a batch (N, *input_shape) of inputs as the network sees them (pixels in
     [0, 1]); every activation's interval comes from it, widened by `margin` (tanh's by
-    `tanh_margin` when given). Each layer becomes an op through `EXPORTERS`.
+    `tanh_margin` when given). With `relu_equalize` the ReLUs' narrow channels are first put on
+    their own scale (`export.equalize`; `layers` themselves are not changed). Each layer
+    becomes an op through `EXPORTERS`.
     """
     cfg = ExportSettings(margin, tanh_tolerance, relu_target_mae, max_relu_samples, tanh_margin)
     layers = [m for m in layers if not isinstance(m, PASS_THROUGH)]
@@ -224,6 +236,11 @@ def export_layers(
         raise ExportError(f"calibration batch must have shape (N, *{tuple(input_shape)}), "
                           f"got {calibration.shape}")
     inputs = calibrate(layers, calibration)
+    units: dict[int, np.ndarray] = {}
+    if relu_equalize:
+        equalised = equalise_relus(layers, inputs)
+        layers, units = equalised.layers, equalised.units
+        inputs = calibrate(layers, calibration)
     ops: list[prog.Op] = []
     report = ExportReport()
     counts: dict[str, int] = {}
@@ -233,8 +250,8 @@ def export_layers(
         prefix, export = _exporter(layers[i], i)
         counts[prefix] = counts.get(prefix, 0) + 1
         bn = following_batchnorm(layers, i)
-        op, row = export(Layer(i, layers[i], inputs[i], bn, f"{prefix}{counts[prefix]}"), cfg,
-                         rng)
+        layer = Layer(i, layers[i], inputs[i], bn, f"{prefix}{counts[prefix]}", units.get(i))
+        op, row = export(layer, cfg, rng)
         ops.append(op)
         if row is not None:
             report.layers.append(row)

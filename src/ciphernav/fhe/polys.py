@@ -125,22 +125,26 @@ def _candidates(max_depth: int) -> dict[int, list[tuple[str, list[np.ndarray]]]]
 
 
 def choose_comparator(samples: np.ndarray, scale: float, target_mae: float = 0.005,
-                      max_depth: int = 20) -> ComparatorChoice:
+                      max_depth: int = 20, units: np.ndarray | None = None
+                      ) -> ComparatorChoice:
     """The shallowest Cheon composition whose ReLU error on `samples` has MAE <= target_mae.
 
     `samples` are pre-activation values seen on calibration data, `scale` the s of
-    ReLU(x) = x * (1 + sign(x / s)) / 2 (the largest |x| seen times a margin). Stages of
-    different n may be mixed (g_3 o g_3 o g_1 o f_3, ...): such a mix often reaches the target
-    one level below the uniform compositions of Cheon et al. Among compositions of equal depth
-    the one with the smallest MAE wins. Raises ValueError when none within `max_depth` reaches
-    the target.
+    ReLU(x) = x * (1 + sign(x / s)) / 2 (the largest |x| seen times a margin). `units`, when
+    given, holds each sample's factor back to the network's own units (its channel's range,
+    `export.equalize`): the errors, and so the MAE and max error, are counted in those units.
+    Stages of different n may be mixed (g_3 o g_3 o g_1 o f_3, ...): such a mix often reaches
+    the target one level below the uniform compositions of Cheon et al. Among compositions of
+    equal depth the one with the smallest MAE wins. Raises ValueError when none within
+    `max_depth` reaches the target.
     """
     x = np.asarray(samples, dtype=float).ravel()
+    factor = 1.0 if units is None else np.asarray(units, dtype=float).ravel()
     exact = np.maximum(x, 0.0)
     for depth, cands in sorted(_candidates(max_depth).items()):
         best: ComparatorChoice | None = None
         for name, stages in cands:
-            err = np.abs(relu_by_comparator(x, scale, stages) - exact)
+            err = np.abs(relu_by_comparator(x, scale, stages) - exact) * factor
             mae = float(err.mean())
             if mae <= target_mae and (best is None or mae < best.mae):
                 best = ComparatorChoice([list(map(float, s)) for s in stages], name, depth, mae,

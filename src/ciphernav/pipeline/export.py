@@ -56,7 +56,8 @@ def export_program(layers: Sequence[nn.Module], input_shape: Sequence[int],
     return export_layers(layers, input_shape, calibration, margin=config.margin,
                          tanh_tolerance=config.tanh_tolerance,
                          relu_target_mae=config.relu_target_mae,
-                         tanh_margin=config.tanh_margin)
+                         tanh_margin=config.tanh_margin,
+                         relu_equalize=config.relu_equalize)
 
 
 def export_model(model: Path, config: ExportConfig, head: bool = True,
