@@ -23,8 +23,9 @@ Measured on the shipped networks (`bench/plain_accuracy.py --equalize off --equa
 held-out frames; `bench/results/plain_accuracy_{student2,teacher}_equalize.json`): Student2
 at the default target 47 -> 45 levels but R2 against torch 0.99948 -> 0.99772, at
 `relu_target_mae` 0.015 44 -> 43 levels and 0.99008 -> 0.99387; the Teacher 72 -> 71 levels
-and 0.99411 -> 0.99025. About one level at equal accuracy, no ring change: off by default
-(`ExportConfig.relu_equalize`).
+and 0.99411 -> 0.99025; tighter targets with it never reach the default's R2 (0.99937 at its
+depth 47). Fewer levels for the same calibration error, not for the same held-out accuracy, and
+no ring change: off by default (`ExportConfig.relu_equalize`).
 
 A ReLU is equalised when it sits between a producer (Conv2d or Linear, with at most an affine
 BatchNorm after it) and a consumer (Conv2d, Linear, or Flatten then Linear); any other ReLU
