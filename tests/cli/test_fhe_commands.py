@@ -30,6 +30,32 @@ def _square_program() -> P.Program:
                                  P.output()])
 
 
+def _deep_relu_program() -> P.Program:
+    """A comparator of 12 f_1 stages (24 levels): more than ring 2^14 holds, bootstrapped or not."""
+    stages = [[0.0, 1.5, 0.0, -0.5]] * 12
+    return P.Program((1, 2, 2), [P.flatten("f"), P.relu_compare("r", 1.0, stages, (-1.0, 1.0)),
+                                 P.output()])
+
+
+@pytest.mark.parametrize("command", [["costs"], ["fhe-eval", "--json", "out.json"]])
+def test_a_chain_too_deep_for_the_ring_limit_is_a_clear_error_naming_a_larger_ring(
+        tmp_path, monkeypatch, command):
+    def export(model, config, head):
+        return ExportedModel(_deep_relu_program(), None, [], {"kind": "tiny"})
+
+    monkeypatch.setattr(fc, "export_model", export)
+    monkeypatch.setattr("ciphernav.pipeline.evaluation.export_model", export)
+    monkeypatch.setattr("ciphernav.pipeline.evaluation.held_out_pool",
+                        lambda model, worlds, source: np.full((20, 1, 2, 2), 9, np.uint8))
+    samples = ["--samples", "1"] if command[0] == "fhe-eval" else []
+    res = runner.invoke(app, [*command, *samples, "--model", str(tmp_path / "m.pt"),
+                              "--max-ring", "16384"])
+    assert res.exit_code == 2, res.output
+    message = " ".join(res.output.replace("│", " ").split())
+    assert "too deep for ring 16384" in message and "--max-ring 32768" in message
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+
+
 def test_check_intervals_writes_the_rates_of_every_activation(tmp_path, monkeypatch):
     pool = np.full((600, 1, 2, 2), 100, dtype=np.uint8)
     asked = {}

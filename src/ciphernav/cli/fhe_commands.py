@@ -31,6 +31,7 @@ from ciphernav.fhe import backend
 from ciphernav.fhe.compile import Plan
 from ciphernav.fhe.compile import compile as compile_program
 from ciphernav.fhe.costs import UnitCosts
+from ciphernav.fhe.ops import ProgramError
 from ciphernav.fhe.program import Program
 from ciphernav.pipeline.costs import DEFAULT_UNITS, CostTable, cost_table, table_lines
 from ciphernav.pipeline.errors import PipelineError
@@ -73,6 +74,8 @@ def compile_cmd(
         compiled = compile_model(model, out, export, ckks, head, LOG, plan, world)
     except PipelineError as e:
         raise typer.BadParameter(str(e), param_hint="--plan") from None
+    except ProgramError as e:  # a chain no ring up to --max-ring holds
+        raise typer.BadParameter(str(e)) from None
     except world_errors() as exc:
         raise unavailable(env, exc) from exc
     _print_costs(cost_table(compiled, units, backend.set_threads(0)))
@@ -94,7 +97,10 @@ def costs_cmd(
     encrypted)."""
     ckks, export = ckks_config(max_ring, max_layer_keys), export_config(relu_mae, tanh_margin)
     LOG.info(f"exporting {model} (calibrating on training-side worlds)")
-    plan = compile_program(export_model(model, export, head).program, ckks)
+    try:
+        plan = compile_program(export_model(model, export, head).program, ckks)
+    except ProgramError as e:
+        raise typer.BadParameter(str(e)) from None
     table = cost_table(plan, units, threads or backend.set_threads(0))
     _print_costs(table)
     if json_out is not None:
@@ -164,7 +170,7 @@ def fhe_eval_cmd(
         figures["cost_model"] = costs.to_dict()
         if conv == "hft":
             figures["conv_hft"] = hft_first_conv(run.program, run.frames, figures, log=LOG)
-    except PipelineError as e:
+    except (PipelineError, ProgramError) as e:
         raise typer.BadParameter(str(e)) from None
     write_json(json_out, figures)
     _print_costs(costs)

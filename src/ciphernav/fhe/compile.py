@@ -335,8 +335,10 @@ def _compile_bootstrapped(program: Program, cfg: CKKSConfig, steps: list[Step],
     """Bootstraps placed where the chain runs out (sparse at the live values' period)."""
     chain = given or _boot_chain(cfg)
     if chain is None:
-        raise ProgramError(f"no bootstrapping context fits ring {cfg.max_ring_dim} at "
-                           f"{cfg.security_level}")
+        raise ProgramError(f"the chain is too deep for ring {cfg.max_ring_dim} and no "
+                           f"bootstrapping context fits it at {cfg.security_level}: allow a "
+                           f"larger ring (--max-ring {2 * cfg.max_ring_dim}, "
+                           f"CKKSConfig.max_ring_dim)")
     top, refresh = chain.depth, backend.bootstrap_depth(BOOT_LEVEL_BUDGET)
     # a bootstrap's input must still be rescalable (to level top - 1, where OpenFHE's
     # bootstrap takes it); a refreshed ciphertext comes back at level refresh - 1 (measured at
@@ -348,7 +350,9 @@ def _compile_bootstrapped(program: Program, cfg: CKKSConfig, steps: list[Step],
         if step.depth > left:
             if step.depth > seg:
                 raise ProgramError(f"step {step.kind} needs {step.depth} levels, a bootstrapped "
-                                   f"segment holds {seg}")
+                                   f"segment at ring {chain.ring_dim} holds {seg}: allow a larger "
+                                   f"ring, unbootstrapped (--max-ring {2 * chain.ring_dim}, "
+                                   f"CKKSConfig.max_ring_dim)")
             if first_segment is None:
                 first_segment = top - 1 - left
             placed.append(BootstrapStep())
