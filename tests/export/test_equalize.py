@@ -37,7 +37,7 @@ def test_equalised_layers_compute_the_same_function_and_leave_the_originals_alon
     after = [m.weight.detach() for m in layers if hasattr(m, "weight")]
     assert all(torch.equal(a, b) for a, b in zip(before, after))
     # the conv's and the first dense's ReLUs; the third has a Tanh after it, not a linear map
-    assert sorted(eq.units) == [2, 5]
+    assert sorted(eq.scales) == [2, 5]
 
 
 def test_a_channel_scale_is_headroom_times_its_range_never_above_the_layer_range():
@@ -55,7 +55,7 @@ def test_equalised_channels_span_the_scales_chosen_for_them():
     seen = calibrate(eq.layers, calib)[2]
     widths = np.abs(seen).max(axis=(0, 2, 3))
     original = np.abs(calibrate(layers, calib)[2]).max(axis=(0, 2, 3))
-    np.testing.assert_allclose(widths * eq.units[2], original, rtol=1e-5)
+    np.testing.assert_allclose(widths * eq.scales[2], original, rtol=1e-5)
     assert widths.max() == pytest.approx(1.0, rel=1e-5)
 
 

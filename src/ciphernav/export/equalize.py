@@ -5,11 +5,12 @@ largest |x| of any channel. A comparator is accurate away from 0 relative to s, 
 whose inputs span a quarter of the widest one's sees a quarter of the comparator's accurate
 region, and the layer needs more levels for the same mean error. ReLU is positively
 homogeneous, ReLU(x) = s_c ReLU(x / s_c) for s_c > 0, so dividing channel c's pre-activation by
-its calibrated range s_c (folded into the Conv2d or Linear before the ReLU, or into the affine
-of the BatchNorm that follows it) and multiplying the next linear map's inputs from channel c
-by s_c computes the same function, at no cost in levels: cross-layer range equalisation
-(Nagel et al., "Data-Free Quantization Through Weight Equalization and Bias Correction", ICCV
-2019, Sec. 4.1), here with the ranges of calibration data rather than of the weights.
+a scale s_c from its calibrated range (folded into the Conv2d or Linear before the ReLU, or
+into the affine of the BatchNorm that follows it) and multiplying the next linear map's inputs
+from channel c by s_c computes the same function, at no cost in levels: cross-layer range
+equalisation (Nagel et al., "Data-Free Quantization Through Weight Equalization and Bias
+Correction", ICCV 2019, Sec. 4.1), here with the ranges of calibration data rather than of
+the weights.
 
 One channel's largest input is a much noisier statistic than a layer's: over 200 held-out
 frames the Student2 and Teacher channels reached up to 1.2x (convolutions) and 1.7x (dense
@@ -30,7 +31,7 @@ no ring change: off by default (`ExportConfig.relu_equalize`).
 A ReLU is equalised when it sits between a producer (Conv2d or Linear, with at most an affine
 BatchNorm after it) and a consumer (Conv2d, Linear, or Flatten then Linear); any other ReLU
 keeps its layer-wide scale. The comparator's error is then measured back in the network's
-own units (each sample times its channel's s_c, `Equalised.units`), so `relu_target_mae`
+own units (each sample times its channel's s_c, `Equalised.scales`), so `relu_target_mae`
 means what it meant before.
 """
 
@@ -47,6 +48,7 @@ from torch import nn
 from ciphernav.export.fold import BATCHNORMS, BatchNorm
 
 LINEAR = (nn.Conv2d, nn.Linear)
+Linear = nn.Conv2d | nn.Linear
 #: a channel's scale over its calibrated range (held-out inputs reached 1.7x of it)
 HEADROOM = 1.8
 
@@ -57,10 +59,7 @@ class Equalised:
     ReLU's index in them, its per-channel scales s_c (one per channel, all > 0)."""
 
     layers: list[nn.Module]
-    units: dict[int, np.ndarray]
-
-
-Linear = nn.Conv2d | nn.Linear
+    scales: dict[int, np.ndarray]
 
 
 def _producer(layers: Sequence[nn.Module], i: int) -> tuple[Linear, BatchNorm | None] | None:
@@ -122,11 +121,11 @@ def equalise_relus(layers: Sequence[nn.Module], inputs: Sequence[np.ndarray]) ->
     """Equalise every ReLU of `layers` that a producer and a consumer surround (module doc).
 
     `inputs[i]` is the calibrated input of `layers[i]` (`to_program.calibrate`). Each ReLU's
-    ranges come from its own inputs; rescaling one ReLU leaves every other layer's input as it
+    scales come from its own inputs; rescaling one ReLU leaves every other layer's input as it
     was (the consumer undoes it), so one calibration serves them all.
     """
     out = [copy.deepcopy(m) for m in layers]
-    units: dict[int, np.ndarray] = {}
+    scales: dict[int, np.ndarray] = {}
     for i, m in enumerate(out):
         if not isinstance(m, nn.ReLU):
             continue
@@ -136,11 +135,11 @@ def equalise_relus(layers: Sequence[nn.Module], inputs: Sequence[np.ndarray]) ->
         s = channel_scales(inputs[i])
         _divide_outputs(*producer, s)
         _multiply_inputs(consumer, s)
-        units[i] = s
-    return Equalised(out, units)
+        scales[i] = s
+    return Equalised(out, scales)
 
 
-def sample_units(units: np.ndarray, shape: Sequence[int]) -> np.ndarray:
+def sample_scales(scales: np.ndarray, shape: Sequence[int]) -> np.ndarray:
     """Each element's channel scale for a batch of `shape` (N, C, ...), flattened in order."""
-    c = (1, len(units)) + (1,) * (len(shape) - 2)
-    return np.broadcast_to(np.asarray(units).reshape(c), tuple(shape)).ravel()
+    c = (1, len(scales)) + (1,) * (len(shape) - 2)
+    return np.broadcast_to(np.asarray(scales).reshape(c), tuple(shape)).ravel()

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ciphernav.export.equalize import equalise_relus, sample_units
+from ciphernav.export.equalize import equalise_relus, sample_scales
 from ciphernav.export.fold import (
     BATCHNORMS,
     PASS_THROUGH,
@@ -103,14 +103,14 @@ class ExportSettings:
 class Layer:
     """One torch layer as an exporter sees it: its position, its calibrated input, the
     BatchNorm that follows it (folded by linear layers), the op name it gets, and for an
-    equalised ReLU its channels' ranges (`export.equalize`)."""
+    equalised ReLU its channels' scales (`export.equalize`)."""
 
     index: int
     module: nn.Module
     seen: np.ndarray
     bn: BatchNorm | None
     name: str
-    units: np.ndarray | None = None
+    channel_scales: np.ndarray | None = None
 
     @property
     def input_range(self) -> tuple[float, float]:
@@ -155,7 +155,8 @@ def _relu(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
           ) -> tuple[prog.Op, dict[str, Any] | None]:
     seen, name, span = layer.seen, layer.name, layer.input_range
     flat: np.ndarray = seen.ravel()
-    units = None if layer.units is None else sample_units(layer.units, seen.shape)
+    scales = layer.channel_scales
+    units = None if scales is None else sample_scales(scales, seen.shape)
     if flat.size > cfg.max_relu_samples:
         pick = rng.choice(flat.size, cfg.max_relu_samples, replace=False)
         flat, units = flat[pick], None if units is None else units[pick]
@@ -164,8 +165,8 @@ def _relu(layer: Layer, cfg: ExportSettings, rng: np.random.Generator
     row = {"op": name, "replaces": "relu", "input_range": span, "scale": scale,
            "approximation": choice.name, "depth": choice.depth, "mae": choice.mae,
            "max_error": choice.max_error}
-    if layer.units is not None:
-        row["channel_scales"] = [float(layer.units.min()), float(layer.units.max())]
+    if scales is not None:
+        row["channel_scales"] = [float(scales.min()), float(scales.max())]
     return prog.relu_compare(name, scale, choice.stages, span), row
 
 
@@ -236,10 +237,10 @@ def export_layers(
         raise ExportError(f"calibration batch must have shape (N, *{tuple(input_shape)}), "
                           f"got {calibration.shape}")
     inputs = calibrate(layers, calibration)
-    units: dict[int, np.ndarray] = {}
+    scales: dict[int, np.ndarray] = {}
     if relu_equalize:
         equalised = equalise_relus(layers, inputs)
-        layers, units = equalised.layers, equalised.units
+        layers, scales = equalised.layers, equalised.scales
         inputs = calibrate(layers, calibration)
     ops: list[prog.Op] = []
     report = ExportReport()
@@ -250,7 +251,7 @@ def export_layers(
         prefix, export = _exporter(layers[i], i)
         counts[prefix] = counts.get(prefix, 0) + 1
         bn = following_batchnorm(layers, i)
-        layer = Layer(i, layers[i], inputs[i], bn, f"{prefix}{counts[prefix]}", units.get(i))
+        layer = Layer(i, layers[i], inputs[i], bn, f"{prefix}{counts[prefix]}", scales.get(i))
         op, row = export(layer, cfg, rng)
         ops.append(op)
         if row is not None:

@@ -131,7 +131,7 @@ def choose_comparator(samples: np.ndarray, scale: float, target_mae: float = 0.0
 
     `samples` are pre-activation values seen on calibration data, `scale` the s of
     ReLU(x) = x * (1 + sign(x / s)) / 2 (the largest |x| seen times a margin). `units`, when
-    given, holds each sample's factor back to the network's own units (its channel's range,
+    given, holds each sample's factor back to the network's own units (its channel's scale,
     `export.equalize`): the errors, and so the MAE and max error, are counted in those units.
     Stages of different n may be mixed (g_3 o g_3 o g_1 o f_3, ...): such a mix often reaches
     the target one level below the uniform compositions of Cheon et al. Among compositions of
